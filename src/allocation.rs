@@ -1,0 +1,1 @@
+//! TODO(allocation): filled by its issue work.

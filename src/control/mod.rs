@@ -1,0 +1,1 @@
+//! TODO(control): filled by its issue work.

@@ -1,0 +1,1 @@
+//! TODO(daemon): filled by its issue work.

@@ -1,0 +1,1 @@
+//! TODO(design): filled by its issue work.

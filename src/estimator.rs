@@ -1,0 +1,1 @@
+//! TODO(estimator): filled by its issue work.

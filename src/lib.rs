@@ -1,0 +1,38 @@
+//! holdfast: an integral LQG station-keeping autopilot for underwater vehicles, over MAVLink 2.
+//!
+//! The method is the paper "Motion Control of Intelligent Underwater Robot Using Integral LQG
+//! Control" (eq. 3-4 model, eq. 9-11 Kalman filter, eq. 12 integral augmentation, eq. 13-15
+//! cost, Riccati equation and gains).
+//!
+//! # Layout
+//! Data flows one way: `link -> daemon -> {estimator, control, allocation, supervisor} -> design -> model`.
+//!
+//! | module | responsibility |
+//! |---|---|
+//! | [`config`] | the TOML schema (re-exported from `holdfast-config`), validated once |
+//! | [`model`] | nominal linear model (eq. 3-4) of the controlled DOFs from M and D |
+//! | [`design`] | CARE/DARE, LQR/LQE (continuous and discrete), ZOH, Van Loan, Lyapunov, predicted RMS |
+//! | [`plan`] | config -> the full controller design (the object behind `holdfast design`) |
+//! | [`report`] | the human-readable and JSON renderings of a design |
+//! | [`estimator`] | the running discrete Kalman filter: predict, update, innovation gate |
+//! | [`control`] | integral LQG law, plain LQG and PID baselines, anti-windup, reference model |
+//! | [`allocation`] | generalized force -> normalized thruster commands, saturation flags |
+//! | [`supervisor`] | arming, modes and failsafes: a pure state machine |
+//! | [`link`] | UDP endpoints, peer table, MAVLink codec; `link::convert` is the only place MAVLink types meet domain types |
+//! | [`daemon`] | composition root: the synchronous core step and the async tasks around it |
+//!
+//! The math core (`model`, `design`, `estimator`, `control`, `allocation`, `supervisor`) has no
+//! tokio, no sockets and no clock: time is an input.
+
+pub use holdfast_config as config;
+
+pub mod allocation;
+pub mod control;
+pub mod daemon;
+pub mod design;
+pub mod estimator;
+pub mod link;
+pub mod model;
+pub mod plan;
+pub mod report;
+pub mod supervisor;

@@ -1,0 +1,1 @@
+//! TODO(link): filled by its issue work.

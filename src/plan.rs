@@ -1,0 +1,1 @@
+//! TODO(plan): filled by its issue work.

@@ -1,0 +1,1 @@
+//! TODO(report): filled by its issue work.

@@ -1,0 +1,1 @@
+//! TODO(supervisor): filled by its issue work.
