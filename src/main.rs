@@ -1,1 +1,143 @@
-fn main() {}
+//! `holdfast`: the autopilot daemon and its design report. Thin: parse the command line,
+//! start logging, load the configuration, hand off to the library.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+/// Integral LQG station-keeping autopilot for underwater vehicles, over MAVLink 2.
+///
+/// With no arguments it runs the daemon with the built-in configuration (the paper's AUV)
+/// against the built-in simulated vehicle, and sends to a ground station at
+/// udpout:127.0.0.1:14550, so QGroundControl or
+/// `mavutil.mavlink_connection('udpin:0.0.0.0:14550')` connect with no settings.
+/// Logs go to stderr; set RUST_LOG (e.g. RUST_LOG=holdfast=debug) for more.
+#[derive(Parser, Debug)]
+#[command(name = "holdfast", version, args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run the autopilot daemon (the default when no subcommand is given).
+    Run(RunArgs),
+    /// Print the controller design for a configuration: gains, poles, predicted RMS,
+    /// the Kalman filter floor and a step check against the thrust limits.
+    Design(DesignArgs),
+}
+
+#[derive(Args, Debug, Clone, Default)]
+struct RunArgs {
+    /// Vehicle and controller configuration (TOML). Default: the built-in paper AUV
+    /// (the same as config/default.toml).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// A ground-station endpoint, udpin:HOST:PORT (bind; answer every peer) or
+    /// udpout:HOST:PORT (send there; accept replies). Repeatable.
+    /// Default: udpout:127.0.0.1:14550.
+    #[arg(long = "gcs", value_name = "URL")]
+    gcs: Vec<String>,
+    /// The vehicle: `sim` (built-in simulator, paced in real time) or a UDP URL where
+    /// ODOMETRY arrives and SET_ACTUATOR_CONTROL_TARGET is sent (e.g. udpin:127.0.0.1:14560
+    /// for holdfast-sitl --autopilot udpout:127.0.0.1:14560).
+    #[arg(long, value_name = "URL|sim", default_value = "sim")]
+    vehicle: String,
+    /// Where parameter changes persist (atomic writes). Default: $XDG_STATE_HOME/holdfast,
+    /// or ~/.local/state/holdfast.
+    #[arg(long, value_name = "DIR")]
+    state_dir: Option<PathBuf>,
+    /// MAVLink 2 signing key file (64 hex characters).
+    #[arg(long, value_name = "FILE")]
+    signing_key: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+struct DesignArgs {
+    /// Vehicle and controller configuration (TOML). Default: the built-in paper AUV.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Print the design as one JSON object (the keys of the interface contract).
+    #[arg(long)]
+    json: bool,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Some(Command::Design(args)) => design(args),
+        Some(Command::Run(args)) => run(args),
+        None => run(cli.run),
+    }
+}
+
+fn load_config(path: Option<&std::path::Path>) -> Result<holdfast::config::Config, ExitCode> {
+    holdfast::config::Config::load(path).map_err(|e| {
+        eprintln!("holdfast: {e}");
+        ExitCode::from(2)
+    })
+}
+
+fn design(args: DesignArgs) -> ExitCode {
+    let config = match load_config(args.config.as_deref()) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    let design = match holdfast::plan::design(&config) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("holdfast: {}: the controller design failed: {e}", config.source);
+            return ExitCode::from(2);
+        }
+    };
+    if args.json {
+        match serde_json::to_string_pretty(&design) {
+            Ok(text) => println!("{text}"),
+            Err(e) => {
+                eprintln!("holdfast: cannot encode the design as JSON: {e}");
+                return ExitCode::from(1);
+            }
+        }
+    } else {
+        print!("{}", holdfast::report::text(&config, &design));
+    }
+    ExitCode::SUCCESS
+}
+
+fn run(args: RunArgs) -> ExitCode {
+    init_tracing();
+    let config = match load_config(args.config.as_deref()) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    let options = holdfast::daemon::Options {
+        gcs: if args.gcs.is_empty() {
+            vec!["udpout:127.0.0.1:14550".to_string()]
+        } else {
+            args.gcs
+        },
+        vehicle: args.vehicle,
+        state_dir: args.state_dir,
+        signing_key: args.signing_key,
+    };
+    match holdfast::daemon::run(config, options) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("holdfast: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}

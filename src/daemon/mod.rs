@@ -1,1 +1,35 @@
-//! TODO(daemon): filled by its issue work.
+//! Composition root: [`core::Core`] is the synchronous, deterministic autopilot step
+//! (estimator -> control -> allocation, supervisor, parameters); [`shell`] is the thin async
+//! shell that moves datagrams to and from it; [`vehicle`] is the one small interface to the
+//! vehicle side (MAVLink ODOMETRY in / SET_ACTUATOR_CONTROL_TARGET out, or the in-process
+//! simulator), so other backends can be added without touching the loop.
+
+pub mod core;
+pub mod shell;
+pub mod vehicle;
+
+use std::path::PathBuf;
+
+use crate::config::Config;
+
+/// What `holdfast run` was asked to do.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// GCS endpoint URLs (`udpin:` / `udpout:`).
+    pub gcs: Vec<String>,
+    /// Vehicle endpoint URL or `sim`.
+    pub vehicle: String,
+    /// `--state-dir`; `None` = the per-user default.
+    pub state_dir: Option<PathBuf>,
+    /// `--signing-key`.
+    pub signing_key: Option<PathBuf>,
+}
+
+/// Runs the daemon until SIGINT/SIGTERM. Errors are start-up errors (bad URL, port in use,
+/// design failure, unreadable state), reported by `main` with exit code 2.
+pub fn run(config: Config, options: Options) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(shell::run(config, options))
+}

@@ -1,0 +1,255 @@
+//! The async shell around [`Core`]: one task owns the core and `select!`s over the vehicle,
+//! the GCS datagrams, a 10 Hz tick and the shutdown signal (house style: receive -> core ->
+//! send, no mutex on the control path). Each GCS endpoint has a reader task that only moves
+//! datagrams into a bounded channel; a full channel drops and counts, it never blocks.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use tokio::sync::mpsc;
+
+use super::Options;
+use super::core::{Core, Route, Sender};
+use super::vehicle::{Vehicle, VehicleInput};
+use crate::config::Config;
+use crate::link::codec::{Decoder, Encoder, FrameError};
+use crate::link::convert;
+use crate::link::{Endpoint, EndpointUrl, LinkStats};
+use crate::state::StateDir;
+use crate::types::GcsOut;
+
+/// Period of the housekeeping tick (heartbeat, telemetry, failsafe checks).
+const TICK: Duration = Duration::from_millis(100);
+/// Datagrams queued between the GCS readers and the core before new ones are dropped.
+const GCS_QUEUE: usize = 1024;
+
+struct Gcs {
+    endpoint: Arc<Endpoint>,
+    decoder: Decoder,
+    encoder: Encoder,
+}
+
+/// Runs until SIGINT/SIGTERM.
+pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
+    if let Some(key) = &options.signing_key {
+        anyhow::bail!(
+            "--signing-key {}: MAVLink 2 signing is not available in this version yet; \
+             refusing to run unsigned when signing was asked for",
+            key.display()
+        );
+    }
+    let design = crate::plan::design(&config)
+        .map_err(|e| anyhow::anyhow!("{}: the controller design failed: {e}", config.source))?;
+    let state_path = options
+        .state_dir
+        .clone()
+        .unwrap_or_else(StateDir::default_path);
+    let state = StateDir::open(&state_path)?;
+    let saved = state.load_params()?;
+    let mut core = Core::new(config.clone(), design, &saved).context("start-up")?;
+
+    let mut gcs = Vec::new();
+    for url in &options.gcs {
+        let parsed = EndpointUrl::parse(url).map_err(|e| anyhow::anyhow!("--gcs {url}: {e}"))?;
+        let endpoint = Endpoint::bind(&parsed)
+            .await
+            .map_err(|e| anyhow::anyhow!("--gcs {url}: cannot bind: {e}"))?;
+        tracing::info!(
+            "GCS endpoint {url} (local {})",
+            endpoint
+                .local_addr()
+                .map_or_else(|_| "?".to_string(), |a| a.to_string())
+        );
+        gcs.push(Gcs {
+            endpoint: Arc::new(endpoint),
+            decoder: Decoder::new(),
+            encoder: Encoder::autopilot(),
+        });
+    }
+    let mut vehicle = Vehicle::open(&options.vehicle, &config).await?;
+    tracing::info!(
+        "holdfast {} up: vehicle {}, controller {} at {} Hz over {:?}, state in {}",
+        env!("CARGO_PKG_VERSION"),
+        vehicle.describe(),
+        config.controller.mode.name(),
+        config.controller.rate_hz,
+        config
+            .controller
+            .dofs
+            .iter()
+            .map(|d| d.name())
+            .collect::<Vec<_>>(),
+        state.path().display()
+    );
+
+    let dropped = Arc::new(AtomicU64::new(0));
+    let (tx, mut rx) = mpsc::channel::<(usize, SocketAddr, Vec<u8>)>(GCS_QUEUE);
+    for (i, g) in gcs.iter().enumerate() {
+        tokio::spawn(read_gcs(i, g.endpoint.clone(), tx.clone(), dropped.clone()));
+    }
+    drop(tx);
+
+    let mut tick = tokio::time::interval(TICK);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let shutdown = shutdown_signal();
+    tokio::pin!(shutdown);
+
+    loop {
+        tokio::select! {
+            biased;
+            _ = &mut shutdown => break,
+            input = vehicle.recv() => {
+                let now = Instant::now();
+                let step = match input {
+                    VehicleInput::Odometry(o) => core.on_odometry(now, &o),
+                    VehicleInput::Refused { time_usec, reason } => core.on_refused(now, time_usec, &reason),
+                };
+                if let Some(cmd) = step.command {
+                    vehicle.send_command(&cmd).await;
+                }
+                broadcast(&mut gcs, &step.out).await;
+            }
+            Some((i, from, bytes)) = rx.recv() => {
+                let now = Instant::now();
+                let frames = gcs[i].decoder.decode(&bytes);
+                for r in frames {
+                    let (sender, request) = match r {
+                        Ok(frame) => {
+                            let sender = Sender { system: frame.system_id, component: frame.component_id };
+                            match convert::from_gcs(&frame) {
+                                Some(req) => (sender, req),
+                                None => continue,
+                            }
+                        }
+                        Err(FrameError::InvalidEnum { header, command: Some(raw), .. }) => {
+                            let sender = Sender { system: header.system_id, component: header.component_id };
+                            match convert::from_raw_command(&raw) {
+                                Some(req) => (sender, req),
+                                None => continue,
+                            }
+                        }
+                        Err(e) => {
+                            tracing::debug!("GCS {from}: dropped: {e}");
+                            continue;
+                        }
+                    };
+                    let outs = core.on_gcs(now, sender, request);
+                    for (route, out) in outs {
+                        match route {
+                            Route::Sender => send_to(&mut gcs[i], from, &out).await,
+                            Route::All => broadcast(&mut gcs, std::slice::from_ref(&out)).await,
+                        }
+                    }
+                }
+                if let Some(params) = core.take_dirty_params() {
+                    if let Err(e) = state.save_params(&params) {
+                        tracing::error!("{e}");
+                    }
+                }
+            }
+            _ = tick.tick() => {
+                let now = Instant::now();
+                let mut stats = vehicle.stats();
+                for g in &gcs {
+                    stats = add(stats, *g.decoder.stats());
+                }
+                let tick_out = core.tick(now, &stats, dropped.load(Ordering::Relaxed));
+                if let Some(status) = tick_out.heartbeat {
+                    vehicle.send_heartbeat(&status).await;
+                }
+                broadcast(&mut gcs, &tick_out.out).await;
+            }
+        }
+    }
+
+    let stop = core.zero_command();
+    vehicle.send_command(&stop).await;
+    if let Some(params) = core.take_dirty_params() {
+        state.save_params(&params)?;
+    }
+    tracing::info!("stopped: zero thrust sent, state flushed");
+    Ok(())
+}
+
+fn add(a: LinkStats, b: LinkStats) -> LinkStats {
+    LinkStats {
+        bytes: a.bytes + b.bytes,
+        frames_ok: a.frames_ok + b.frames_ok,
+        bad_crc: a.bad_crc + b.bad_crc,
+        unknown_id: a.unknown_id + b.unknown_id,
+        truncated: a.truncated + b.truncated,
+        bad_magic_bytes: a.bad_magic_bytes + b.bad_magic_bytes,
+        resyncs: a.resyncs + b.resyncs,
+        unsupported_flags: a.unsupported_flags + b.unsupported_flags,
+        bad_signature: a.bad_signature + b.bad_signature,
+        ..a
+    }
+}
+
+async fn read_gcs(
+    index: usize,
+    endpoint: Arc<Endpoint>,
+    tx: mpsc::Sender<(usize, SocketAddr, Vec<u8>)>,
+    dropped: Arc<AtomicU64>,
+) {
+    let mut buf = vec![0u8; 65536];
+    loop {
+        match endpoint.recv(&mut buf).await {
+            Ok((n, from)) => match tx.try_send((index, from, buf[..n].to_vec())) {
+                Ok(()) => {}
+                Err(mpsc::error::TrySendError::Full(_)) => {
+                    dropped.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(mpsc::error::TrySendError::Closed(_)) => return,
+            },
+            Err(e) => {
+                // e.g. ICMP port unreachable from a GCS that went away; not fatal.
+                tracing::debug!("GCS endpoint {}: receive error: {e}", endpoint.url());
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
+        }
+    }
+}
+
+async fn broadcast(gcs: &mut [Gcs], outs: &[GcsOut]) {
+    for g in gcs.iter_mut() {
+        for out in outs {
+            for o in convert::to_gcs(out) {
+                let bytes = g.encoder.encode_outgoing(&o);
+                g.endpoint.send_all(&bytes).await;
+            }
+        }
+    }
+}
+
+async fn send_to(g: &mut Gcs, to: SocketAddr, out: &GcsOut) {
+    for o in convert::to_gcs(out) {
+        let bytes = g.encoder.encode_outgoing(&o);
+        let _ = g.endpoint.send_to(&bytes, to).await;
+    }
+}
+
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}

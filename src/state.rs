@@ -1,0 +1,170 @@
+//! Persistent state in `--state-dir`: parameter values, written atomically (write a temp
+//! file, fsync it, rename over the old one, fsync the directory) so a crash at any moment
+//! leaves the old or the new file, never a broken one.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+/// A state-file problem; names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum StateError {
+    #[error("{path}: {reason}")]
+    Io { path: PathBuf, reason: String },
+    #[error("{path}: corrupt state file ({reason}); move it aside or delete it to start from the defaults")]
+    Corrupt { path: PathBuf, reason: String },
+}
+
+/// The state directory and what is in it.
+#[derive(Debug, Clone)]
+pub struct StateDir {
+    dir: PathBuf,
+}
+
+/// File holding the parameter values that differ from the configuration.
+pub const PARAMS_FILE: &str = "params.toml";
+
+impl StateDir {
+    /// Opens (creating if needed) the directory.
+    pub fn open(dir: &Path) -> Result<StateDir, StateError> {
+        fs::create_dir_all(dir).map_err(|e| StateError::Io {
+            path: dir.to_path_buf(),
+            reason: format!("cannot create the state directory: {e}"),
+        })?;
+        Ok(StateDir {
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    /// The default: `$XDG_STATE_HOME/holdfast`, else `$HOME/.local/state/holdfast`, else
+    /// `./holdfast-state`.
+    pub fn default_path() -> PathBuf {
+        if let Some(x) = std::env::var_os("XDG_STATE_HOME").filter(|v| !v.is_empty()) {
+            return PathBuf::from(x).join("holdfast");
+        }
+        if let Some(h) = std::env::var_os("HOME").filter(|v| !v.is_empty()) {
+            return PathBuf::from(h).join(".local/state/holdfast");
+        }
+        PathBuf::from("holdfast-state")
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Parameter values saved earlier (empty when there is no file yet).
+    pub fn load_params(&self) -> Result<BTreeMap<String, f64>, StateError> {
+        let path = self.dir.join(PARAMS_FILE);
+        let text = match fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(BTreeMap::new()),
+            Err(e) => {
+                return Err(StateError::Io {
+                    path,
+                    reason: format!("cannot read: {e}"),
+                });
+            }
+        };
+        let table: toml::Table = toml::from_str(&text).map_err(|e| StateError::Corrupt {
+            path: path.clone(),
+            reason: e.message().to_string(),
+        })?;
+        let mut out = BTreeMap::new();
+        for (k, v) in table {
+            let x = match v {
+                toml::Value::Float(f) => f,
+                toml::Value::Integer(i) => i as f64,
+                other => {
+                    return Err(StateError::Corrupt {
+                        path,
+                        reason: format!("`{k}` is {} , expected a number", other.type_str()),
+                    });
+                }
+            };
+            if !x.is_finite() {
+                return Err(StateError::Corrupt {
+                    path,
+                    reason: format!("`{k}` is not finite"),
+                });
+            }
+            out.insert(k, x);
+        }
+        Ok(out)
+    }
+
+    /// Replaces the saved parameter values atomically.
+    pub fn save_params(&self, params: &BTreeMap<String, f64>) -> Result<(), StateError> {
+        let mut text = String::from("# holdfast parameters set over MAVLink (PARAM_SET); written atomically\n");
+        for (k, v) in params {
+            text.push_str(&format!("{k} = {v:?}\n"));
+        }
+        write_atomic(&self.dir.join(PARAMS_FILE), text.as_bytes())
+    }
+}
+
+/// Writes `bytes` to `path` so that a crash leaves either the old or the new content.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StateError> {
+    let io = |reason: String| StateError::Io {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "state".to_string());
+    let tmp = dir.join(format!(".{file_name}.tmp-{}", std::process::id()));
+    let result = (|| -> std::io::Result<()> {
+        let mut f = fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        drop(f);
+        fs::rename(&tmp, path)?;
+        // The rename is durable only once the directory entry is on disk.
+        fs::File::open(dir)?.sync_all()?;
+        Ok(())
+    })();
+    result.map_err(|e| {
+        let _ = fs::remove_file(&tmp);
+        io(format!("cannot write atomically: {e}"))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmpdir(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("holdfast-state-{tag}-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn params_round_trip_and_missing_file_is_empty() {
+        let d = tmpdir("rt");
+        let s = StateDir::open(&d).unwrap();
+        assert!(s.load_params().unwrap().is_empty());
+        let mut p = BTreeMap::new();
+        p.insert("CTRL_MODE".to_string(), 1.0);
+        s.save_params(&p).unwrap();
+        assert_eq!(s.load_params().unwrap(), p);
+        // No temp file left behind.
+        let names: Vec<_> = fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from(PARAMS_FILE)]);
+        let _ = fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn corrupt_file_is_refused_naming_it() {
+        let d = tmpdir("corrupt");
+        let s = StateDir::open(&d).unwrap();
+        fs::write(d.join(PARAMS_FILE), "CTRL_MODE = [").unwrap();
+        let e = s.load_params().unwrap_err().to_string();
+        assert!(e.contains(PARAMS_FILE) && e.contains("corrupt"), "{e}");
+        fs::write(d.join(PARAMS_FILE), "CTRL_MODE = \"x\"").unwrap();
+        assert!(s.load_params().is_err());
+        let _ = fs::remove_dir_all(&d);
+    }
+}
