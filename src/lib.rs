@@ -36,3 +36,4 @@ pub mod model;
 pub mod plan;
 pub mod report;
 pub mod supervisor;
+pub mod types;

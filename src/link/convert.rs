@@ -1,0 +1,1 @@
+//! MAVLink <-> domain conversions.

@@ -1,0 +1,297 @@
+//! UDP endpoints (`udpin:` / `udpout:`) on our own socket, with a bounded peer table so every
+//! ground station that talks to us is answered, not only the last one.
+
+use std::fmt;
+use std::io;
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use tokio::net::UdpSocket;
+
+/// Default bound on tracked peers per endpoint.
+pub const DEFAULT_MAX_PEERS: usize = 16;
+/// Default time without traffic after which a peer is forgotten.
+pub const DEFAULT_PEER_EXPIRY: Duration = Duration::from_secs(10);
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UdpMode {
+    /// Bind HOST:PORT, answer every peer that sends.
+    In,
+    /// Send to HOST:PORT from an ephemeral port; accept replies.
+    Out,
+}
+
+/// A parsed `udpin:HOST:PORT` or `udpout:HOST:PORT`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EndpointUrl {
+    pub mode: UdpMode,
+    /// Host name or IP literal (IPv6 without brackets).
+    pub host: String,
+    pub port: u16,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum UrlError {
+    #[error("endpoint {url:?}: expected SCHEME:HOST:PORT with scheme udpin or udpout")]
+    Malformed { url: String },
+    #[error("endpoint {url:?}: unknown scheme {scheme:?} (expected udpin or udpout)")]
+    UnknownScheme { url: String, scheme: String },
+    #[error("endpoint {url:?}: missing host")]
+    MissingHost { url: String },
+    #[error("endpoint {url:?}: bad port {port:?} (expected 1..=65535, 0 only for udpin)")]
+    BadPort { url: String, port: String },
+}
+
+impl EndpointUrl {
+    pub fn parse(url: &str) -> Result<EndpointUrl, UrlError> {
+        let malformed = || UrlError::Malformed {
+            url: url.to_string(),
+        };
+        let (scheme, rest) = url.split_once(':').ok_or_else(malformed)?;
+        let mode = match scheme {
+            "udpin" => UdpMode::In,
+            "udpout" => UdpMode::Out,
+            _ => {
+                return Err(UrlError::UnknownScheme {
+                    url: url.to_string(),
+                    scheme: scheme.to_string(),
+                });
+            }
+        };
+        let (host, port_str) = rest.rsplit_once(':').ok_or_else(malformed)?;
+        let host = host
+            .strip_prefix('[')
+            .and_then(|h| h.strip_suffix(']'))
+            .unwrap_or(host);
+        if host.is_empty() {
+            return Err(UrlError::MissingHost {
+                url: url.to_string(),
+            });
+        }
+        let bad_port = || UrlError::BadPort {
+            url: url.to_string(),
+            port: port_str.to_string(),
+        };
+        let port: u16 = port_str.parse().map_err(|_| bad_port())?;
+        if port == 0 && mode == UdpMode::Out {
+            return Err(bad_port());
+        }
+        Ok(EndpointUrl {
+            mode,
+            host: host.to_string(),
+            port,
+        })
+    }
+}
+
+impl fmt::Display for EndpointUrl {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let scheme = match self.mode {
+            UdpMode::In => "udpin",
+            UdpMode::Out => "udpout",
+        };
+        if self.host.contains(':') {
+            write!(f, "{scheme}:[{}]:{}", self.host, self.port)
+        } else {
+            write!(f, "{scheme}:{}:{}", self.host, self.port)
+        }
+    }
+}
+
+impl std::str::FromStr for EndpointUrl {
+    type Err = UrlError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        EndpointUrl::parse(s)
+    }
+}
+
+/// Peers heard from recently, bounded; time is passed in so it is testable without a clock.
+#[derive(Debug, Clone)]
+pub struct PeerTable {
+    peers: Vec<(SocketAddr, Instant)>,
+    max_peers: usize,
+    expiry: Duration,
+    evictions: u64,
+}
+
+impl PeerTable {
+    pub fn new(max_peers: usize, expiry: Duration) -> Self {
+        Self {
+            peers: Vec::new(),
+            max_peers: max_peers.max(1),
+            expiry,
+            evictions: 0,
+        }
+    }
+
+    /// Records traffic from `addr`; returns true if it is a new peer. Expired peers go first;
+    /// if the table is still full the least recently heard peer is evicted (and counted).
+    pub fn touch(&mut self, addr: SocketAddr, now: Instant) -> bool {
+        if let Some(entry) = self.peers.iter_mut().find(|(a, _)| *a == addr) {
+            entry.1 = now;
+            return false;
+        }
+        self.expire(now);
+        if self.peers.len() >= self.max_peers
+            && let Some(oldest) = self
+                .peers
+                .iter()
+                .enumerate()
+                .min_by_key(|(_, (_, seen))| *seen)
+                .map(|(i, _)| i)
+        {
+            self.peers.swap_remove(oldest);
+            self.evictions += 1;
+        }
+        self.peers.push((addr, now));
+        true
+    }
+
+    /// Forgets peers silent for longer than the expiry; returns how many.
+    pub fn expire(&mut self, now: Instant) -> usize {
+        let before = self.peers.len();
+        let expiry = self.expiry;
+        self.peers
+            .retain(|(_, seen)| now.saturating_duration_since(*seen) <= expiry);
+        before - self.peers.len()
+    }
+
+    /// Peers heard within the expiry as of `now`.
+    pub fn live(&self, now: Instant) -> Vec<SocketAddr> {
+        self.peers
+            .iter()
+            .filter(|(_, seen)| now.saturating_duration_since(*seen) <= self.expiry)
+            .map(|(a, _)| *a)
+            .collect()
+    }
+
+    pub fn len(&self) -> usize {
+        self.peers.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.peers.is_empty()
+    }
+
+    /// Peers pushed out because the table was full.
+    pub fn evictions(&self) -> u64 {
+        self.evictions
+    }
+}
+
+/// One UDP endpoint: its socket, its peers, and its send error counter.
+pub struct Endpoint {
+    url: EndpointUrl,
+    socket: UdpSocket,
+    /// The `udpout` target; always sent to.
+    target: Option<SocketAddr>,
+    peers: Mutex<PeerTable>,
+    send_errors: AtomicU64,
+}
+
+impl Endpoint {
+    /// Binds with the default peer bound and expiry.
+    pub async fn bind(url: &EndpointUrl) -> io::Result<Endpoint> {
+        Self::bind_with(url, DEFAULT_MAX_PEERS, DEFAULT_PEER_EXPIRY).await
+    }
+
+    pub async fn bind_with(
+        url: &EndpointUrl,
+        max_peers: usize,
+        peer_expiry: Duration,
+    ) -> io::Result<Endpoint> {
+        let resolved = tokio::net::lookup_host((url.host.as_str(), url.port))
+            .await?
+            .next()
+            .ok_or_else(|| {
+                io::Error::new(
+                    io::ErrorKind::NotFound,
+                    format!("{url}: host resolves to no address"),
+                )
+            })?;
+        let (socket, target) = match url.mode {
+            UdpMode::In => (UdpSocket::bind(resolved).await?, None),
+            UdpMode::Out => {
+                let local_ip = match resolved.ip() {
+                    ip if ip.is_loopback() => ip,
+                    IpAddr::V4(_) => IpAddr::V4(Ipv4Addr::UNSPECIFIED),
+                    IpAddr::V6(_) => IpAddr::V6(std::net::Ipv6Addr::UNSPECIFIED),
+                };
+                (
+                    UdpSocket::bind(SocketAddr::new(local_ip, 0)).await?,
+                    Some(resolved),
+                )
+            }
+        };
+        Ok(Endpoint {
+            url: url.clone(),
+            socket,
+            target,
+            peers: Mutex::new(PeerTable::new(max_peers, peer_expiry)),
+            send_errors: AtomicU64::new(0),
+        })
+    }
+
+    pub fn url(&self) -> &EndpointUrl {
+        &self.url
+    }
+
+    pub fn local_addr(&self) -> io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    /// Receives one datagram and records its sender as a live peer.
+    pub async fn recv(&self, buf: &mut [u8]) -> io::Result<(usize, SocketAddr)> {
+        let (n, from) = self.socket.recv_from(buf).await?;
+        self.table().touch(from, Instant::now());
+        Ok((n, from))
+    }
+
+    /// Sends to the fixed target (udpout) and every live peer. A failure to one destination is
+    /// counted and does not stop the others; returns how many sends succeeded.
+    pub async fn send_all(&self, bytes: &[u8]) -> usize {
+        let mut sent = 0;
+        for addr in self.destinations(Instant::now()) {
+            if self.send_to(bytes, addr).await.is_ok() {
+                sent += 1;
+            }
+        }
+        sent
+    }
+
+    /// Sends to one address; a failure is counted and returned.
+    pub async fn send_to(&self, bytes: &[u8], addr: SocketAddr) -> io::Result<usize> {
+        let r = self.socket.send_to(bytes, addr).await;
+        if r.is_err() {
+            self.send_errors.fetch_add(1, Ordering::Relaxed);
+        }
+        r
+    }
+
+    /// Where [`Endpoint::send_all`] would send at `now`: the target first, then live peers.
+    pub fn destinations(&self, now: Instant) -> Vec<SocketAddr> {
+        let mut out: Vec<SocketAddr> = self.target.into_iter().collect();
+        for peer in self.table().live(now) {
+            if !out.contains(&peer) {
+                out.push(peer);
+            }
+        }
+        out
+    }
+
+    /// A copy of the peer table.
+    pub fn peers(&self) -> PeerTable {
+        self.table().clone()
+    }
+
+    pub fn send_errors(&self) -> u64 {
+        self.send_errors.load(Ordering::Relaxed)
+    }
+
+    fn table(&self) -> std::sync::MutexGuard<'_, PeerTable> {
+        // The table is never left half-updated, so a poisoned lock is still usable.
+        self.peers.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
