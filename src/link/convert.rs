@@ -1,1 +1,650 @@
-//! MAVLink <-> domain conversions.
+//! The only place MAVLink types meet the domain types of [`crate::types`].
+//!
+//! MAVLink floats are f32 and the domain uses f64; every other unit or frame change is commented
+//! at the field that makes it.
+
+use mavlink::dialects::common::{
+    ATTITUDE_DATA, COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
+    MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavParamType, MavResult, MavSeverity,
+    MavState, MavSysStatusSensor, MavSysStatusSensorExtended, MavType, ODOMETRY_DATA,
+    PARAM_VALUE_DATA, POSITION_TARGET_LOCAL_NED_DATA, PositionTargetTypemask,
+    SET_ACTUATOR_CONTROL_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA,
+    SYS_STATUS_DATA,
+};
+use mavlink::types::CharArray;
+use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
+
+use super::codec::{Frame, Outgoing, RawCommand};
+use super::{OUR_COMPONENT_ID, OUR_SYSTEM_ID};
+use crate::types::{
+    CommandResult, EstimateTelemetry, GcsRequest, Mode, Odometry, ParamRef, Rejection, Setpoint,
+    Severity, SystemStatus, TargetTelemetry, ThrusterCommand, VehicleStatus,
+};
+
+/// MAV_CMD_COMPONENT_ARM_DISARM param2 magic that forces arming/disarming.
+pub const ARM_FORCE_MAGIC: f32 = 21196.0;
+/// STATUSTEXT text capacity in bytes.
+pub const STATUSTEXT_MAX_BYTES: usize = 50;
+/// PARAM_* name capacity in bytes.
+pub const PARAM_NAME_MAX_BYTES: usize = 16;
+/// MAVLink protocol version field of HEARTBEAT (always 3 for MAVLink 1.0/2.0).
+const MAVLINK_VERSION_FIELD: u8 = 3;
+/// MAV_CMD numbers decoded here.
+const CMD_ARM_DISARM: u16 = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM as u16;
+const CMD_DO_SET_MODE: u16 = MavCmd::MAV_CMD_DO_SET_MODE as u16;
+
+// ------------------------------------------------------------------------------------------
+// GCS -> core
+
+/// True if a message addressed to (`system`, `component`) is for the daemon: system 1 or 0
+/// (broadcast), component 1 or 0 (broadcast).
+pub fn addressed_to_us(system: u8, component: u8) -> bool {
+    (system == OUR_SYSTEM_ID || system == 0) && (component == OUR_COMPONENT_ID || component == 0)
+}
+
+fn system_is_us(system: u8) -> bool {
+    system == OUR_SYSTEM_ID || system == 0
+}
+
+/// What a GCS frame asks of the core; `None` for messages not for us or not acted on.
+#[allow(deprecated)] // SET_MODE is superseded by DO_SET_MODE, but pymavlink's set_mode() sends it
+pub fn from_gcs(frame: &Frame) -> Option<GcsRequest> {
+    match &frame.msg {
+        MavMessage::HEARTBEAT(_) => Some(GcsRequest::Heartbeat {
+            system: frame.system_id,
+            component: frame.component_id,
+            version: frame.version.number(),
+        }),
+        MavMessage::COMMAND_LONG(d) => {
+            addressed_to_us(d.target_system, d.target_component).then(|| command_long(d))
+        }
+        MavMessage::COMMAND_INT(d) => {
+            addressed_to_us(d.target_system, d.target_component).then(|| command_int(d))
+        }
+        MavMessage::SET_MODE(d) => system_is_us(d.target_system).then(|| {
+            set_mode(
+                u32::from(d.base_mode.bits()),
+                d.base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                d.custom_mode,
+            )
+        }),
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) => {
+            addressed_to_us(d.target_system, d.target_component).then(|| setpoint(d))
+        }
+        MavMessage::PARAM_SET(d) => {
+            addressed_to_us(d.target_system, d.target_component).then(|| {
+                if d.param_value.is_finite() {
+                    GcsRequest::ParamSet {
+                        name: param_name(&d.param_id),
+                        value: d.param_value,
+                    }
+                } else {
+                    GcsRequest::Rejected(Rejection::NonFinite {
+                        field: "param_value",
+                    })
+                }
+            })
+        }
+        MavMessage::PARAM_REQUEST_READ(d) => addressed_to_us(d.target_system, d.target_component)
+            .then(|| {
+                // param_index -1 means "use param_id".
+                GcsRequest::ParamRequestRead(match u16::try_from(d.param_index) {
+                    Ok(i) => ParamRef::Index(i),
+                    Err(_) => ParamRef::Name(param_name(&d.param_id)),
+                })
+            }),
+        MavMessage::PARAM_REQUEST_LIST(d) => addressed_to_us(d.target_system, d.target_component)
+            .then_some(GcsRequest::ParamRequestList),
+        MavMessage::MANUAL_CONTROL(d) => {
+            system_is_us(d.target).then_some(GcsRequest::ManualControl {
+                // Axes are normalized to [-1000, 1000]; z is throttle (heave on a submarine).
+                x: d.x,
+                y: d.y,
+                z: d.z,
+                r: d.r,
+                buttons: d.buttons,
+            })
+        }
+        _ => None,
+    }
+}
+
+/// A command the dialect could not decode (command number outside `common`), for the core to
+/// ACK; `None` if it is addressed to someone else.
+pub fn from_raw_command(raw: &RawCommand) -> Option<GcsRequest> {
+    addressed_to_us(raw.target_system, raw.target_component)
+        .then(|| command_request(raw.command, raw.params, raw.confirmation))
+}
+
+/// The command number a frame owes a COMMAND_ACK for (COMMAND_LONG / COMMAND_INT to us).
+pub fn command_id(frame: &Frame) -> Option<u16> {
+    match &frame.msg {
+        MavMessage::COMMAND_LONG(d) if addressed_to_us(d.target_system, d.target_component) => {
+            Some(d.command as u16)
+        }
+        MavMessage::COMMAND_INT(d) if addressed_to_us(d.target_system, d.target_component) => {
+            Some(d.command as u16)
+        }
+        _ => None,
+    }
+}
+
+fn command_long(d: &COMMAND_LONG_DATA) -> GcsRequest {
+    let params = [
+        d.param1, d.param2, d.param3, d.param4, d.param5, d.param6, d.param7,
+    ];
+    command_request(d.command as u16, params, d.confirmation)
+}
+
+fn command_int(d: &COMMAND_INT_DATA) -> GcsRequest {
+    // x, y are integers (degE7 for global frames, 1e4 m for local ones); passed through as
+    // raw numbers in param5/6 for the commands handled here, none of which uses them.
+    let params = [
+        d.param1, d.param2, d.param3, d.param4, d.x as f32, d.y as f32, d.z,
+    ];
+    command_request(d.command as u16, params, 0)
+}
+
+fn command_request(id: u16, params: [f32; 7], confirmation: u8) -> GcsRequest {
+    match id {
+        CMD_ARM_DISARM => {
+            let force = params[1] == ARM_FORCE_MAGIC;
+            if params[0] == 1.0 {
+                GcsRequest::Arm { force }
+            } else if params[0] == 0.0 {
+                GcsRequest::Disarm { force }
+            } else {
+                GcsRequest::Rejected(Rejection::InvalidArmParam { param1: params[0] })
+            }
+        }
+        CMD_DO_SET_MODE => {
+            // param1 = base mode flags (as a float), param2 = custom mode.
+            let base = float_to_u32(params[0]);
+            let custom_flag = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits();
+            let has_flag = base.is_some_and(|b| b & u32::from(custom_flag) != 0);
+            match float_to_u32(params[1]) {
+                Some(custom) => set_mode(base.unwrap_or(0), has_flag, custom),
+                None => GcsRequest::Rejected(Rejection::NonFinite { field: "param2" }),
+            }
+        }
+        _ => GcsRequest::Command {
+            id,
+            params,
+            confirmation,
+        },
+    }
+}
+
+fn set_mode(base_mode: u32, custom_flag: bool, custom_mode: u32) -> GcsRequest {
+    if !custom_flag {
+        return GcsRequest::Rejected(Rejection::CustomModeFlagMissing { base_mode });
+    }
+    match Mode::from_custom_mode(custom_mode) {
+        Some(mode) => GcsRequest::SetMode(mode),
+        None => GcsRequest::SetModeUnknown { custom_mode },
+    }
+}
+
+/// A float that holds a non-negative integer (as MAVLink encodes enums in command params).
+fn float_to_u32(v: f32) -> Option<u32> {
+    (v.is_finite() && v >= 0.0 && v <= u32::MAX as f32 && v.fract() == 0.0).then_some(v as u32)
+}
+
+fn setpoint(d: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> GcsRequest {
+    if d.coordinate_frame != MavFrame::MAV_FRAME_LOCAL_NED {
+        return GcsRequest::Rejected(Rejection::UnsupportedFrame {
+            frame: d.coordinate_frame as u32,
+        });
+    }
+    let m = d.type_mask;
+    // Only position and yaw are controlled: every velocity, acceleration, force and yaw-rate
+    // field must be marked ignored (2552 = position + yaw, 2556 = the same with z ignored).
+    let unsupported = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
+    let force = m.contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_FORCE_SET);
+    if !m.contains(unsupported) || force {
+        return GcsRequest::Rejected(Rejection::UnsupportedTypeMask {
+            type_mask: m.bits(),
+        });
+    }
+    let axis = |ignore: PositionTargetTypemask, v: f32| (!m.contains(ignore)).then_some(v);
+    let position = [
+        axis(
+            PositionTargetTypemask::POSITION_TARGET_TYPEMASK_X_IGNORE,
+            d.x,
+        ),
+        axis(
+            PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Y_IGNORE,
+            d.y,
+        ),
+        axis(
+            PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE,
+            d.z,
+        ),
+    ];
+    let yaw = axis(
+        PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE,
+        d.yaw,
+    );
+    if position.iter().all(Option::is_none) && yaw.is_none() {
+        return GcsRequest::Rejected(Rejection::UnsupportedTypeMask {
+            type_mask: m.bits(),
+        });
+    }
+    let used = [
+        ("x", position[0]),
+        ("y", position[1]),
+        ("z", position[2]),
+        ("yaw", yaw),
+    ];
+    if let Some((field, _)) = used.iter().find(|(_, v)| v.is_some_and(|v| !v.is_finite())) {
+        return GcsRequest::Rejected(Rejection::NonFinite { field });
+    }
+    GcsRequest::SetPositionTarget(Setpoint {
+        // MAV_FRAME_LOCAL_NED: x north, y east, z down, metres; yaw rad from north.
+        position_ned_m: position.map(|v| v.map(f64::from)),
+        yaw_rad: yaw.map(f64::from),
+    })
+}
+
+fn param_name(id: &CharArray<PARAM_NAME_MAX_BYTES>) -> String {
+    // Up to the first NUL (a 16-byte name has none); bad UTF-8 is replaced, not dropped.
+    let bytes: &[u8; PARAM_NAME_MAX_BYTES] = id;
+    let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+    String::from_utf8_lossy(&bytes[..end]).into_owned()
+}
+
+// ------------------------------------------------------------------------------------------
+// vehicle -> core
+
+/// Why a vehicle frame gave no odometry.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RejectReason {
+    #[error("not an odometry message")]
+    NotOdometry,
+    #[error("unsupported pose frame {frame} (want MAV_FRAME_LOCAL_NED or MAV_FRAME_LOCAL_FRD)")]
+    UnsupportedFrame { frame: u32 },
+    #[error("unsupported twist frame {frame} (want MAV_FRAME_BODY_FRD)")]
+    UnsupportedChildFrame { frame: u32 },
+    #[error("non-finite {field}")]
+    NonFinite { field: &'static str },
+    #[error("zero or non-finite quaternion")]
+    BadQuaternion,
+}
+
+fn finite(field: &'static str, values: &[f32]) -> Result<(), RejectReason> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(RejectReason::NonFinite { field })
+    }
+}
+
+fn vec3(x: f32, y: f32, z: f32) -> Vector3<f64> {
+    Vector3::new(f64::from(x), f64::from(y), f64::from(z))
+}
+
+/// Indices of the diagonal of a 6x6 matrix stored as its row-major upper triangle (21 entries).
+const COV_DIAG: [usize; 6] = [0, 6, 11, 15, 18, 20];
+
+fn variance(cov: &[f32; 21], i: usize) -> Option<f64> {
+    let v = cov[COV_DIAG[i]];
+    (v.is_finite() && v >= 0.0).then_some(f64::from(v))
+}
+
+/// Diagonal [0..3] of a covariance field; `None` if flagged unknown (NaN in entry 0) or unusable.
+fn variance3(cov: &[f32; 21]) -> Option<Vector3<f64>> {
+    if cov[0].is_nan() {
+        return None;
+    }
+    Some(Vector3::new(
+        variance(cov, 0)?,
+        variance(cov, 1)?,
+        variance(cov, 2)?,
+    ))
+}
+
+/// Odometry from an ODOMETRY (#331) frame; pose in LOCAL_NED or LOCAL_FRD, twist in BODY_FRD.
+pub fn odometry_from(frame: &Frame) -> Result<Odometry, RejectReason> {
+    match &frame.msg {
+        MavMessage::ODOMETRY(d) => odometry(d),
+        _ => Err(RejectReason::NotOdometry),
+    }
+}
+
+fn odometry(d: &ODOMETRY_DATA) -> Result<Odometry, RejectReason> {
+    // LOCAL_FRD is earth-fixed with x along the initial heading instead of north; station
+    // keeping only needs an earth-fixed frame, so it is used as NED.
+    if !matches!(
+        d.frame_id,
+        MavFrame::MAV_FRAME_LOCAL_NED | MavFrame::MAV_FRAME_LOCAL_FRD
+    ) {
+        return Err(RejectReason::UnsupportedFrame {
+            frame: d.frame_id as u32,
+        });
+    }
+    if d.child_frame_id != MavFrame::MAV_FRAME_BODY_FRD {
+        return Err(RejectReason::UnsupportedChildFrame {
+            frame: d.child_frame_id as u32,
+        });
+    }
+    finite("position", &[d.x, d.y, d.z])?;
+    finite("velocity", &[d.vx, d.vy, d.vz])?;
+    finite("rates", &[d.rollspeed, d.pitchspeed, d.yawspeed])?;
+    let (roll_rad, pitch_rad, yaw_rad) = euler_from_quaternion(d.q)?;
+    let pose_unknown = d.pose_covariance[0].is_nan();
+    Ok(Odometry {
+        time_usec: d.time_usec,
+        position_ned_m: vec3(d.x, d.y, d.z),
+        roll_rad,
+        pitch_rad,
+        yaw_rad,
+        // BODY_FRD: u forward, v right, w down.
+        velocity_body_mps: vec3(d.vx, d.vy, d.vz),
+        rates_body_radps: vec3(d.rollspeed, d.pitchspeed, d.yawspeed),
+        position_variance_m2: variance3(&d.pose_covariance),
+        yaw_variance_rad2: if pose_unknown {
+            None
+        } else {
+            variance(&d.pose_covariance, 5)
+        },
+        velocity_variance: variance3(&d.velocity_covariance),
+    })
+}
+
+/// ZYX (yaw, pitch, roll) Euler angles of the body-to-NED quaternion `q` = [w, x, y, z],
+/// normalised first.
+pub fn euler_from_quaternion(q: [f32; 4]) -> Result<(f64, f64, f64), RejectReason> {
+    let q = Quaternion::new(
+        f64::from(q[0]),
+        f64::from(q[1]),
+        f64::from(q[2]),
+        f64::from(q[3]),
+    );
+    let n = q.norm();
+    if !n.is_finite() || n < 1e-6 {
+        return Err(RejectReason::BadQuaternion);
+    }
+    // euler_angles() returns (roll, pitch, yaw) with R = Rz(yaw) Ry(pitch) Rx(roll).
+    Ok(UnitQuaternion::from_quaternion(q).euler_angles())
+}
+
+/// Pairs LOCAL_POSITION_NED and ATTITUDE samples (by `time_boot_ms`) into odometry.
+#[derive(Debug, Clone)]
+pub struct OdometryAssembler {
+    max_skew_ms: u32,
+    position: Option<LOCAL_POSITION_NED_DATA>,
+    attitude: Option<ATTITUDE_DATA>,
+}
+
+impl OdometryAssembler {
+    /// Samples further apart than `max_skew_ms` are not paired.
+    pub fn new(max_skew_ms: u32) -> Self {
+        Self {
+            max_skew_ms,
+            position: None,
+            attitude: None,
+        }
+    }
+
+    /// Feeds one vehicle frame; returns odometry when it completes a pair, an error when the
+    /// frame is unusable, and `None` otherwise (wrong message, or waiting for the partner).
+    pub fn push(&mut self, frame: &Frame) -> Option<Result<Odometry, RejectReason>> {
+        match &frame.msg {
+            MavMessage::LOCAL_POSITION_NED(d) => {
+                if let Err(e) = finite("position", &[d.x, d.y, d.z])
+                    .and_then(|_| finite("velocity", &[d.vx, d.vy, d.vz]))
+                {
+                    return Some(Err(e));
+                }
+                self.position = Some(d.clone());
+            }
+            MavMessage::ATTITUDE(d) => {
+                if let Err(e) = finite("attitude", &[d.roll, d.pitch, d.yaw])
+                    .and_then(|_| finite("rates", &[d.rollspeed, d.pitchspeed, d.yawspeed]))
+                {
+                    return Some(Err(e));
+                }
+                self.attitude = Some(d.clone());
+            }
+            _ => return None,
+        }
+        let (Some(p), Some(a)) = (&self.position, &self.attitude) else {
+            return None;
+        };
+        if p.time_boot_ms.abs_diff(a.time_boot_ms) > self.max_skew_ms {
+            return None;
+        }
+        let (p, a) = (self.position.take()?, self.attitude.take()?);
+        let (roll, pitch, yaw) = (f64::from(a.roll), f64::from(a.pitch), f64::from(a.yaw));
+        // LOCAL_POSITION_NED velocity is in NED; rotate into body FRD: v_b = R^T v_n with
+        // R = Rz(yaw) Ry(pitch) Rx(roll) the body-to-NED rotation.
+        let r = Rotation3::from_euler_angles(roll, pitch, yaw);
+        let velocity_body_mps = r.inverse() * vec3(p.vx, p.vy, p.vz);
+        Some(Ok(Odometry {
+            // time_boot_ms (ms) -> µs, of the later sample.
+            time_usec: u64::from(p.time_boot_ms.max(a.time_boot_ms)) * 1000,
+            position_ned_m: vec3(p.x, p.y, p.z),
+            roll_rad: roll,
+            pitch_rad: pitch,
+            yaw_rad: yaw,
+            velocity_body_mps,
+            // ATTITUDE rates are body rates p, q, r.
+            rates_body_radps: vec3(a.rollspeed, a.pitchspeed, a.yawspeed),
+            position_variance_m2: None,
+            yaw_variance_rad2: None,
+            velocity_variance: None,
+        }))
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// core -> MAVLink
+
+/// HEARTBEAT: a submarine with a generic autopilot, ArduSub mode numbers.
+pub fn heartbeat(status: &VehicleStatus) -> MavMessage {
+    let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+    if status.armed {
+        base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    }
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: status.mode.custom_mode(),
+        mavtype: MavType::MAV_TYPE_SUBMARINE,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+        base_mode,
+        system_status: match status.system_status {
+            SystemStatus::Standby => MavState::MAV_STATE_STANDBY,
+            SystemStatus::Active => MavState::MAV_STATE_ACTIVE,
+            SystemStatus::Critical => MavState::MAV_STATE_CRITICAL,
+            SystemStatus::Emergency => MavState::MAV_STATE_EMERGENCY,
+        },
+        mavlink_version: MAVLINK_VERSION_FIELD,
+    })
+}
+
+/// SYS_STATUS: link error counters; no sensor bits, battery unknown.
+pub fn sys_status(status: &VehicleStatus) -> MavMessage {
+    MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+        onboard_control_sensors_present: MavSysStatusSensor::empty(),
+        onboard_control_sensors_enabled: MavSysStatusSensor::empty(),
+        onboard_control_sensors_health: MavSysStatusSensor::empty(),
+        load: 0,
+        voltage_battery: u16::MAX, // mV; UINT16_MAX = unknown
+        current_battery: -1,       // cA; -1 = unknown
+        drop_rate_comm: status.drop_rate_comm_centipercent, // c% (1/100 of a percent)
+        errors_comm: status.errors_comm,
+        errors_count1: 0,
+        errors_count2: 0,
+        errors_count3: 0,
+        errors_count4: 0,
+        battery_remaining: -1, // %; -1 = unknown
+        onboard_control_sensors_present_extended: MavSysStatusSensorExtended::empty(),
+        onboard_control_sensors_enabled_extended: MavSysStatusSensorExtended::empty(),
+        onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
+    })
+}
+
+/// LOCAL_POSITION_NED of the estimate (metres and m/s in NED).
+pub fn local_position_ned(e: &EstimateTelemetry) -> MavMessage {
+    MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+        time_boot_ms: e.time_boot_ms,
+        x: e.position_ned_m.x as f32,
+        y: e.position_ned_m.y as f32,
+        z: e.position_ned_m.z as f32,
+        vx: e.velocity_ned_mps.x as f32,
+        vy: e.velocity_ned_mps.y as f32,
+        vz: e.velocity_ned_mps.z as f32,
+    })
+}
+
+/// ATTITUDE of the estimate (rad, body rates rad/s).
+pub fn attitude(e: &EstimateTelemetry) -> MavMessage {
+    MavMessage::ATTITUDE(ATTITUDE_DATA {
+        time_boot_ms: e.time_boot_ms,
+        roll: e.roll_rad as f32,
+        pitch: e.pitch_rad as f32,
+        yaw: e.yaw_rad as f32,
+        rollspeed: e.rates_body_radps.x as f32,
+        pitchspeed: e.rates_body_radps.y as f32,
+        yawspeed: e.rates_body_radps.z as f32,
+    })
+}
+
+/// POSITION_TARGET_LOCAL_NED echoing the active setpoint; unused axes flagged ignored.
+pub fn position_target_local_ned(t: &TargetTelemetry) -> MavMessage {
+    // Start from the empty mask (the type's Default is X_IGNORE, not empty).
+    let mut type_mask = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
+        | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
+    let ignores = [
+        PositionTargetTypemask::POSITION_TARGET_TYPEMASK_X_IGNORE,
+        PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Y_IGNORE,
+        PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE,
+    ];
+    let mut xyz = [0.0f32; 3];
+    for i in 0..3 {
+        match t.position_ned_m[i] {
+            Some(v) => xyz[i] = v as f32,
+            None => type_mask |= ignores[i],
+        }
+    }
+    if t.yaw_rad.is_none() {
+        type_mask |= PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE;
+    }
+    MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms: t.time_boot_ms,
+        x: xyz[0],
+        y: xyz[1],
+        z: xyz[2],
+        vx: 0.0,
+        vy: 0.0,
+        vz: 0.0,
+        afx: 0.0,
+        afy: 0.0,
+        afz: 0.0,
+        yaw: t.yaw_rad.unwrap_or(0.0) as f32,
+        yaw_rate: 0.0,
+        type_mask,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+    })
+}
+
+/// The longest prefix of `s` of at most `max` bytes that ends on a char boundary.
+fn truncate_utf8(s: &str, max: usize) -> &str {
+    if s.len() <= max {
+        return s;
+    }
+    let mut end = max;
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    &s[..end]
+}
+
+/// STATUSTEXT; text cut to 50 bytes on a char boundary.
+pub fn statustext(severity: Severity, text: &str) -> MavMessage {
+    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity: match severity {
+            Severity::Emergency => MavSeverity::MAV_SEVERITY_EMERGENCY,
+            Severity::Alert => MavSeverity::MAV_SEVERITY_ALERT,
+            Severity::Critical => MavSeverity::MAV_SEVERITY_CRITICAL,
+            Severity::Error => MavSeverity::MAV_SEVERITY_ERROR,
+            Severity::Warning => MavSeverity::MAV_SEVERITY_WARNING,
+            Severity::Notice => MavSeverity::MAV_SEVERITY_NOTICE,
+            Severity::Info => MavSeverity::MAV_SEVERITY_INFO,
+            Severity::Debug => MavSeverity::MAV_SEVERITY_DEBUG,
+        },
+        text: truncate_utf8(text, STATUSTEXT_MAX_BYTES).into(),
+        id: 0,
+        chunk_seq: 0,
+    })
+}
+
+pub fn mav_result(result: CommandResult) -> MavResult {
+    match result {
+        CommandResult::Accepted => MavResult::MAV_RESULT_ACCEPTED,
+        CommandResult::TemporarilyRejected => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+        CommandResult::Denied => MavResult::MAV_RESULT_DENIED,
+        CommandResult::Unsupported => MavResult::MAV_RESULT_UNSUPPORTED,
+        CommandResult::Failed => MavResult::MAV_RESULT_FAILED,
+        CommandResult::InProgress => MavResult::MAV_RESULT_IN_PROGRESS,
+    }
+}
+
+/// COMMAND_ACK for any command number (hand-built on encode, so ids outside the dialect work).
+pub fn command_ack(
+    command: u16,
+    result: CommandResult,
+    target_system: u8,
+    target_component: u8,
+) -> Outgoing {
+    Outgoing::CommandAck {
+        command,
+        result: mav_result(result),
+        target_system,
+        target_component,
+    }
+}
+
+/// PARAM_VALUE; every parameter is MAV_PARAM_TYPE_REAL32, names cut to 16 bytes.
+pub fn param_value(name: &str, value: f32, index: u16, count: u16) -> MavMessage {
+    MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+        param_value: value,
+        param_count: count,
+        param_index: index,
+        param_id: truncate_utf8(name, PARAM_NAME_MAX_BYTES).into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    })
+}
+
+/// SET_ACTUATOR_CONTROL_TARGET (group 0) to the vehicle: `controls[i]` = thruster i in [-1, 1],
+/// slots past `count` zero. A non-finite command is an error, never silently zeroed.
+pub fn set_actuator_control_target(
+    cmd: &ThrusterCommand,
+    target_system: u8,
+    target_component: u8,
+) -> Result<MavMessage, RejectReason> {
+    let n = cmd.count.min(cmd.controls.len());
+    let mut controls = [0.0f32; 8];
+    controls[..n].copy_from_slice(&cmd.controls[..n]);
+    finite("controls", &controls)?;
+    Ok(MavMessage::SET_ACTUATOR_CONTROL_TARGET(
+        SET_ACTUATOR_CONTROL_TARGET_DATA {
+            time_usec: cmd.time_usec,
+            controls,
+            group_mlx: 0,
+            target_system,
+            target_component,
+        },
+    ))
+}
