@@ -587,3 +587,567 @@ impl Encoder {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::*;
+    use mavlink::{MAVLinkV1MessageRaw, MavHeader, SigningConfig};
+
+    fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 16,
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn odometry() -> MavMessage {
+        let mut pose_covariance = [0.0f32; 21];
+        pose_covariance[0] = 0.01;
+        pose_covariance[20] = 0.002;
+        MavMessage::ODOMETRY(ODOMETRY_DATA {
+            time_usec: 123_456_789,
+            x: 1.5,
+            y: -2.0,
+            z: 3.25,
+            q: [1.0, 0.0, 0.0, 0.0],
+            vx: 0.1,
+            vy: 0.2,
+            vz: -0.3,
+            rollspeed: 0.01,
+            pitchspeed: 0.02,
+            yawspeed: 0.03,
+            pose_covariance,
+            velocity_covariance: [0.0; 21],
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            reset_counter: 2,
+            estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VIO,
+            quality: 80,
+        })
+    }
+
+    fn samples() -> Vec<MavMessage> {
+        vec![
+            heartbeat(),
+            odometry(),
+            MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                errors_comm: 7,
+                drop_rate_comm: 150,
+                ..Default::default()
+            }),
+            MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: 1000,
+                x: 1.0,
+                y: 2.0,
+                z: 3.0,
+                vx: 0.5,
+                vy: 0.0,
+                vz: -0.5,
+            }),
+            MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: 1000,
+                roll: 0.1,
+                pitch: -0.2,
+                yaw: 3.0,
+                rollspeed: 0.0,
+                pitchspeed: 0.0,
+                yawspeed: 0.1,
+            }),
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+                x: 5.0,
+                y: -5.0,
+                z: 2.0,
+                yaw: 1.0,
+                type_mask: PositionTargetTypemask::from_bits_retain(2552),
+                target_system: 1,
+                target_component: 1,
+                coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                ..Default::default()
+            }),
+            MavMessage::SET_ACTUATOR_CONTROL_TARGET(SET_ACTUATOR_CONTROL_TARGET_DATA {
+                time_usec: 42,
+                controls: [0.5, -0.5, 1.0, -1.0, 0.0, 0.25, 0.0, 0.0],
+                group_mlx: 0,
+                target_system: 1,
+                target_component: 1,
+            }),
+            MavMessage::PARAM_SET(PARAM_SET_DATA {
+                param_value: 2.0,
+                target_system: 1,
+                target_component: 1,
+                param_id: "CTRL_MODE".into(),
+                param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+            }),
+            MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+                param_value: 2.0,
+                param_count: 10,
+                param_index: 3,
+                param_id: "CTRL_MODE".into(),
+                param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+            }),
+            MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 1,
+            }),
+            MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: 1.0,
+                param2: 21196.0,
+                command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                target_system: 1,
+                target_component: 1,
+                ..Default::default()
+            }),
+            MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity: MavSeverity::MAV_SEVERITY_WARNING,
+                text: "hello".into(),
+                id: 0,
+                chunk_seq: 0,
+            }),
+            MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+                x: 100,
+                y: -200,
+                z: 500,
+                r: 0,
+                buttons: 3,
+                target: 1,
+                ..Default::default()
+            }),
+        ]
+    }
+
+    fn decode(bytes: &[u8]) -> (Vec<Result<Frame, FrameError>>, LinkStats) {
+        let mut stats = LinkStats::default();
+        let out = decode_datagram(bytes, &mut stats, None);
+        (out, stats)
+    }
+
+    fn only_frame(bytes: &[u8]) -> Frame {
+        let (mut out, stats) = decode(bytes);
+        assert_eq!(out.len(), 1, "want one outcome, got {out:?}");
+        assert_eq!(stats.frames_ok, 1);
+        out.remove(0).expect("valid frame")
+    }
+
+    #[test]
+    fn round_trip_every_sample_message() {
+        let mut enc = Encoder::autopilot();
+        for (i, msg) in samples().into_iter().enumerate() {
+            let bytes = enc.encode(&msg);
+            let frame = only_frame(&bytes);
+            assert_eq!(frame.msg, msg, "message {}", msg.message_name());
+            assert_eq!(frame.version, Version::V2);
+            assert_eq!((frame.system_id, frame.component_id), (1, 1));
+            assert_eq!(frame.sequence, i as u8);
+            assert_eq!(frame.signature, Signature::Unsigned);
+        }
+    }
+
+    #[test]
+    fn encoder_matches_the_crate_serializer() {
+        let mut enc = Encoder::new(1, 1);
+        enc.seq = 9;
+        for msg in samples() {
+            let ours = enc.encode(&msg);
+            let mut raw = MAVLinkV2MessageRaw::new();
+            let header = MavHeader {
+                system_id: 1,
+                component_id: 1,
+                sequence: enc.seq.wrapping_sub(1),
+            };
+            raw.serialize_message(header, &msg);
+            assert_eq!(ours, raw.raw_bytes(), "{}", msg.message_name());
+        }
+    }
+
+    #[test]
+    fn sequence_counts_and_wraps() {
+        let mut enc = Encoder::autopilot();
+        enc.seq = 255;
+        assert_eq!(only_frame(&enc.encode(&heartbeat())).sequence, 255);
+        assert_eq!(only_frame(&enc.encode(&heartbeat())).sequence, 0);
+    }
+
+    #[test]
+    fn hand_built_v1_heartbeat_decodes() {
+        // custom_mode u32, type, autopilot, base_mode, system_status, mavlink_version
+        let payload = [19, 0, 0, 0, 6, 8, 0x01, 4, 3];
+        let mut bytes = vec![STX_V1, payload.len() as u8, 7, 255, 190, 0];
+        bytes.extend_from_slice(&payload);
+        let crc = calculate_crc(&bytes[1..], 50); // HEARTBEAT crc_extra = 50
+        bytes.extend_from_slice(&crc.to_le_bytes());
+
+        let mut raw = MAVLinkV1MessageRaw::new();
+        let frame = only_frame(&bytes);
+        raw.serialize_message(
+            MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence: 7,
+            },
+            &frame.msg,
+        );
+        assert_eq!(raw.raw_bytes(), &bytes[..], "crate agrees on the v1 layout");
+        assert_eq!(frame.version, Version::V1);
+        assert_eq!(
+            (frame.system_id, frame.component_id, frame.sequence),
+            (255, 190, 7)
+        );
+        let MavMessage::HEARTBEAT(hb) = frame.msg else {
+            panic!("not a heartbeat: {:?}", frame.msg)
+        };
+        assert_eq!(hb.custom_mode, 19);
+        assert_eq!(hb.mavtype, MavType::MAV_TYPE_GCS);
+        assert_eq!(hb.system_status, MavState::MAV_STATE_ACTIVE);
+    }
+
+    #[test]
+    fn two_frames_in_one_datagram() {
+        let mut enc = Encoder::autopilot();
+        let mut bytes = enc.encode(&heartbeat());
+        bytes.extend(enc.encode(&odometry()));
+        let (out, stats) = decode(&bytes);
+        assert_eq!(stats.frames_ok, 2);
+        assert_eq!(stats.errors(), 0);
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[1].as_ref().map(|f| f.msg.clone()), Ok(odometry()));
+        assert_eq!(stats.bytes, bytes.len() as u64);
+    }
+
+    #[test]
+    fn bad_crc_is_counted_and_the_next_frame_survives() {
+        let mut enc = Encoder::autopilot();
+        let mut bad = enc.encode(&heartbeat());
+        let last = bad.len() - 1;
+        bad[last] ^= 0xFF;
+        bad.extend(enc.encode(&heartbeat()));
+        let (out, stats) = decode(&bad);
+        assert!(matches!(out[0], Err(FrameError::BadCrc { .. })), "{out:?}");
+        assert_eq!((stats.bad_crc, stats.frames_ok), (1, 1));
+        assert_eq!(stats.errors_comm(), 1);
+        assert_eq!(stats.drop_rate_comm(), 5000);
+    }
+
+    #[test]
+    fn unknown_message_id_is_counted() {
+        let mut enc = Encoder::autopilot();
+        let bytes = enc.frame(60_000, 0, &[1, 2, 3]);
+        let (out, stats) = decode(&bytes);
+        assert!(
+            matches!(out[0], Err(FrameError::UnknownMessageId { header }) if header.message_id == 60_000),
+            "{out:?}"
+        );
+        assert_eq!(stats.unknown_id, 1);
+        assert_eq!(
+            stats.errors(),
+            0,
+            "an intact unknown message is not a link error"
+        );
+    }
+
+    #[test]
+    fn command_long_outside_the_dialect_yields_a_raw_command() {
+        let mut payload = [0u8; 33];
+        payload[0..4].copy_from_slice(&1.5f32.to_le_bytes());
+        payload[24..28].copy_from_slice(&7.0f32.to_le_bytes());
+        payload[28..30].copy_from_slice(&65000u16.to_le_bytes());
+        payload[30] = 1; // target_system
+        payload[31] = 1; // target_component
+        payload[32] = 2; // confirmation
+        let mut gcs = Encoder::new(255, 190);
+        let bytes = gcs.frame(76, 152, &payload);
+        let (out, stats) = decode(&bytes);
+        assert_eq!(stats.invalid_enum, 1);
+        let Err(FrameError::InvalidEnum {
+            header,
+            enum_type,
+            value,
+            command: Some(cmd),
+        }) = &out[0]
+        else {
+            panic!("want InvalidEnum with a raw command, got {out:?}")
+        };
+        assert_eq!((*enum_type, *value), ("MavCmd", 65000));
+        assert_eq!((header.system_id, header.component_id), (255, 190));
+        assert_eq!(cmd.command, 65000);
+        assert_eq!((cmd.target_system, cmd.target_component), (1, 1));
+        assert_eq!(cmd.params[0], 1.5);
+        assert_eq!(cmd.params[6], 7.0);
+        assert_eq!(cmd.confirmation, 2);
+        assert!(!cmd.is_int);
+
+        // ...and the ACK for it round-trips through the hand-built encoder.
+        let mut enc = Encoder::autopilot();
+        let ack = enc.encode_command_ack_raw(
+            cmd.command,
+            MavResult::MAV_RESULT_UNSUPPORTED,
+            header.system_id,
+            header.component_id,
+        );
+        let (out, _) = decode(&ack);
+        // 65000 is no MavCmd, so the crate cannot decode it; the raw bytes must still be right.
+        assert!(
+            matches!(out[0], Err(FrameError::InvalidEnum { .. })),
+            "{out:?}"
+        );
+        assert_eq!(&ack[10..12], &65000u16.to_le_bytes());
+        assert_eq!(ack[12], MavResult::MAV_RESULT_UNSUPPORTED as u8);
+    }
+
+    #[test]
+    fn command_int_raw_fields() {
+        let mut payload = [0u8; 35];
+        payload[16..20].copy_from_slice(&(-123i32).to_le_bytes());
+        payload[24..28].copy_from_slice(&2.5f32.to_le_bytes());
+        payload[28..30].copy_from_slice(&31337u16.to_le_bytes());
+        payload[30] = 1;
+        let cmd = raw_command(75, &payload[..31]).expect("command int");
+        assert!(cmd.is_int);
+        assert_eq!(cmd.command, 31337);
+        assert_eq!(cmd.params[4], -123.0);
+        assert_eq!(cmd.params[6], 2.5);
+        assert_eq!((cmd.target_system, cmd.target_component), (1, 0));
+        assert_eq!(raw_command(0, &payload), None);
+    }
+
+    #[test]
+    fn hand_built_ack_equals_the_crate_for_a_known_command() {
+        let mut enc = Encoder::autopilot();
+        let ours = enc.encode_command_ack_raw(400, MavResult::MAV_RESULT_ACCEPTED, 255, 190);
+        let msg = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            result: MavResult::MAV_RESULT_ACCEPTED,
+            progress: 0,
+            result_param2: 0,
+            target_system: 255,
+            target_component: 190,
+        });
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.serialize_message(
+            MavHeader {
+                system_id: 1,
+                component_id: 1,
+                sequence: 0,
+            },
+            &msg,
+        );
+        assert_eq!(ours, raw.raw_bytes());
+        assert_eq!(only_frame(&ours).msg, msg);
+    }
+
+    #[test]
+    fn truncated_frame_is_counted() {
+        let bytes = Encoder::autopilot().encode(&odometry());
+        for cut in [1, 5, 9, 10, bytes.len() - 1] {
+            let (out, stats) = decode(&bytes[..cut]);
+            assert_eq!(out.len(), 1, "cut {cut}");
+            assert!(
+                matches!(out[0], Err(FrameError::Truncated { .. })),
+                "cut {cut}"
+            );
+            assert_eq!(stats.truncated, 1);
+        }
+    }
+
+    #[test]
+    fn garbage_is_skipped_to_the_next_marker() {
+        let mut bytes = vec![0x00, 0x11, 0x22];
+        bytes.extend(Encoder::autopilot().encode(&heartbeat()));
+        let (out, stats) = decode(&bytes);
+        assert_eq!(out[0], Err(FrameError::BadMagic { skipped: 3 }));
+        assert!(out[1].is_ok());
+        assert_eq!(
+            (stats.bad_magic_bytes, stats.resyncs, stats.frames_ok),
+            (3, 1, 1)
+        );
+    }
+
+    #[test]
+    fn sysid32_and_unknown_flags_are_rejected() {
+        for flags in [0x02, 0x04, 0x80] {
+            let mut bytes = Encoder::autopilot().encode(&heartbeat());
+            bytes[2] = flags;
+            let (out, stats) = decode(&bytes);
+            assert_eq!(out[0], Err(FrameError::UnsupportedFlags { flags }));
+            assert_eq!(stats.unsupported_flags, 1);
+        }
+    }
+
+    fn signing(key: u8) -> Arc<SigningData> {
+        Arc::new(SigningData::from_config(SigningConfig::new(
+            [key; 32], 3, true, false,
+        )))
+    }
+
+    #[test]
+    fn signed_frames_parse_and_verify() {
+        let mut enc = Encoder::autopilot().with_signing(signing(7));
+        let bytes = enc.encode(&odometry());
+        assert_eq!(bytes[2] & IFLAG_SIGNED, IFLAG_SIGNED);
+
+        let frame = only_frame(&bytes);
+        assert_eq!(frame.signature, Signature::Unchecked { link_id: 3 });
+        assert_eq!(frame.msg, odometry());
+
+        let mut good = Decoder::with_signing(signing(7));
+        let out = good.decode(&bytes);
+        assert_eq!(
+            out[0].as_ref().map(|f| f.signature),
+            Ok(Signature::Verified { link_id: 3 })
+        );
+        let replay = good.decode(&bytes);
+        assert!(matches!(replay[0], Err(FrameError::BadSignature { .. })));
+
+        let mut wrong_key = Decoder::with_signing(signing(8));
+        assert!(matches!(
+            wrong_key.decode(&bytes)[0],
+            Err(FrameError::BadSignature { .. })
+        ));
+        assert_eq!(wrong_key.stats().bad_signature, 1);
+
+        // An unsigned frame is reported as such; accepting it is the caller's policy.
+        let unsigned = Encoder::autopilot().encode(&heartbeat());
+        let out = good.decode(&unsigned);
+        assert_eq!(
+            out[0].as_ref().map(|f| f.signature),
+            Ok(Signature::Unsigned)
+        );
+    }
+
+    #[test]
+    fn stats_since_and_rates() {
+        let mut d = Decoder::new();
+        let enc_bytes = Encoder::autopilot().encode(&heartbeat());
+        d.decode(&enc_bytes);
+        let snap = *d.stats();
+        d.decode(&[0x01, 0x02]);
+        let delta = d.stats().since(&snap);
+        assert_eq!((delta.frames_ok, delta.resyncs, delta.bytes), (0, 1, 2));
+        assert_eq!(delta.drop_rate_comm(), 10_000);
+        assert_eq!(LinkStats::default().drop_rate_comm(), 0);
+    }
+
+    mod props {
+        use super::*;
+        use proptest::prelude::*;
+
+        fn total_outcomes(s: &LinkStats) -> u64 {
+            s.frames_ok
+                + s.bad_crc
+                + s.unknown_id
+                + s.truncated
+                + s.resyncs
+                + s.unsupported_flags
+                + s.bad_signature
+                + s.invalid_enum
+                + s.malformed
+        }
+
+        fn message() -> impl Strategy<Value = MavMessage> {
+            (0usize..4, any::<u32>(), any::<f32>(), any::<u16>()).prop_map(|(k, n, f, c)| match k {
+                0 => MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                    custom_mode: n,
+                    ..Default::default()
+                }),
+                1 => MavMessage::ODOMETRY(ODOMETRY_DATA {
+                    time_usec: u64::from(n),
+                    x: f,
+                    frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+                    child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+                    ..Default::default()
+                }),
+                2 => MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                    text: format!("{n}").as_str().into(),
+                    ..Default::default()
+                }),
+                _ => MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                    progress: c as u8,
+                    target_system: (n & 0xFF) as u8,
+                    ..Default::default()
+                }),
+            })
+        }
+
+        proptest! {
+            #[test]
+            fn random_bytes_never_panic_and_are_all_accounted(
+                bytes in proptest::collection::vec(any::<u8>(), 0..700)
+            ) {
+                let (out, stats) = decode(&bytes);
+                prop_assert_eq!(out.len() as u64, total_outcomes(&stats));
+                prop_assert_eq!(stats.bytes, bytes.len() as u64);
+                prop_assert!(bytes.is_empty() || !out.is_empty());
+            }
+
+            #[test]
+            fn random_bytes_with_markers_never_panic(
+                bytes in proptest::collection::vec(
+                    prop_oneof![Just(STX_V1), Just(STX_V2), Just(0u8), Just(1u8), any::<u8>()],
+                    0..700,
+                )
+            ) {
+                let signer = signing(1);
+                let mut stats = LinkStats::default();
+                let out = decode_datagram(&bytes, &mut stats, Some(&signer));
+                prop_assert_eq!(out.len() as u64, total_outcomes(&stats));
+            }
+
+            #[test]
+            fn a_single_bit_flip_is_detected(msg in message(), bit in any::<proptest::sample::Index>()) {
+                let mut bytes = Encoder::autopilot().encode(&msg);
+                let bit = bit.index(bytes.len() * 8);
+                let at = bit / 8;
+                bytes[at] ^= 1 << (bit % 8);
+                let (out, stats) = decode(&bytes);
+                prop_assert_eq!(out.len() as u64, total_outcomes(&stats));
+                // CRC-16 catches every single-bit error when the frame bounds and message id
+                // stay put; a flipped marker, length or id is still reported as some fault.
+                if !matches!(at, 0 | 1 | 7..=9) {
+                    prop_assert_eq!(stats.frames_ok, 0);
+                    prop_assert!(stats.bad_crc == 1 || stats.unsupported_flags == 1
+                        || stats.truncated == 1, "{:?}", out);
+                } else {
+                    prop_assert!(total_outcomes(&stats) >= 1);
+                }
+            }
+
+            #[test]
+            fn every_truncation_is_counted(msg in message(), cut in any::<proptest::sample::Index>()) {
+                let bytes = Encoder::autopilot().encode(&msg);
+                let cut = 1 + cut.index(bytes.len() - 1);
+                let (out, stats) = decode(&bytes[..cut]);
+                prop_assert_eq!(out.len(), 1);
+                prop_assert_eq!(stats.truncated, 1);
+            }
+
+            #[test]
+            fn frames_between_garbage_are_all_found(
+                msgs in proptest::collection::vec(message(), 1..5),
+                junk in proptest::collection::vec(
+                    any::<u8>().prop_filter("no marker", |b| *b != STX_V1 && *b != STX_V2),
+                    0..20,
+                ),
+            ) {
+                let mut enc = Encoder::autopilot();
+                let mut bytes = Vec::new();
+                for m in &msgs {
+                    bytes.extend_from_slice(&junk);
+                    bytes.extend(enc.encode(m));
+                }
+                let (out, stats) = decode(&bytes);
+                prop_assert_eq!(stats.frames_ok, msgs.len() as u64);
+                let got: Vec<MavMessage> = out.into_iter().filter_map(Result::ok).map(|f| f.msg).collect();
+                // NaN payloads compare unequal; compare the encodings instead.
+                let mut e1 = Encoder::autopilot();
+                let mut e2 = Encoder::autopilot();
+                for (g, m) in got.iter().zip(&msgs) {
+                    prop_assert_eq!(e1.encode(g), e2.encode(m));
+                }
+            }
+        }
+    }
+}
