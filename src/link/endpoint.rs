@@ -295,3 +295,127 @@ impl Endpoint {
         self.peers.lock().unwrap_or_else(|e| e.into_inner())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_both_schemes() {
+        let u = EndpointUrl::parse("udpin:0.0.0.0:14550").expect("udpin");
+        assert_eq!(
+            (u.mode, u.host.as_str(), u.port),
+            (UdpMode::In, "0.0.0.0", 14550)
+        );
+        let u = EndpointUrl::parse("udpout:localhost:14551").expect("udpout");
+        assert_eq!(
+            (u.mode, u.host.as_str(), u.port),
+            (UdpMode::Out, "localhost", 14551)
+        );
+        let u = EndpointUrl::parse("udpin:[::1]:5760").expect("ipv6");
+        assert_eq!(u.host, "::1");
+        assert_eq!(u.to_string(), "udpin:[::1]:5760");
+        assert_eq!(
+            "udpout:127.0.0.1:14550"
+                .parse::<EndpointUrl>()
+                .map(|u| u.to_string()),
+            Ok("udpout:127.0.0.1:14550".to_string())
+        );
+    }
+
+    #[test]
+    fn errors_name_the_problem() {
+        let e = EndpointUrl::parse("udpx:1.2.3.4:5").unwrap_err();
+        assert!(matches!(&e, UrlError::UnknownScheme { scheme, .. } if scheme == "udpx"));
+        assert!(e.to_string().contains("\"udpx\""), "{e}");
+        assert!(matches!(
+            EndpointUrl::parse("udpin:1.2.3.4:99999"),
+            Err(UrlError::BadPort { port, .. }) if port == "99999"
+        ));
+        assert!(matches!(
+            EndpointUrl::parse("udpout:1.2.3.4:0"),
+            Err(UrlError::BadPort { .. })
+        ));
+        assert!(matches!(
+            EndpointUrl::parse("udpin::14550"),
+            Err(UrlError::MissingHost { .. })
+        ));
+        assert!(matches!(
+            EndpointUrl::parse("udpin:14550"),
+            Err(UrlError::Malformed { .. })
+        ));
+        assert!(matches!(
+            EndpointUrl::parse("14550"),
+            Err(UrlError::Malformed { .. })
+        ));
+    }
+
+    fn addr(port: u16) -> SocketAddr {
+        SocketAddr::from(([127, 0, 0, 1], port))
+    }
+
+    #[test]
+    fn peer_table_is_bounded_and_evicts_the_oldest() {
+        let t0 = Instant::now();
+        let mut t = PeerTable::new(3, Duration::from_secs(10));
+        for (i, p) in [1, 2, 3].into_iter().enumerate() {
+            assert!(t.touch(addr(p), t0 + Duration::from_secs(i as u64)));
+        }
+        assert!(
+            !t.touch(addr(1), t0 + Duration::from_secs(3)),
+            "known peer refreshed"
+        );
+        assert!(t.touch(addr(4), t0 + Duration::from_secs(4)));
+        assert_eq!(t.len(), 3);
+        assert_eq!(t.evictions(), 1);
+        let mut live = t.live(t0 + Duration::from_secs(4));
+        live.sort();
+        assert_eq!(
+            live,
+            vec![addr(1), addr(3), addr(4)],
+            "peer 2 was the oldest"
+        );
+    }
+
+    #[test]
+    fn peer_table_expires_silent_peers() {
+        let t0 = Instant::now();
+        let mut t = PeerTable::new(16, Duration::from_secs(5));
+        t.touch(addr(1), t0);
+        t.touch(addr(2), t0 + Duration::from_secs(4));
+        assert_eq!(t.live(t0 + Duration::from_secs(6)), vec![addr(2)]);
+        assert_eq!(t.expire(t0 + Duration::from_secs(6)), 1);
+        assert_eq!(t.len(), 1);
+        // An expired slot is reused without counting an eviction.
+        let mut small = PeerTable::new(1, Duration::from_secs(5));
+        small.touch(addr(1), t0);
+        small.touch(addr(2), t0 + Duration::from_secs(6));
+        assert_eq!(small.evictions(), 0);
+    }
+
+    #[tokio::test]
+    async fn udpout_sends_to_its_target_and_hears_replies() {
+        let wait = Duration::from_secs(5);
+        let server = UdpSocket::bind("127.0.0.1:0").await.expect("bind");
+        let port = server.local_addr().expect("addr").port();
+        let url = EndpointUrl::parse(&format!("udpout:127.0.0.1:{port}")).expect("url");
+        let ep = Endpoint::bind(&url).await.expect("endpoint");
+        assert!(ep.local_addr().expect("local").ip().is_loopback());
+        assert_eq!(ep.send_all(b"ping").await, 1);
+
+        let mut buf = [0u8; 64];
+        let (n, from) = tokio::time::timeout(wait, server.recv_from(&mut buf))
+            .await
+            .expect("server recv in time")
+            .expect("recv");
+        assert_eq!(&buf[..n], b"ping");
+        server.send_to(b"pong", from).await.expect("reply");
+        let (n, _) = tokio::time::timeout(wait, ep.recv(&mut buf))
+            .await
+            .expect("endpoint recv in time")
+            .expect("recv");
+        assert_eq!(&buf[..n], b"pong");
+        // The replying target is not sent to twice.
+        assert_eq!(ep.destinations(Instant::now()).len(), 1);
+    }
+}
