@@ -648,3 +648,544 @@ pub fn set_actuator_control_target(
         },
     ))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::codec::{Signature, Version};
+    use mavlink::dialects::common::*;
+    use std::f64::consts::FRAC_PI_2;
+
+    fn frame(msg: MavMessage) -> Frame {
+        Frame {
+            version: Version::V2,
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+            signature: Signature::Unsigned,
+            msg,
+        }
+    }
+
+    fn target(type_mask: u16, frame_id: MavFrame) -> Frame {
+        frame(MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+            SET_POSITION_TARGET_LOCAL_NED_DATA {
+                x: 10.0,
+                y: -4.0,
+                z: 2.5,
+                yaw: 1.25,
+                type_mask: PositionTargetTypemask::from_bits_retain(type_mask),
+                target_system: 1,
+                target_component: 1,
+                coordinate_frame: frame_id,
+                ..Default::default()
+            },
+        ))
+    }
+
+    #[test]
+    fn type_mask_2552_uses_z_and_2556_ignores_it() {
+        let want = |z| {
+            Some(GcsRequest::SetPositionTarget(Setpoint {
+                position_ned_m: [Some(10.0), Some(-4.0), z],
+                yaw_rad: Some(1.25),
+            }))
+        };
+        assert_eq!(
+            from_gcs(&target(2552, MavFrame::MAV_FRAME_LOCAL_NED)),
+            want(Some(2.5))
+        );
+        assert_eq!(
+            from_gcs(&target(2556, MavFrame::MAV_FRAME_LOCAL_NED)),
+            want(None)
+        );
+        // Yaw ignored too (2552 | 1024).
+        let Some(GcsRequest::SetPositionTarget(sp)) =
+            from_gcs(&target(3576, MavFrame::MAV_FRAME_LOCAL_NED))
+        else {
+            panic!("want a setpoint")
+        };
+        assert_eq!(sp.yaw_rad, None);
+    }
+
+    #[test]
+    fn unsupported_setpoints_are_rejected_with_a_reason() {
+        assert_eq!(
+            from_gcs(&target(2552, MavFrame::MAV_FRAME_LOCAL_OFFSET_NED)),
+            Some(GcsRequest::Rejected(Rejection::UnsupportedFrame {
+                frame: 7
+            }))
+        );
+        // Velocity requested (VX bit clear), or the type's default mask (X_IGNORE only).
+        for mask in [2552 & !8, 1] {
+            assert_eq!(
+                from_gcs(&target(mask, MavFrame::MAV_FRAME_LOCAL_NED)),
+                Some(GcsRequest::Rejected(Rejection::UnsupportedTypeMask {
+                    type_mask: mask
+                }))
+            );
+        }
+        let mut f = target(2552, MavFrame::MAV_FRAME_LOCAL_NED);
+        if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut f.msg {
+            d.y = f32::NAN;
+        }
+        assert_eq!(
+            from_gcs(&f),
+            Some(GcsRequest::Rejected(Rejection::NonFinite { field: "y" }))
+        );
+    }
+
+    fn command(cmd: MavCmd, p1: f32, p2: f32, sys: u8, comp: u8) -> Frame {
+        frame(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p1,
+            param2: p2,
+            command: cmd,
+            target_system: sys,
+            target_component: comp,
+            ..Default::default()
+        }))
+    }
+
+    #[test]
+    fn arm_disarm_and_force() {
+        let arm = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
+        assert_eq!(
+            from_gcs(&command(arm, 1.0, 0.0, 1, 1)),
+            Some(GcsRequest::Arm { force: false })
+        );
+        assert_eq!(
+            from_gcs(&command(arm, 0.0, 21196.0, 1, 0)),
+            Some(GcsRequest::Disarm { force: true })
+        );
+        assert_eq!(
+            from_gcs(&command(arm, 0.5, 0.0, 1, 1)),
+            Some(GcsRequest::Rejected(Rejection::InvalidArmParam {
+                param1: 0.5
+            }))
+        );
+        assert_eq!(command_id(&command(arm, 1.0, 0.0, 1, 1)), Some(400));
+    }
+
+    #[test]
+    fn messages_for_other_systems_or_components_are_ignored() {
+        let arm = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
+        assert_eq!(from_gcs(&command(arm, 1.0, 0.0, 2, 1)), None);
+        assert_eq!(from_gcs(&command(arm, 1.0, 0.0, 1, 5)), None);
+        assert_eq!(command_id(&command(arm, 1.0, 0.0, 2, 1)), None);
+        let mut f = target(2552, MavFrame::MAV_FRAME_LOCAL_NED);
+        if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut f.msg {
+            d.target_system = 3;
+        }
+        assert_eq!(from_gcs(&f), None);
+        let list = |s, c| {
+            from_gcs(&frame(MavMessage::PARAM_REQUEST_LIST(
+                PARAM_REQUEST_LIST_DATA {
+                    target_system: s,
+                    target_component: c,
+                },
+            )))
+        };
+        assert_eq!(list(1, 0), Some(GcsRequest::ParamRequestList));
+        assert_eq!(list(9, 0), None);
+    }
+
+    #[test]
+    fn set_mode_by_command_and_by_message() {
+        let cmd = MavCmd::MAV_CMD_DO_SET_MODE;
+        assert_eq!(
+            from_gcs(&command(cmd, 1.0, 16.0, 1, 1)),
+            Some(GcsRequest::SetMode(Mode::PosHold))
+        );
+        assert_eq!(
+            from_gcs(&command(cmd, 1.0, 7.0, 1, 1)),
+            Some(GcsRequest::SetModeUnknown { custom_mode: 7 })
+        );
+        assert_eq!(
+            from_gcs(&command(cmd, 0.0, 16.0, 1, 1)),
+            Some(GcsRequest::Rejected(Rejection::CustomModeFlagMissing {
+                base_mode: 0
+            }))
+        );
+        #[allow(deprecated)]
+        let set_mode = frame(MavMessage::SET_MODE(SET_MODE_DATA {
+            custom_mode: 4,
+            target_system: 1,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        }));
+        assert_eq!(from_gcs(&set_mode), Some(GcsRequest::SetMode(Mode::Guided)));
+        for m in Mode::ALL {
+            assert_eq!(Mode::from_custom_mode(m.custom_mode()), Some(m));
+        }
+        assert_eq!(Mode::Surface.name(), "SURFACE");
+    }
+
+    #[test]
+    fn command_int_and_unknown_commands_reach_the_core() {
+        let f = frame(MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+            param1: 1.0,
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        }));
+        assert_eq!(from_gcs(&f), Some(GcsRequest::Arm { force: false }));
+        let other = command(MavCmd::MAV_CMD_DO_MOTOR_TEST, 1.0, 2.0, 1, 1);
+        assert!(matches!(
+            from_gcs(&other),
+            Some(GcsRequest::Command { id: 209, .. })
+        ));
+        let raw = RawCommand {
+            is_int: false,
+            command: 65000,
+            target_system: 1,
+            target_component: 1,
+            params: [0.0; 7],
+            confirmation: 0,
+        };
+        assert_eq!(
+            from_raw_command(&raw),
+            Some(GcsRequest::Command {
+                id: 65000,
+                params: [0.0; 7],
+                confirmation: 0
+            })
+        );
+        assert_eq!(
+            from_raw_command(&RawCommand {
+                target_system: 2,
+                ..raw
+            }),
+            None
+        );
+        assert_eq!(
+            command_ack(65000, CommandResult::Unsupported, 255, 190),
+            Outgoing::CommandAck {
+                command: 65000,
+                result: MavResult::MAV_RESULT_UNSUPPORTED,
+                target_system: 255,
+                target_component: 190
+            }
+        );
+    }
+
+    #[test]
+    fn params_and_manual_control() {
+        let set = frame(MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 2.0,
+            target_system: 1,
+            target_component: 1,
+            param_id: "CTRL_MODE".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }));
+        assert_eq!(
+            from_gcs(&set),
+            Some(GcsRequest::ParamSet {
+                name: "CTRL_MODE".into(),
+                value: 2.0
+            })
+        );
+        let read = |index, name: &str| {
+            from_gcs(&frame(MavMessage::PARAM_REQUEST_READ(
+                PARAM_REQUEST_READ_DATA {
+                    param_index: index,
+                    target_system: 1,
+                    target_component: 1,
+                    param_id: name.into(),
+                },
+            )))
+        };
+        assert_eq!(
+            read(-1, "SIXTEEN_BYTES_XX"),
+            Some(GcsRequest::ParamRequestRead(ParamRef::Name(
+                "SIXTEEN_BYTES_XX".into()
+            )))
+        );
+        assert_eq!(
+            read(3, ""),
+            Some(GcsRequest::ParamRequestRead(ParamRef::Index(3)))
+        );
+        let MavMessage::PARAM_VALUE(v) = param_value("CTRL_MODE", 2.0, 0, 12) else {
+            panic!()
+        };
+        assert_eq!(v.param_type, MavParamType::MAV_PARAM_TYPE_REAL32);
+        assert_eq!(v.param_id.to_str(), Ok("CTRL_MODE"));
+
+        let mc = frame(MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+            x: 10,
+            y: -20,
+            z: 500,
+            r: 7,
+            buttons: 1,
+            target: 1,
+            ..Default::default()
+        }));
+        assert_eq!(
+            from_gcs(&mc),
+            Some(GcsRequest::ManualControl {
+                x: 10,
+                y: -20,
+                z: 500,
+                r: 7,
+                buttons: 1
+            })
+        );
+    }
+
+    fn odometry_msg(q: [f32; 4]) -> ODOMETRY_DATA {
+        let mut pose_covariance = [0.0f32; 21];
+        pose_covariance[0] = 0.01;
+        pose_covariance[6] = 0.02;
+        pose_covariance[11] = 0.03;
+        pose_covariance[20] = 0.004;
+        pose_covariance[1] = 99.0; // off-diagonal, must not be picked
+        let mut velocity_covariance = [0.0f32; 21];
+        velocity_covariance[0] = f32::NAN;
+        ODOMETRY_DATA {
+            time_usec: 5_000_000,
+            x: 1.0,
+            y: 2.0,
+            z: 3.0,
+            q,
+            vx: 0.5,
+            vy: 0.0,
+            vz: 0.0,
+            yawspeed: 0.1,
+            pose_covariance,
+            velocity_covariance,
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn odometry_quaternion_and_covariance() {
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        // 90 degrees of yaw, given un-normalised (times 2).
+        let f = frame(MavMessage::ODOMETRY(odometry_msg([
+            2.0 * h,
+            0.0,
+            0.0,
+            2.0 * h,
+        ])));
+        let o = odometry_from(&f).expect("valid odometry");
+        assert_eq!(o.time_usec, 5_000_000);
+        assert!((o.yaw_rad - FRAC_PI_2).abs() < 1e-6, "yaw {}", o.yaw_rad);
+        assert!(o.roll_rad.abs() < 1e-6 && o.pitch_rad.abs() < 1e-6);
+        assert_eq!(o.velocity_body_mps, Vector3::new(0.5, 0.0, 0.0));
+        let pv = o.position_variance_m2.expect("pose covariance given");
+        assert!((pv - Vector3::new(0.01, 0.02, 0.03)).norm() < 1e-6, "{pv}");
+        assert!((o.yaw_variance_rad2.expect("yaw var") - 0.004).abs() < 1e-6);
+        assert_eq!(o.velocity_variance, None, "NaN in [0] = unknown");
+    }
+
+    #[test]
+    fn euler_matches_a_known_rotation() {
+        let (roll, pitch, yaw) = (0.3, -0.2, 2.5);
+        let q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
+        let (r, p, y) = euler_from_quaternion([q.w as f32, q.i as f32, q.j as f32, q.k as f32])
+            .expect("unit quaternion");
+        assert!((r - roll).abs() < 1e-6 && (p - pitch).abs() < 1e-6 && (y - yaw).abs() < 1e-6);
+        // Hand formula for ZYX yaw: atan2(2(wz + xy), 1 - 2(y^2 + z^2)).
+        let hand = (2.0 * (q.w * q.k + q.i * q.j)).atan2(1.0 - 2.0 * (q.j * q.j + q.k * q.k));
+        assert!((hand - yaw).abs() < 1e-9);
+    }
+
+    #[test]
+    fn odometry_rejections() {
+        let bad = |d: ODOMETRY_DATA| odometry_from(&frame(MavMessage::ODOMETRY(d)));
+        assert_eq!(
+            bad(odometry_msg([0.0; 4])),
+            Err(RejectReason::BadQuaternion)
+        );
+        assert_eq!(
+            bad(odometry_msg([f32::NAN, 0.0, 0.0, 0.0])),
+            Err(RejectReason::BadQuaternion)
+        );
+        let unit = [1.0, 0.0, 0.0, 0.0];
+        assert_eq!(
+            bad(ODOMETRY_DATA {
+                x: f32::INFINITY,
+                ..odometry_msg(unit)
+            }),
+            Err(RejectReason::NonFinite { field: "position" })
+        );
+        assert_eq!(
+            bad(ODOMETRY_DATA {
+                yawspeed: f32::NAN,
+                ..odometry_msg(unit)
+            }),
+            Err(RejectReason::NonFinite { field: "rates" })
+        );
+        assert_eq!(
+            bad(ODOMETRY_DATA {
+                frame_id: MavFrame::MAV_FRAME_GLOBAL,
+                ..odometry_msg(unit)
+            }),
+            Err(RejectReason::UnsupportedFrame { frame: 0 })
+        );
+        assert_eq!(
+            bad(ODOMETRY_DATA {
+                child_frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+                ..odometry_msg(unit)
+            }),
+            Err(RejectReason::UnsupportedChildFrame { frame: 1 })
+        );
+        assert!(
+            bad(ODOMETRY_DATA {
+                frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
+                ..odometry_msg(unit)
+            })
+            .is_ok()
+        );
+        let mut no_pose = odometry_msg(unit);
+        no_pose.pose_covariance[0] = f32::NAN;
+        let o = bad(no_pose).expect("still valid");
+        assert_eq!((o.position_variance_m2, o.yaw_variance_rad2), (None, None));
+        assert_eq!(
+            odometry_from(&frame(MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()))),
+            Err(RejectReason::NotOdometry)
+        );
+    }
+
+    #[test]
+    fn assembler_pairs_position_and_attitude_and_rotates_velocity() {
+        let mut asm = OdometryAssembler::new(50);
+        let pos = frame(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms: 1000,
+            x: 1.0,
+            y: 2.0,
+            z: 3.0,
+            vx: 0.0,
+            vy: 1.0, // moving east
+            vz: 0.0,
+        }));
+        let att = |t| {
+            frame(MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: t,
+                yaw: std::f32::consts::FRAC_PI_2, // facing east
+                yawspeed: 0.2,
+                ..Default::default()
+            }))
+        };
+        assert_eq!(asm.push(&pos), None);
+        assert_eq!(asm.push(&att(2000)), None, "too far apart");
+        let o = asm.push(&att(1010)).expect("paired").expect("valid");
+        assert_eq!(o.time_usec, 1_010_000);
+        assert!(
+            (o.velocity_body_mps - Vector3::new(1.0, 0.0, 0.0)).norm() < 1e-6,
+            "east while facing east is forward: {}",
+            o.velocity_body_mps
+        );
+        assert!((o.rates_body_radps.z - 0.2).abs() < 1e-6);
+        assert_eq!(asm.push(&att(1020)), None, "a pair is used once");
+        let nan = frame(MavMessage::ATTITUDE(ATTITUDE_DATA {
+            roll: f32::NAN,
+            ..Default::default()
+        }));
+        assert_eq!(
+            asm.push(&nan),
+            Some(Err(RejectReason::NonFinite { field: "attitude" }))
+        );
+    }
+
+    #[test]
+    fn heartbeat_and_sys_status_builders() {
+        let mut status = VehicleStatus {
+            armed: false,
+            mode: Mode::Guided,
+            system_status: SystemStatus::Standby,
+            errors_comm: 3,
+            drop_rate_comm_centipercent: 250,
+        };
+        let MavMessage::HEARTBEAT(hb) = heartbeat(&status) else {
+            panic!()
+        };
+        assert_eq!(hb.custom_mode, 4);
+        assert_eq!(hb.mavtype, MavType::MAV_TYPE_SUBMARINE);
+        assert_eq!(hb.autopilot, MavAutopilot::MAV_AUTOPILOT_GENERIC);
+        assert_eq!(hb.base_mode, MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED);
+        assert_eq!(hb.system_status, MavState::MAV_STATE_STANDBY);
+        status.armed = true;
+        let MavMessage::HEARTBEAT(hb) = heartbeat(&status) else {
+            panic!()
+        };
+        assert_eq!(hb.base_mode.bits(), 1 | 128);
+        let MavMessage::SYS_STATUS(s) = sys_status(&status) else {
+            panic!()
+        };
+        assert_eq!((s.errors_comm, s.drop_rate_comm), (3, 250));
+    }
+
+    #[test]
+    fn telemetry_builders() {
+        let e = EstimateTelemetry {
+            time_boot_ms: 77,
+            position_ned_m: Vector3::new(1.0, 2.0, 3.0),
+            velocity_ned_mps: Vector3::new(0.1, 0.2, 0.3),
+            roll_rad: 0.01,
+            pitch_rad: 0.02,
+            yaw_rad: 0.03,
+            rates_body_radps: Vector3::new(0.4, 0.5, 0.6),
+        };
+        let MavMessage::LOCAL_POSITION_NED(p) = local_position_ned(&e) else {
+            panic!()
+        };
+        assert_eq!((p.time_boot_ms, p.x, p.vz), (77, 1.0, 0.3));
+        let MavMessage::ATTITUDE(a) = attitude(&e) else {
+            panic!()
+        };
+        assert_eq!((a.yaw, a.yawspeed), (0.03, 0.6));
+
+        let t = TargetTelemetry {
+            time_boot_ms: 5,
+            position_ned_m: [Some(1.0), Some(2.0), None],
+            yaw_rad: Some(0.5),
+        };
+        let MavMessage::POSITION_TARGET_LOCAL_NED(pt) = position_target_local_ned(&t) else {
+            panic!()
+        };
+        assert_eq!(pt.type_mask.bits(), 2556);
+        assert_eq!(pt.coordinate_frame, MavFrame::MAV_FRAME_LOCAL_NED);
+        assert_eq!((pt.x, pt.y, pt.yaw), (1.0, 2.0, 0.5));
+    }
+
+    #[test]
+    fn statustext_is_cut_on_a_char_boundary() {
+        let text = "é".repeat(30); // 60 bytes
+        let MavMessage::STATUSTEXT(s) = statustext(Severity::Warning, &text) else {
+            panic!()
+        };
+        assert_eq!(s.severity, MavSeverity::MAV_SEVERITY_WARNING);
+        assert_eq!(s.text.to_str(), Ok("é".repeat(25).as_str()));
+        let odd = format!("a{}", "é".repeat(30)); // the 50-byte cut falls inside a char
+        let MavMessage::STATUSTEXT(s) = statustext(Severity::Info, &odd) else {
+            panic!()
+        };
+        assert_eq!(s.text.to_str().map(str::len), Ok(49));
+    }
+
+    #[test]
+    fn actuator_command_is_zero_filled_and_nan_is_an_error() {
+        let cmd = ThrusterCommand {
+            time_usec: 99,
+            controls: [0.5, -0.5, 0.25, 9.0, 9.0, 9.0, 9.0, 9.0],
+            count: 3,
+        };
+        let MavMessage::SET_ACTUATOR_CONTROL_TARGET(a) =
+            set_actuator_control_target(&cmd, 1, 1).expect("finite")
+        else {
+            panic!()
+        };
+        assert_eq!(a.controls, [0.5, -0.5, 0.25, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!((a.time_usec, a.group_mlx), (99, 0));
+        let bad = ThrusterCommand {
+            controls: [f32::NAN; 8],
+            ..cmd
+        };
+        assert_eq!(
+            set_actuator_control_target(&bad, 1, 1),
+            Err(RejectReason::NonFinite { field: "controls" })
+        );
+    }
+}
