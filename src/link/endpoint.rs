@@ -242,7 +242,8 @@ impl Endpoint {
         self.socket.local_addr()
     }
 
-    /// Receives one datagram and records its sender as a live peer.
+    /// Receives one datagram and records its sender as a live peer (any sender, even one whose
+    /// bytes later fail to decode; the table bound limits what that costs).
     pub async fn recv(&self, buf: &mut [u8]) -> io::Result<(usize, SocketAddr)> {
         let (n, from) = self.socket.recv_from(buf).await?;
         self.table().touch(from, Instant::now());
