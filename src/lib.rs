@@ -18,6 +18,8 @@
 //! | [`control`] | integral LQG law, plain LQG and PID baselines, anti-windup, reference model |
 //! | [`allocation`] | generalized force -> normalized thruster commands, saturation flags |
 //! | [`supervisor`] | arming, modes and failsafes: a pure state machine |
+//! | [`state`] | atomic persistence in `--state-dir` |
+//! | [`types`] | domain types shared by the link and the core (SI units, NED/body frames; no MAVLink) |
 //! | [`link`] | UDP endpoints, peer table, MAVLink codec; `link::convert` is the only place MAVLink types meet domain types |
 //! | [`daemon`] | composition root: the synchronous core step and the async tasks around it |
 //!
@@ -35,5 +37,6 @@ pub mod link;
 pub mod model;
 pub mod plan;
 pub mod report;
-pub mod supervisor;
 pub mod state;
+pub mod supervisor;
+pub mod types;
