@@ -224,3 +224,33 @@ pub struct TargetTelemetry {
     pub position_ned_m: [Option<f64>; 3],
     pub yaw_rad: Option<f64>,
 }
+
+/// One message the core wants a ground station to get; `link::convert::to_gcs` turns it into
+/// MAVLink.
+#[derive(Debug, Clone, PartialEq)]
+pub enum GcsOut {
+    Heartbeat(VehicleStatus),
+    SysStatus(VehicleStatus),
+    /// LOCAL_POSITION_NED and ATTITUDE of the estimate.
+    Estimate(EstimateTelemetry),
+    /// POSITION_TARGET_LOCAL_NED of the active target.
+    Target(TargetTelemetry),
+    StatusText {
+        severity: Severity,
+        text: String,
+    },
+    CommandAck {
+        command: u16,
+        result: CommandResult,
+        target_system: u8,
+        target_component: u8,
+    },
+    ParamValue {
+        name: String,
+        value: f32,
+        index: u16,
+        count: u16,
+    },
+    /// AUTOPILOT_VERSION with our capabilities (MAVLink 2, COMMAND_INT, ...).
+    AutopilotVersion,
+}

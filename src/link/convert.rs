@@ -4,7 +4,7 @@
 //! at the field that makes it.
 
 use mavlink::dialects::common::{
-    ATTITUDE_DATA, COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
+    AUTOPILOT_VERSION_DATA, ATTITUDE_DATA, MavProtocolCapability, COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
     MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavParamType, MavResult, MavSeverity,
     MavState, MavSysStatusSensor, MavSysStatusSensorExtended, MavType, ODOMETRY_DATA,
     PARAM_VALUE_DATA, POSITION_TARGET_LOCAL_NED_DATA, PositionTargetTypemask,
@@ -17,7 +17,7 @@ use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
 use super::codec::{Frame, Outgoing, RawCommand};
 use super::{OUR_COMPONENT_ID, OUR_SYSTEM_ID};
 use crate::types::{
-    CommandResult, EstimateTelemetry, GcsRequest, Mode, Odometry, ParamRef, Rejection, Setpoint,
+    CommandResult, EstimateTelemetry, GcsOut, GcsRequest, Mode, Odometry, ParamRef, Rejection, Setpoint,
     Severity, SystemStatus, TargetTelemetry, ThrusterCommand, VehicleStatus,
 };
 
@@ -647,6 +647,49 @@ pub fn set_actuator_control_target(
             target_component,
         },
     ))
+}
+
+/// AUTOPILOT_VERSION: MAVLink 2 (QGC falls back to v1 without it), COMMAND_INT,
+/// SET_POSITION_TARGET_LOCAL_NED, PARAM_ENCODE_C_CAST (all parameters are REAL32).
+pub fn autopilot_version() -> MavMessage {
+    let v = |s: &str| s.parse::<u32>().unwrap_or(0);
+    // flight_sw_version bytes (MSB..LSB): major, minor, patch, FIRMWARE_VERSION_TYPE (255 = official).
+    let version = (v(env!("CARGO_PKG_VERSION_MAJOR")) << 24)
+        | (v(env!("CARGO_PKG_VERSION_MINOR")) << 16)
+        | (v(env!("CARGO_PKG_VERSION_PATCH")) << 8)
+        | 255;
+    MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+        capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
+        flight_sw_version: version,
+        ..Default::default()
+    })
+}
+
+/// The MAVLink messages for one core output.
+pub fn to_gcs(out: &GcsOut) -> Vec<Outgoing> {
+    match out {
+        GcsOut::Heartbeat(s) => vec![heartbeat(s).into()],
+        GcsOut::SysStatus(s) => vec![sys_status(s).into()],
+        GcsOut::Estimate(e) => vec![local_position_ned(e).into(), attitude(e).into()],
+        GcsOut::Target(t) => vec![position_target_local_ned(t).into()],
+        GcsOut::StatusText { severity, text } => vec![statustext(*severity, text).into()],
+        GcsOut::CommandAck {
+            command,
+            result,
+            target_system,
+            target_component,
+        } => vec![command_ack(*command, *result, *target_system, *target_component)],
+        GcsOut::ParamValue {
+            name,
+            value,
+            index,
+            count,
+        } => vec![param_value(name, *value, *index, *count).into()],
+        GcsOut::AutopilotVersion => vec![autopilot_version().into()],
+    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,379 @@
+//! Shared pieces of the integration tests that start the real binaries: a child-process
+//! guard, ephemeral loopback ports, a minimal ground station written with the `mavlink`
+//! crate directly (not holdfast's own codec, so the daemon is checked by an independent
+//! decoder), and the SITL truth-file reader. Every wait has a deadline.
+
+#![allow(dead_code)]
+
+use std::collections::VecDeque;
+use std::net::{SocketAddr, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::*;
+use mavlink::{MavHeader, MavlinkReader, MavlinkVersion};
+
+/// Kills and reaps the child when dropped, so a failing test leaves no process behind.
+pub struct ChildGuard {
+    pub child: Option<Child>,
+    pub name: &'static str,
+}
+
+impl ChildGuard {
+    pub fn spawn(name: &'static str, mut cmd: Command) -> ChildGuard {
+        let child = cmd
+            .stdin(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        ChildGuard {
+            child: Some(child),
+            name,
+        }
+    }
+
+    /// Waits for the child to exit by itself; panics after `timeout`.
+    pub fn wait(&mut self, timeout: Duration) -> std::process::ExitStatus {
+        let deadline = Instant::now() + timeout;
+        let child = self.child.as_mut().expect("child present");
+        loop {
+            if let Some(status) = child.try_wait().expect("try_wait") {
+                return status;
+            }
+            if Instant::now() > deadline {
+                panic!("{} did not exit within {timeout:?}", self.name);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits for exit and returns (status, stdout, stderr); the command must have piped them.
+    pub fn wait_output(mut self, timeout: Duration) -> (std::process::ExitStatus, String, String) {
+        let status = self.wait(timeout);
+        let mut child = self.child.take().expect("child");
+        let mut out = String::new();
+        let mut err = String::new();
+        use std::io::Read;
+        if let Some(mut s) = child.stdout.take() {
+            let _ = s.read_to_string(&mut out);
+        }
+        if let Some(mut s) = child.stderr.take() {
+            let _ = s.read_to_string(&mut err);
+        }
+        (status, out, err)
+    }
+
+    /// Sends SIGTERM (the daemon must stop cleanly on it).
+    pub fn terminate(&mut self) {
+        if let Some(c) = &self.child {
+            let _ = Command::new("kill")
+                .arg("-TERM")
+                .arg(c.id().to_string())
+                .status();
+        }
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// A UDP port on 127.0.0.1 that was free a moment ago.
+pub fn free_udp_port() -> u16 {
+    let s = UdpSocket::bind("127.0.0.1:0").expect("bind ephemeral");
+    s.local_addr().expect("local addr").port()
+}
+
+/// A fresh temporary directory for one test.
+pub fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "holdfast-it-{tag}-{}-{}",
+        std::process::id(),
+        Instant::now().elapsed().as_nanos()
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("create temp dir");
+    d
+}
+
+pub fn holdfast_bin() -> &'static str {
+    env!("CARGO_BIN_EXE_holdfast")
+}
+
+/// The SITL binary, built by cargo for the workspace (it lives in the same target dir).
+pub fn sitl_bin() -> PathBuf {
+    let me = PathBuf::from(holdfast_bin());
+    let p = me.with_file_name("holdfast-sitl");
+    if !p.exists() {
+        // `cargo test` builds every default member's binaries; say so if it did not.
+        let status = Command::new(env!("CARGO"))
+            .args(["build", "-p", "holdfast-sitl", "--bin", "holdfast-sitl"])
+            .arg(if cfg!(debug_assertions) { "--profile=test" } else { "--release" })
+            .status()
+            .expect("cargo build holdfast-sitl");
+        assert!(status.success(), "building holdfast-sitl failed");
+    }
+    assert!(p.exists(), "holdfast-sitl binary not found at {}", p.display());
+    p
+}
+
+/// A minimal ground station: system 255, component 190, talking to the daemon on loopback.
+pub struct Gcs {
+    sock: UdpSocket,
+    daemon: Option<SocketAddr>,
+    seq: u8,
+    queue: VecDeque<(MavHeader, MavMessage)>,
+    /// Latest LOCAL_POSITION_NED time (the daemon stamps telemetry with vehicle time).
+    pub last_time_boot_ms: u32,
+    pub last_heartbeat: Option<HEARTBEAT_DATA>,
+    pub statustexts: Vec<String>,
+}
+
+impl Gcs {
+    pub fn new() -> Gcs {
+        let sock = UdpSocket::bind("127.0.0.1:0").expect("bind gcs");
+        sock.set_read_timeout(Some(Duration::from_millis(50)))
+            .expect("timeout");
+        Gcs {
+            sock,
+            daemon: None,
+            seq: 0,
+            queue: VecDeque::new(),
+            last_time_boot_ms: 0,
+            last_heartbeat: None,
+            statustexts: Vec::new(),
+        }
+    }
+
+    /// Bind a specific port (the no-argument daemon sends to 127.0.0.1:14550).
+    pub fn bind(port: u16) -> Gcs {
+        let g = Gcs::new();
+        let sock = UdpSocket::bind(("127.0.0.1", port))
+            .unwrap_or_else(|e| panic!("bind 127.0.0.1:{port}: {e}"));
+        sock.set_read_timeout(Some(Duration::from_millis(50)))
+            .expect("timeout");
+        Gcs { sock, ..g }
+    }
+
+    /// The `--gcs` argument that makes the daemon send to this station.
+    pub fn url(&self) -> String {
+        format!("udpout:{}", self.sock.local_addr().expect("addr"))
+    }
+
+    fn pump(&mut self) {
+        let mut buf = [0u8; 65536];
+        match self.sock.recv_from(&mut buf) {
+            Ok((n, from)) => {
+                self.daemon.get_or_insert(from);
+                let mut reader = MavlinkReader::with_capacity(n, &buf[..n]);
+                while let Ok((h, m)) = reader.read_any_message::<MavMessage>() {
+                    match &m {
+                        MavMessage::LOCAL_POSITION_NED(d) => self.last_time_boot_ms = d.time_boot_ms,
+                        MavMessage::HEARTBEAT(d) if h.system_id == 1 && h.component_id == 1 => {
+                            self.last_heartbeat = Some(d.clone())
+                        }
+                        MavMessage::STATUSTEXT(d) => {
+                            self.statustexts.push(d.text.to_str().unwrap_or("?").to_string())
+                        }
+                        _ => {}
+                    }
+                    self.queue.push_back((h, m));
+                }
+            }
+            Err(_) => {}
+        }
+    }
+
+    /// Waits for a message `f` accepts; panics with `what` after `timeout`.
+    pub fn wait_for<T>(
+        &mut self,
+        timeout: Duration,
+        what: &str,
+        mut f: impl FnMut(&MavHeader, &MavMessage) -> Option<T>,
+    ) -> T {
+        let deadline = Instant::now() + timeout;
+        loop {
+            while let Some((h, m)) = self.queue.pop_front() {
+                if let Some(t) = f(&h, &m) {
+                    return t;
+                }
+            }
+            if Instant::now() > deadline {
+                panic!("timed out after {timeout:?} waiting for {what}; statustexts so far: {:?}", self.statustexts);
+            }
+            self.pump();
+        }
+    }
+
+    /// Reads and discards traffic for `d` (keeps the bookkeeping fields current).
+    pub fn drain_for(&mut self, d: Duration) {
+        let deadline = Instant::now() + d;
+        while Instant::now() < deadline {
+            self.pump();
+            self.queue.clear();
+        }
+    }
+
+    pub fn send(&mut self, msg: &MavMessage) {
+        let to = self.daemon.expect("the daemon has sent something first");
+        let header = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        let mut buf = Vec::new();
+        mavlink::write_versioned_msg(&mut buf, MavlinkVersion::V2, header, msg).expect("encode");
+        self.sock.send_to(&buf, to).expect("send");
+    }
+
+    /// Waits until the daemon is heard (its address is learned from its first datagram).
+    pub fn wait_daemon(&mut self, timeout: Duration) -> HEARTBEAT_DATA {
+        self.wait_for(timeout, "a HEARTBEAT from 1/1", |h, m| match m {
+            MavMessage::HEARTBEAT(d) if h.system_id == 1 && h.component_id == 1 => Some(d.clone()),
+            _ => None,
+        })
+    }
+
+    /// Sends COMMAND_LONG and returns the result of its COMMAND_ACK.
+    pub fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
+        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command,
+            target_system: 1,
+            target_component: 1,
+            confirmation: 0,
+        }));
+        self.wait_for(Duration::from_secs(5), "COMMAND_ACK", |_, m| match m {
+            MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
+            _ => None,
+        })
+    }
+
+    pub fn arm(&mut self) -> MavResult {
+        self.command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        )
+    }
+
+    /// MAV_CMD_DO_SET_MODE with CUSTOM_MODE_ENABLED and an ArduSub mode number.
+    pub fn set_mode(&mut self, custom_mode: u32) -> MavResult {
+        self.command(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, custom_mode as f32, 0.0, 0.0, 0.0, 0.0, 0.0],
+        )
+    }
+
+    /// SET_POSITION_TARGET_LOCAL_NED, x/y/yaw with z ignored (type_mask 2556).
+    pub fn setpoint(&mut self, x_m: f32, y_m: f32, yaw_rad: f32) {
+        self.send(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+            SET_POSITION_TARGET_LOCAL_NED_DATA {
+                time_boot_ms: 0,
+                x: x_m,
+                y: y_m,
+                z: 0.0,
+                yaw: yaw_rad,
+                type_mask: PositionTargetTypemask::from_bits_truncate(2556),
+                target_system: 1,
+                target_component: 1,
+                coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                ..Default::default()
+            },
+        ));
+    }
+
+    pub fn param_set(&mut self, name: &str, value: f32) -> f32 {
+        self.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 1,
+            param_id: name.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }));
+        let name = name.to_string();
+        self.wait_for(Duration::from_secs(5), "PARAM_VALUE", move |_, m| match m {
+            MavMessage::PARAM_VALUE(p) if p.param_id.to_str().ok() == Some(name.as_str()) => {
+                Some(p.param_value)
+            }
+            _ => None,
+        })
+    }
+
+    /// Waits for an estimate (LOCAL_POSITION_NED) and returns its position and time.
+    pub fn wait_estimate(&mut self, timeout: Duration) -> LOCAL_POSITION_NED_DATA {
+        self.wait_for(timeout, "LOCAL_POSITION_NED", |_, m| match m {
+            MavMessage::LOCAL_POSITION_NED(d) => Some(d.clone()),
+            _ => None,
+        })
+    }
+}
+
+/// One row of the SITL truth file, by column name.
+#[derive(Debug, Clone)]
+pub struct TruthRow {
+    pub t_s: f64,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub z_m: f64,
+    pub yaw_rad: f64,
+}
+
+pub fn read_truth(path: &Path) -> Vec<TruthRow> {
+    let text = std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("truth file {}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("truth file has no column {name}: {header:?}"))
+    };
+    let (t, x, y, z, yaw) = (col("t_s"), col("x_m"), col("y_m"), col("z_m"), col("yaw_rad"));
+    lines
+        .filter(|l| !l.is_empty())
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').map(|c| c.parse().unwrap_or(f64::NAN)).collect();
+            TruthRow {
+                t_s: v[t],
+                x_m: v[x],
+                y_m: v[y],
+                z_m: v[z],
+                yaw_rad: v[yaw],
+            }
+        })
+        .collect()
+}
+
+/// Mean and RMS of the horizontal distance to (x, y) over rows with t in [from, to].
+pub fn offset_stats(rows: &[TruthRow], x: f64, y: f64, from_s: f64, to_s: f64) -> (f64, f64, f64) {
+    let sel: Vec<&TruthRow> = rows.iter().filter(|r| r.t_s >= from_s && r.t_s <= to_s).collect();
+    assert!(sel.len() > 10, "too few truth rows in [{from_s}, {to_s}]: {}", sel.len());
+    let n = sel.len() as f64;
+    let mx = sel.iter().map(|r| r.x_m).sum::<f64>() / n;
+    let my = sel.iter().map(|r| r.y_m).sum::<f64>() / n;
+    let mean_offset = ((mx - x).powi(2) + (my - y).powi(2)).sqrt();
+    let rms = (sel
+        .iter()
+        .map(|r| (r.x_m - x).powi(2) + (r.y_m - y).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    let max = sel
+        .iter()
+        .map(|r| ((r.x_m - x).powi(2) + (r.y_m - y).powi(2)).sqrt())
+        .fold(0.0, f64::max);
+    (mean_offset, rms, max)
+}
