@@ -5,7 +5,7 @@
 //! # Method
 //! T is the n x m block of the thrust configuration matrix (rows: the controlled DOFs in
 //! `dofs` order; columns: the healthy thrusters, in config order). The unconstrained solution
-//! is the weighted pseudo-inverse (Fossen 2021 eq. 11.35)
+//! is the weighted pseudo-inverse (Fossen 2021 sec. 11.2.2; equation number not checked here)
 //! f = W⁻¹Tᵀ(T W⁻¹Tᵀ)⁻¹ τ, minimizing fᵀ W f subject to T f = τ,
 //! with W = diag(1 / c_i²), c_i = min(max_forward_n, max_reverse_n): it minimizes the sum of
 //! squared normalized commands Σ (f_i / c_i)², so a stronger thruster carries proportionally
