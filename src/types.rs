@@ -81,6 +81,11 @@ impl Mode {
             Mode::Surface => "SURFACE",
         }
     }
+
+    /// Modes that close a position loop and so need a valid estimate.
+    pub fn needs_estimate(self) -> bool {
+        matches!(self, Mode::PosHold | Mode::Guided | Mode::Auto)
+    }
 }
 
 /// A position/yaw setpoint in the local NED frame; `None` = that axis is ignored.
