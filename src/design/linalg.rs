@@ -1,0 +1,56 @@
+//! Small dense helpers shared by the solvers: eigenvalues, pole lists, symmetrization.
+
+use nalgebra::{Complex, DMatrix, Schur};
+
+/// Eigenvalues of a real square matrix (real Schur form); `None` if QR did not converge.
+pub(crate) fn eigenvalues(a: &DMatrix<f64>) -> Option<Vec<Complex<f64>>> {
+    let n = a.nrows();
+    if n == 0 {
+        return Some(Vec::new());
+    }
+    if a.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    let schur = Schur::try_new(a.clone(), f64::EPSILON, 200 * n)?;
+    Some(schur.complex_eigenvalues().iter().copied().collect())
+}
+
+/// Poles as `[re, im]`, sorted like ilqg.py `poles_list`: by (re rounded to 1e-9, im).
+pub fn poles_list(ev: &[Complex<f64>]) -> Vec<[f64; 2]> {
+    let mut v: Vec<[f64; 2]> = ev.iter().map(|z| [z.re, z.im]).collect();
+    let key = |p: &[f64; 2]| ((p[0] * 1e9).round(), p[1]);
+    v.sort_by(|a, b| {
+        let (ka, kb) = (key(a), key(b));
+        ka.0.total_cmp(&kb.0).then(ka.1.total_cmp(&kb.1))
+    });
+    v
+}
+
+/// (X + X^T) / 2 in place.
+pub(crate) fn symmetrize(x: &mut DMatrix<f64>) {
+    let n = x.nrows();
+    for c in 0..n {
+        for r in 0..c {
+            let m = 0.5 * (x[(r, c)] + x[(c, r)]);
+            x[(r, c)] = m;
+            x[(c, r)] = m;
+        }
+    }
+}
+
+/// X + s I in place.
+pub(crate) fn add_identity(x: &mut DMatrix<f64>, s: f64) {
+    for i in 0..x.nrows().min(x.ncols()) {
+        x[(i, i)] += s;
+    }
+}
+
+/// Largest real part (continuous stability margin, < 0 means stable).
+pub(crate) fn spectral_abscissa(ev: &[Complex<f64>]) -> f64 {
+    ev.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// Largest modulus (discrete stability margin, < 1 means stable).
+pub(crate) fn spectral_radius(ev: &[Complex<f64>]) -> f64 {
+    ev.iter().map(|z| z.norm()).fold(0.0, f64::max)
+}

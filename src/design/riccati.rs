@@ -1,0 +1,353 @@
+//! Algebraic Riccati equations by the structured doubling algorithm (SDA).
+//!
+//! * DARE A^T X A - X - A^T X B (R + B^T X B)^-1 B^T X A + Q = 0: SDA of Chu, Fan, Lin and
+//!   Wang (2004), started from (A, G = B R^-1 B^T, Q).
+//! * CARE A^T X + X A - X B R^-1 B^T X + Q = 0: the Cayley transform of the Hamiltonian
+//!   (Chu, Fan and Lin 2005, SDA-1) gives a symplectic pencil in standard form, then the same
+//!   doubling.
+//!
+//! Both converge quadratically to the stabilizing solution when it exists. Every result is
+//! checked: the relative residual must be <= 1e-9 and the closed loop A - B K stable; otherwise
+//! a typed error is returned (after a PBH test to tell an unstabilizable pair apart).
+
+use nalgebra::{Cholesky, Complex, DMatrix, Dyn, LU, SVD};
+use thiserror::Error;
+
+use super::linalg::{
+    add_identity, eigenvalues, poles_list, spectral_abscissa, spectral_radius, symmetrize,
+};
+use crate::model::{MatrixError, check_finite, check_psd, check_shape, check_spd, check_square};
+
+/// Largest accepted relative residual of a Riccati solution.
+pub const RICCATI_RESIDUAL_TOL: f64 = 1e-9;
+/// Doubling steps before giving up (each squares the contraction factor).
+const MAX_DOUBLING: usize = 60;
+/// Stop when the update of X is this small relative to X (quadratic convergence: the
+/// remaining error is then far below roundoff).
+const DOUBLING_TOL: f64 = 1e-14;
+
+/// Why a Riccati equation was not solved.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum RiccatiError {
+    /// An input failed a shape, symmetry or definiteness check.
+    #[error(transparent)]
+    Matrix(#[from] MatrixError),
+    /// (A, B) has an uncontrollable mode that is not stable (PBH test).
+    #[error("(A, B) is not stabilizable: uncontrollable mode {re} + {im}i")]
+    NotStabilizable { re: f64, im: f64 },
+    /// (A, C) has an unobservable mode that is not stable (PBH test on the dual).
+    #[error("(A, C) is not detectable: unobservable mode {re} + {im}i")]
+    NotDetectable { re: f64, im: f64 },
+    /// The doubling did not settle.
+    #[error(
+        "doubling did not converge in {iterations} steps (last relative change {relative_change:e})"
+    )]
+    NoConvergence {
+        iterations: usize,
+        relative_change: f64,
+    },
+    /// A matrix that had to be inverted was singular.
+    #[error("singular matrix: {what}")]
+    Singular { what: &'static str },
+    /// The solution does not satisfy the equation closely enough.
+    #[error("relative residual {relative:e} exceeds {RICCATI_RESIDUAL_TOL:e}")]
+    Residual { relative: f64 },
+    /// The solution does not stabilize the closed loop (continuous: max Re; discrete: max |z|).
+    #[error("closed loop not stable: spectral margin {margin}")]
+    NotStabilizing { margin: f64 },
+}
+
+impl RiccatiError {
+    /// Maps the regulator reading of a dual (filter) problem: NotStabilizable of (A^T, C^T)
+    /// is NotDetectable of (A, C).
+    pub(crate) fn dualize(self) -> Self {
+        match self {
+            RiccatiError::NotStabilizable { re, im } => RiccatiError::NotDetectable { re, im },
+            e => e,
+        }
+    }
+}
+
+/// A stabilizing Riccati solution with its gain and closed-loop poles.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RiccatiSolution {
+    /// Stabilizing solution X (symmetric positive semidefinite).
+    pub x: DMatrix<f64>,
+    /// Gain: CARE K = R^-1 B^T X; DARE K = (R + B^T X B)^-1 B^T X A.
+    pub k: DMatrix<f64>,
+    /// Eigenvalues of A - B K as `[re, im]`, sorted.
+    pub poles: Vec<[f64; 2]>,
+    /// ||residual||_F divided by the sum of the Frobenius norms of the equation's terms.
+    pub relative_residual: f64,
+    /// Doubling steps taken.
+    pub iterations: usize,
+}
+
+struct Checked {
+    chol_r: Cholesky<f64, Dyn>,
+    g: DMatrix<f64>,
+}
+
+fn check_inputs(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Result<Checked, MatrixError> {
+    let n = a.nrows();
+    check_square("A", a, n)?;
+    let m = b.ncols();
+    check_shape("B", b, n, m)?;
+    check_finite("B", b)?;
+    check_psd("Q", q, n)?;
+    let chol_r = check_spd("R", r, m)?;
+    // G = B R^-1 B^T = F^T F with F = L^-1 B^T: symmetric PSD by construction.
+    let f = chol_r
+        .l_dirty()
+        .solve_lower_triangular(&b.transpose())
+        .ok_or(MatrixError::Singular {
+            name: "Cholesky factor of R",
+        })?;
+    let mut g = f.transpose() * f;
+    symmetrize(&mut g);
+    Ok(Checked { chol_r, g })
+}
+
+/// SDA on a symplectic pencil in standard form (A0, G0, H0); returns H_k -> X.
+fn sda(
+    mut a: DMatrix<f64>,
+    mut g: DMatrix<f64>,
+    mut h: DMatrix<f64>,
+) -> Result<(DMatrix<f64>, usize), RiccatiError> {
+    let n = a.nrows();
+    let mut rhs = DMatrix::zeros(n, 2 * n);
+    let mut last = f64::INFINITY;
+    for it in 1..=MAX_DOUBLING {
+        let mut w = &g * &h;
+        add_identity(&mut w, 1.0);
+        rhs.view_mut((0, 0), (n, n)).copy_from(&a);
+        rhs.view_mut((0, n), (n, n)).copy_from(&g);
+        let y = LU::new(w).solve(&rhs).ok_or(RiccatiError::Singular {
+            what: "I + G H in a doubling step",
+        })?;
+        let y1 = y.view((0, 0), (n, n));
+        let y2 = y.view((0, n), (n, n));
+        let at = a.transpose();
+        let dh = &at * (&h * y1);
+        g += &a * (y2 * &at);
+        a = &a * y1;
+        h += &dh;
+        symmetrize(&mut g);
+        symmetrize(&mut h);
+        let hn = h.norm();
+        let dn = dh.norm();
+        if !(hn.is_finite() && dn.is_finite() && g.iter().all(|v| v.is_finite())) {
+            return Err(RiccatiError::NoConvergence {
+                iterations: it,
+                relative_change: f64::INFINITY,
+            });
+        }
+        last = if hn > 0.0 { dn / hn } else { 0.0 };
+        if dn <= DOUBLING_TOL * hn {
+            return Ok((h, it));
+        }
+    }
+    Err(RiccatiError::NoConvergence {
+        iterations: MAX_DOUBLING,
+        relative_change: last,
+    })
+}
+
+/// PBH test: the first eigenvalue of A outside the stable region (continuous Re >= -tol,
+/// discrete |z| >= 1 - tol) at which [A - lambda I, B] loses rank.
+pub(crate) fn unstabilizable_mode(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    discrete: bool,
+) -> Option<Complex<f64>> {
+    let n = a.nrows();
+    let m = b.ncols();
+    let an = a.norm().max(1.0);
+    let bn = b.norm();
+    // Column scaling of B does not change the rank; bring it to the size of A.
+    let bscale = if bn > 0.0 { an / bn } else { 0.0 };
+    let ev = eigenvalues(a)?;
+    let tol_l = 1e-8 * an;
+    for lam in ev {
+        let suspect = if discrete {
+            lam.norm() >= 1.0 - tol_l
+        } else {
+            lam.re >= -tol_l
+        };
+        if !suspect {
+            continue;
+        }
+        let mut mat = DMatrix::<Complex<f64>>::zeros(n, n + m);
+        for r in 0..n {
+            for c in 0..n {
+                mat[(r, c)] = Complex::new(a[(r, c)], 0.0);
+            }
+            mat[(r, r)] -= lam;
+            for c in 0..m {
+                mat[(r, n + c)] = Complex::new(b[(r, c)] * bscale, 0.0);
+            }
+        }
+        let svd = SVD::try_new(mat, false, false, f64::EPSILON, 1000 * (n + m))?;
+        let smin = svd
+            .singular_values
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        if smin <= 1e-6 * an {
+            return Some(lam);
+        }
+    }
+    None
+}
+
+fn diagnose(err: RiccatiError, a: &DMatrix<f64>, b: &DMatrix<f64>, discrete: bool) -> RiccatiError {
+    match unstabilizable_mode(a, b, discrete) {
+        Some(l) => RiccatiError::NotStabilizable { re: l.re, im: l.im },
+        None => err,
+    }
+}
+
+/// Cayley shift for the CARE: an estimate of the closed-loop spectrum's size.
+fn cayley_gamma(a: &DMatrix<f64>, g: &DMatrix<f64>, q: &DMatrix<f64>) -> f64 {
+    let n = a.nrows().max(1) as f64;
+    let s = a.norm().max((g.norm() * q.norm()).sqrt()) / n.sqrt();
+    if s.is_finite() && s > 1e-12 { s } else { 1.0 }
+}
+
+/// Solves the CARE A^T X + X A - X B R^-1 B^T X + Q = 0 (paper eq. 15) for the stabilizing X.
+///
+/// Returns X, K = R^-1 B^T X (paper eq. 14) and the poles of A - B K.
+pub fn care(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Result<RiccatiSolution, RiccatiError> {
+    let chk = check_inputs(a, b, q, r)?;
+    solve_care(a, b, q, &chk).map_err(|e| diagnose(e, a, b, false))
+}
+
+fn solve_care(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    chk: &Checked,
+) -> Result<RiccatiSolution, RiccatiError> {
+    let g = &chk.g;
+    let mut gamma = cayley_gamma(a, g, q);
+    // A_gamma = A - gamma I must be invertible; nudge gamma off an eigenvalue of A.
+    let mut start = None;
+    for _ in 0..4 {
+        let mut ag = a.clone();
+        add_identity(&mut ag, -gamma);
+        if let Some(agi) = LU::new(ag.clone()).try_inverse() {
+            // W = A_g + G A_g^-T Q; A0 = I + 2g W^-1; G0 = 2g W^-1 G A_g^-T; H0 = 2g W^-T Q A_g^-1
+            let y = agi.transpose() * q;
+            let w = &ag + g * &y;
+            if let Some(wi) = LU::new(w).try_inverse() {
+                let mut a0 = &wi * (2.0 * gamma);
+                add_identity(&mut a0, 1.0);
+                let mut g0 = &wi * (g * agi.transpose()) * (2.0 * gamma);
+                let mut h0 = wi.transpose() * (q * &agi) * (2.0 * gamma);
+                symmetrize(&mut g0);
+                symmetrize(&mut h0);
+                start = Some((a0, g0, h0));
+                break;
+            }
+        }
+        gamma *= 1.618;
+    }
+    let (a0, g0, h0) = start.ok_or(RiccatiError::Singular {
+        what: "Cayley transform of the Hamiltonian",
+    })?;
+    let (mut x, iterations) = sda(a0, g0, h0)?;
+    symmetrize(&mut x);
+    let k = chk.chol_r.solve(&(b.transpose() * &x));
+    // residual A^T X + X A - X G X + Q
+    let xa = &x * a;
+    let xgx = &x * g * &x;
+    let res = xa.transpose() + &xa - &xgx + q;
+    let scale = 2.0 * xa.norm() + xgx.norm() + q.norm();
+    let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    if !(relative <= RICCATI_RESIDUAL_TOL) {
+        return Err(RiccatiError::Residual { relative });
+    }
+    let acl = a - b * &k;
+    let ev = eigenvalues(&acl).ok_or(RiccatiError::NoConvergence {
+        iterations: 0,
+        relative_change: f64::NAN,
+    })?;
+    let margin = spectral_abscissa(&ev);
+    if !(margin < 0.0) {
+        return Err(RiccatiError::NotStabilizing { margin });
+    }
+    Ok(RiccatiSolution {
+        x,
+        k,
+        poles: poles_list(&ev),
+        relative_residual: relative,
+        iterations,
+    })
+}
+
+/// Solves the DARE A^T X A - X - A^T X B (R + B^T X B)^-1 B^T X A + Q = 0 for the stabilizing X.
+///
+/// Returns X, K = (R + B^T X B)^-1 B^T X A and the poles of A - B K.
+pub fn dare(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Result<RiccatiSolution, RiccatiError> {
+    let chk = check_inputs(a, b, q, r)?;
+    solve_dare(a, b, q, r, &chk).map_err(|e| diagnose(e, a, b, true))
+}
+
+fn solve_dare(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    chk: &Checked,
+) -> Result<RiccatiSolution, RiccatiError> {
+    let (mut x, iterations) = sda(a.clone(), chk.g.clone(), q.clone())?;
+    symmetrize(&mut x);
+    let xb = &x * b;
+    let mut rbxb = r + b.transpose() * &xb;
+    symmetrize(&mut rbxb);
+    let chol = Cholesky::new(rbxb).ok_or(RiccatiError::Singular {
+        what: "R + B^T X B",
+    })?;
+    let xa = &x * a;
+    let k = chol.solve(&(xb.transpose() * a));
+    // residual A^T X A - X - A^T X B K + Q
+    let atxa = a.transpose() * &xa;
+    let corr = xa.transpose() * b * &k;
+    let res = &atxa - &x - &corr + q;
+    let scale = atxa.norm() + x.norm() + corr.norm() + q.norm();
+    let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    if !(relative <= RICCATI_RESIDUAL_TOL) {
+        return Err(RiccatiError::Residual { relative });
+    }
+    let acl = a - b * &k;
+    let ev = eigenvalues(&acl).ok_or(RiccatiError::NoConvergence {
+        iterations: 0,
+        relative_change: f64::NAN,
+    })?;
+    let margin = spectral_radius(&ev);
+    if !(margin < 1.0) {
+        return Err(RiccatiError::NotStabilizing { margin });
+    }
+    Ok(RiccatiSolution {
+        x,
+        k,
+        poles: poles_list(&ev),
+        relative_residual: relative,
+        iterations,
+    })
+}
