@@ -398,7 +398,7 @@ const PADE13: [f64; 14] = [
 /// roundoff in double precision (Higham 2005, Table 2.3).
 const THETA: [f64; 5] = [
     1.495585217958292e-2,
-    2.539398330063230e-1,
+    2.53939833006323e-1,
     9.504178996162932e-1,
     2.097847961257068e0,
     5.371920351148152e0,
@@ -589,12 +589,13 @@ mod tests {
         let d = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 0.0]));
         let sd = DVector::from_vec(vec![10.0, 3.0]);
         let lm = LinearModel::new(&m, &d, &sd).unwrap();
-        assert_eq!(lm.a[(0, 2)], 1.0);
-        assert_eq!(lm.a[(2, 2)], -0.5);
-        assert_eq!(lm.b[(3, 1)], 0.25);
-        assert_eq!(lm.c[(1, 1)], 1.0);
-        assert_eq!(lm.bw[(2, 0)], 5.0);
-        assert_eq!(lm.bw[(3, 1)], 0.75);
+        let close = |got: f64, want: f64| assert!((got - want).abs() < 1e-15, "{got} vs {want}");
+        close(lm.a[(0, 2)], 1.0);
+        close(lm.a[(2, 2)], -0.5);
+        close(lm.b[(3, 1)], 0.25);
+        close(lm.c[(1, 1)], 1.0);
+        close(lm.bw[(2, 0)], 5.0);
+        close(lm.bw[(3, 1)], 0.75);
     }
 
     #[test]

@@ -469,7 +469,7 @@ pub fn step_response(
     }
     let dt = design.dt_s;
     let steps_f = (duration_s / dt).round();
-    if !(steps_f.is_finite() && steps_f >= 1.0 && steps_f <= 1e8) {
+    if !(steps_f.is_finite() && (1.0..=1e8).contains(&steps_f)) {
         return Err(DesignError::StepInput {
             what: "duration_s",
             value: duration_s,

@@ -97,7 +97,7 @@ pub fn dlyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, Lyapuno
     let res = &axa - &x + q;
     let scale = axa.norm() + x.norm() + q.norm();
     let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
-    if !(relative <= LYAPUNOV_RESIDUAL_TOL) {
+    if relative.is_nan() || relative > LYAPUNOV_RESIDUAL_TOL {
         return Err(not_stable_or(a, true, LyapunovError::Residual { relative }));
     }
     Ok(x)
@@ -108,8 +108,27 @@ pub fn lyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, Lyapunov
     let n = a.nrows();
     check_square("A", a, n)?;
     check_square("Q", q, n)?;
+    let x = lyap_raw(a, q)?;
+    let ax = a * &x;
+    let res = &ax + ax.transpose() + q;
+    let scale = 2.0 * ax.norm() + q.norm();
+    let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    if relative.is_nan() || relative > LYAPUNOV_RESIDUAL_TOL {
+        return Err(not_stable_or(
+            a,
+            false,
+            LyapunovError::Residual { relative },
+        ));
+    }
+    Ok(x)
+}
+
+/// The Cayley/Smith solution without the residual check (for Newton refinement, where the
+/// caller checks its own residual).
+pub(crate) fn lyap_raw(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, LyapunovError> {
+    let n = a.nrows();
     let mut gamma = a.norm() / (n.max(1) as f64).sqrt();
-    if !(gamma > 1e-12) {
+    if gamma.is_nan() || gamma <= 1e-12 {
         gamma = 1.0;
     }
     let mut cayley = None;
@@ -136,16 +155,13 @@ pub fn lyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, Lyapunov
             },
         )
     })?;
-    let ax = a * &x;
-    let res = &ax + ax.transpose() + q;
-    let scale = 2.0 * ax.norm() + q.norm();
-    let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
-    if !(relative <= LYAPUNOV_RESIDUAL_TOL) {
-        return Err(not_stable_or(
-            a,
-            false,
-            LyapunovError::Residual { relative },
-        ));
-    }
     Ok(x)
+}
+
+/// The Smith solution of A X A^T - X + Q = 0 without the residual check (for Newton
+/// refinement, where the caller checks its own residual).
+pub(crate) fn dlyap_raw(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, LyapunovError> {
+    smith(a, q).ok_or(LyapunovError::NoConvergence {
+        iterations: MAX_DOUBLING,
+    })
 }

@@ -16,6 +16,7 @@ use thiserror::Error;
 use super::linalg::{
     add_identity, eigenvalues, poles_list, spectral_abscissa, spectral_radius, symmetrize,
 };
+use super::lyapunov::{dlyap_raw, lyap_raw};
 use crate::model::{MatrixError, check_finite, check_psd, check_shape, check_spd, check_square};
 
 /// Largest accepted relative residual of a Riccati solution.
@@ -25,6 +26,10 @@ const MAX_DOUBLING: usize = 60;
 /// Stop when the update of X is this small relative to X (quadratic convergence: the
 /// remaining error is then far below roundoff).
 const DOUBLING_TOL: f64 = 1e-14;
+/// Above this relative residual the doubling result is refined by Newton steps.
+const POLISH_THRESHOLD: f64 = 1e-13;
+/// At most this many Newton refinement steps.
+const MAX_NEWTON: usize = 8;
 
 /// Why a Riccati equation was not solved.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -219,6 +224,48 @@ fn cayley_gamma(a: &DMatrix<f64>, g: &DMatrix<f64>, q: &DMatrix<f64>) -> f64 {
     if s.is_finite() && s > 1e-12 { s } else { 1.0 }
 }
 
+/// CARE residual A^T X + X A - X G X + Q and its size relative to the terms.
+fn care_residual(
+    a: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    x: &DMatrix<f64>,
+) -> (DMatrix<f64>, f64) {
+    let xa = x * a;
+    let xgx = x * g * x;
+    let mut res = xa.transpose() + &xa - &xgx + q;
+    symmetrize(&mut res);
+    let scale = 2.0 * xa.norm() + xgx.norm() + q.norm();
+    let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    (res, relative)
+}
+
+/// DARE gain K = (R + B^T X B)^-1 B^T X A, residual A^T X A - X - A^T X B K + Q and its size
+/// relative to the terms.
+fn dare_residual(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    x: &DMatrix<f64>,
+) -> Result<(DMatrix<f64>, DMatrix<f64>, f64), RiccatiError> {
+    let xb = x * b;
+    let mut rbxb = r + b.transpose() * &xb;
+    symmetrize(&mut rbxb);
+    let chol = Cholesky::new(rbxb).ok_or(RiccatiError::Singular {
+        what: "R + B^T X B",
+    })?;
+    let k = chol.solve(&(xb.transpose() * a));
+    let xa = x * a;
+    let atxa = a.transpose() * &xa;
+    let corr = xa.transpose() * b * &k;
+    let mut res = &atxa - x - &corr + q;
+    symmetrize(&mut res);
+    let scale = atxa.norm() + x.norm() + corr.norm() + q.norm();
+    let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    Ok((k, res, relative))
+}
+
 /// Solves the CARE A^T X + X A - X B R^-1 B^T X + Q = 0 (paper eq. 15) for the stabilizing X.
 ///
 /// Returns X, K = R^-1 B^T X (paper eq. 14) and the poles of A - B K.
@@ -267,23 +314,35 @@ fn solve_care(
     })?;
     let (mut x, iterations) = sda(a0, g0, h0)?;
     symmetrize(&mut x);
-    let k = chk.chol_r.solve(&(b.transpose() * &x));
-    // residual A^T X + X A - X G X + Q
-    let xa = &x * a;
-    let xgx = &x * g * &x;
-    let res = xa.transpose() + &xa - &xgx + q;
-    let scale = 2.0 * xa.norm() + xgx.norm() + q.norm();
-    let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
-    if !(relative <= RICCATI_RESIDUAL_TOL) {
+    let (mut res, mut relative) = care_residual(a, g, q, &x);
+    // Newton (Kleinman) polish: (A - G X)^T dX + dX (A - G X) + Res(X) = 0.
+    for _ in 0..MAX_NEWTON {
+        if relative <= POLISH_THRESHOLD {
+            break;
+        }
+        let ac = a - g * &x;
+        let Ok(dx) = lyap_raw(&ac.transpose(), &res) else {
+            break;
+        };
+        let mut xn = &x + dx;
+        symmetrize(&mut xn);
+        let (rn, reln) = care_residual(a, g, q, &xn);
+        if reln.is_nan() || reln >= relative {
+            break;
+        }
+        (x, res, relative) = (xn, rn, reln);
+    }
+    if relative.is_nan() || relative > RICCATI_RESIDUAL_TOL {
         return Err(RiccatiError::Residual { relative });
     }
+    let k = chk.chol_r.solve(&(b.transpose() * &x));
     let acl = a - b * &k;
     let ev = eigenvalues(&acl).ok_or(RiccatiError::NoConvergence {
         iterations: 0,
         relative_change: f64::NAN,
     })?;
     let margin = spectral_abscissa(&ev);
-    if !(margin < 0.0) {
+    if margin.is_nan() || margin >= 0.0 {
         return Err(RiccatiError::NotStabilizing { margin });
     }
     Ok(RiccatiSolution {
@@ -317,21 +376,27 @@ fn solve_dare(
 ) -> Result<RiccatiSolution, RiccatiError> {
     let (mut x, iterations) = sda(a.clone(), chk.g.clone(), q.clone())?;
     symmetrize(&mut x);
-    let xb = &x * b;
-    let mut rbxb = r + b.transpose() * &xb;
-    symmetrize(&mut rbxb);
-    let chol = Cholesky::new(rbxb).ok_or(RiccatiError::Singular {
-        what: "R + B^T X B",
-    })?;
-    let xa = &x * a;
-    let k = chol.solve(&(xb.transpose() * a));
-    // residual A^T X A - X - A^T X B K + Q
-    let atxa = a.transpose() * &xa;
-    let corr = xa.transpose() * b * &k;
-    let res = &atxa - &x - &corr + q;
-    let scale = atxa.norm() + x.norm() + corr.norm() + q.norm();
-    let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
-    if !(relative <= RICCATI_RESIDUAL_TOL) {
+    let (mut k, mut res, mut relative) = dare_residual(a, b, q, r, &x)?;
+    // Newton (Hewer) polish: Ac^T dX Ac - dX + Res(X) = 0 with Ac = A - B K.
+    for _ in 0..MAX_NEWTON {
+        if relative <= POLISH_THRESHOLD {
+            break;
+        }
+        let ac = a - b * &k;
+        let Ok(dx) = dlyap_raw(&ac.transpose(), &res) else {
+            break;
+        };
+        let mut xn = &x + dx;
+        symmetrize(&mut xn);
+        let Ok((kn, rn, reln)) = dare_residual(a, b, q, r, &xn) else {
+            break;
+        };
+        if reln.is_nan() || reln >= relative {
+            break;
+        }
+        (x, k, res, relative) = (xn, kn, rn, reln);
+    }
+    if relative.is_nan() || relative > RICCATI_RESIDUAL_TOL {
         return Err(RiccatiError::Residual { relative });
     }
     let acl = a - b * &k;
@@ -340,7 +405,7 @@ fn solve_dare(
         relative_change: f64::NAN,
     })?;
     let margin = spectral_radius(&ev);
-    if !(margin < 1.0) {
+    if margin.is_nan() || margin >= 1.0 {
         return Err(RiccatiError::NotStabilizing { margin });
     }
     Ok(RiccatiSolution {

@@ -1,1 +1,415 @@
+//! Tests of each routine by its defining property: Riccati and Lyapunov residuals,
+//! closed-loop stability, closed forms, and typed errors on bad input.
 
+use nalgebra::{DMatrix, DVector};
+use proptest::prelude::*;
+
+use super::*;
+use crate::config::Dof;
+use crate::model::{MatrixError, ModelError};
+
+fn m(rows: usize, cols: usize, v: &[f64]) -> DMatrix<f64> {
+    DMatrix::from_row_slice(rows, cols, v)
+}
+
+fn care_residual(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    x: &DMatrix<f64>,
+) -> f64 {
+    let g = b * r.clone().try_inverse().unwrap() * b.transpose();
+    let xa = x * a;
+    let res = xa.transpose() + &xa - x * &g * x + q;
+    res.norm() / (2.0 * xa.norm() + (x * &g * x).norm() + q.norm())
+}
+
+fn dare_residual(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    x: &DMatrix<f64>,
+) -> f64 {
+    let s = r + b.transpose() * x * b;
+    let corr = a.transpose() * x * b * s.try_inverse().unwrap() * b.transpose() * x * a;
+    let atxa = a.transpose() * x * a;
+    let res = &atxa - x - &corr + q;
+    res.norm() / (atxa.norm() + x.norm() + corr.norm() + q.norm())
+}
+
+#[test]
+fn care_scalar_closed_form() {
+    for &(a, b, q, r) in &[
+        (1.0, 1.0, 1.0, 1.0),
+        (-2.0, 0.5, 3.0, 0.1),
+        (0.0, 2.0, 1.0, 4.0),
+    ] {
+        let sol = care(
+            &m(1, 1, &[a]),
+            &m(1, 1, &[b]),
+            &m(1, 1, &[q]),
+            &m(1, 1, &[r]),
+        )
+        .unwrap();
+        let want = r * (a + (a * a + b * b * q / r).sqrt()) / (b * b);
+        assert!(
+            (sol.x[(0, 0)] - want).abs() <= 1e-12 * want.abs(),
+            "{a} {b} {q} {r}"
+        );
+        assert!((sol.k[(0, 0)] - b * want / r).abs() <= 1e-12 * (b * want / r).abs());
+        assert!(sol.poles[0][0] < 0.0);
+    }
+}
+
+#[test]
+fn dare_scalar_closed_form() {
+    for &(a, b, q, r) in &[
+        (1.0, 1.0, 1.0, 1.0),
+        (1.5, 0.5, 2.0, 0.3),
+        (0.2, 1.0, 1.0, 10.0),
+    ] {
+        let sol = dare(
+            &m(1, 1, &[a]),
+            &m(1, 1, &[b]),
+            &m(1, 1, &[q]),
+            &m(1, 1, &[r]),
+        )
+        .unwrap();
+        let p = r - a * a * r - q * b * b;
+        let want = (-p + (p * p + 4.0 * b * b * q * r).sqrt()) / (2.0 * b * b);
+        assert!(
+            (sol.x[(0, 0)] - want).abs() <= 1e-12 * want,
+            "{a} {b} {q} {r}"
+        );
+        let z = [sol.poles[0][0], sol.poles[0][1]];
+        assert!((z[0] * z[0] + z[1] * z[1]).sqrt() < 1.0);
+    }
+}
+
+#[test]
+fn lqr_double_integrator_closed_form() {
+    // K = [sqrt(q1/r), sqrt(q2/r + 2 sqrt(q1/r))] for x1' = x2, x2' = u.
+    let a = m(2, 2, &[0.0, 1.0, 0.0, 0.0]);
+    let b = m(2, 1, &[0.0, 1.0]);
+    for &(q1, q2, r) in &[(1.0, 0.0, 1.0), (4.0, 1.0, 0.25), (1e3, 10.0, 1e-2)] {
+        let q = m(2, 2, &[q1, 0.0, 0.0, q2]);
+        let sol = lqr(&a, &b, &q, &m(1, 1, &[r])).unwrap();
+        let k1 = (q1 / r).sqrt();
+        let k2 = (q2 / r + 2.0 * k1).sqrt();
+        assert!(
+            (sol.k[(0, 0)] - k1).abs() <= 1e-10 * k1,
+            "{} vs {k1}",
+            sol.k[(0, 0)]
+        );
+        assert!(
+            (sol.k[(0, 1)] - k2).abs() <= 1e-10 * k2,
+            "{} vs {k2}",
+            sol.k[(0, 1)]
+        );
+        assert!(sol.poles.iter().all(|p| p[0] < 0.0));
+    }
+}
+
+#[test]
+fn dlqr_integrator_on_unit_circle_is_stabilized() {
+    // Marginal plant (eigenvalues at 1): the doubling must still converge.
+    let a = m(2, 2, &[1.0, 0.1, 0.0, 1.0]);
+    let b = m(2, 1, &[0.005, 0.1]);
+    let q = DMatrix::identity(2, 2);
+    let r = m(1, 1, &[0.01]);
+    let sol = dlqr(&a, &b, &q, &r).unwrap();
+    assert!(dare_residual(&a, &b, &q, &r, &sol.s) <= 1e-12);
+    assert!(
+        sol.poles
+            .iter()
+            .all(|p| (p[0] * p[0] + p[1] * p[1]).sqrt() < 1.0)
+    );
+}
+
+#[test]
+fn riccati_rejects_r_not_pd_and_q_not_psd() {
+    let a = DMatrix::identity(2, 2);
+    let b = DMatrix::identity(2, 2);
+    let q = DMatrix::identity(2, 2);
+    let r_bad = m(2, 2, &[1.0, 0.0, 0.0, -1.0]);
+    for res in [care(&a, &b, &q, &r_bad), dare(&a, &b, &q, &r_bad)] {
+        assert!(matches!(
+            res,
+            Err(RiccatiError::Matrix(MatrixError::NotPositiveDefinite {
+                name: "R",
+                ..
+            }))
+        ));
+    }
+    let q_bad = m(2, 2, &[1.0, 0.0, 0.0, -0.5]);
+    for res in [care(&a, &b, &q_bad, &b), dare(&a, &b, &q_bad, &b)] {
+        assert!(matches!(
+            res,
+            Err(RiccatiError::Matrix(MatrixError::NotPositiveSemidefinite {
+                name: "Q",
+                ..
+            }))
+        ));
+    }
+    let q_asym = m(2, 2, &[1.0, 0.3, 0.0, 1.0]);
+    assert!(matches!(
+        care(&a, &b, &q_asym, &b),
+        Err(RiccatiError::Matrix(MatrixError::NotSymmetric {
+            name: "Q",
+            ..
+        }))
+    ));
+    assert!(matches!(
+        care(&a, &DMatrix::identity(3, 2), &q, &b),
+        Err(RiccatiError::Matrix(MatrixError::Shape { name: "B", .. }))
+    ));
+}
+
+#[test]
+fn riccati_reports_unstabilizable_pair() {
+    // Mode at +1 (continuous) / 1.5 (discrete) that B cannot reach.
+    let b = m(2, 1, &[0.0, 1.0]);
+    let q = DMatrix::identity(2, 2);
+    let r = m(1, 1, &[1.0]);
+    let ac = m(2, 2, &[1.0, 0.0, 0.0, -1.0]);
+    match lqr(&ac, &b, &q, &r) {
+        Err(RiccatiError::NotStabilizable { re, .. }) => assert!((re - 1.0).abs() < 1e-9),
+        other => panic!("expected NotStabilizable, got {other:?}"),
+    }
+    let ad = m(2, 2, &[1.5, 0.0, 0.0, 0.5]);
+    match dlqr(&ad, &b, &q, &r) {
+        Err(RiccatiError::NotStabilizable { re, .. }) => assert!((re - 1.5).abs() < 1e-9),
+        other => panic!("expected NotStabilizable, got {other:?}"),
+    }
+    // marginal uncontrollable integrator (eigenvalue 0) weighted by Q
+    let a0 = m(2, 2, &[0.0, 0.0, 0.0, -1.0]);
+    assert!(matches!(
+        lqr(&a0, &b, &q, &r),
+        Err(RiccatiError::NotStabilizable { .. })
+    ));
+}
+
+#[test]
+fn filters_report_undetectable_pair() {
+    let c = m(1, 2, &[0.0, 1.0]);
+    let w = DMatrix::identity(2, 2);
+    let v = m(1, 1, &[0.1]);
+    let ac = m(2, 2, &[1.0, 0.0, 0.0, -1.0]);
+    assert!(matches!(
+        lqe(&ac, &DMatrix::identity(2, 2), &c, &w, &v),
+        Err(RiccatiError::NotDetectable { .. })
+    ));
+    let ad = m(2, 2, &[1.2, 0.0, 0.0, 0.5]);
+    assert!(matches!(
+        dlqe(&ad, &c, &w, &v),
+        Err(RiccatiError::NotDetectable { .. })
+    ));
+    // measurement noise must be positive definite
+    assert!(matches!(
+        dlqe(&ad, &m(1, 2, &[1.0, 1.0]), &w, &m(1, 1, &[0.0])),
+        Err(RiccatiError::Matrix(
+            MatrixError::NotPositiveDefinite { .. }
+        ))
+    ));
+}
+
+#[test]
+fn dlqe_gain_is_measurement_update_form() {
+    let ad = m(2, 2, &[1.0, 0.1, 0.0, 0.95]);
+    let c = m(1, 2, &[1.0, 0.0]);
+    let wd = m(2, 2, &[1e-4, 0.0, 0.0, 1e-3]);
+    let vd = m(1, 1, &[0.01]);
+    let f = dlqe(&ad, &c, &wd, &vd).unwrap();
+    // P- = Ad P+ Ad^T + Wd and L = P- C^T (C P- C^T + Vd)^-1
+    let pp = &ad * &f.p_post * ad.transpose() + &wd;
+    assert!((&pp - &f.p_prior).norm() <= 1e-12 * f.p_prior.norm());
+    let s = (&c * &f.p_prior * c.transpose() + &vd)[(0, 0)];
+    let l = &f.p_prior * c.transpose() / s;
+    assert!((&l - &f.l).norm() <= 1e-12 * l.norm());
+}
+
+#[test]
+fn lyapunov_residuals_and_unstable_rejection() {
+    let a = m(3, 3, &[-0.5, 1.0, 0.0, -1.0, -0.2, 0.3, 0.0, 0.4, -2.0]);
+    let q = m(3, 3, &[2.0, 0.1, 0.0, 0.1, 1.0, 0.0, 0.0, 0.0, 0.5]);
+    let x = lyap(&a, &q).unwrap();
+    let res = &a * &x + &x * a.transpose() + &q;
+    assert!(res.norm() <= 1e-12 * q.norm());
+    let ad = &a * 0.3 + DMatrix::identity(3, 3) * 0.5;
+    let xd = dlyap(&ad, &q).unwrap();
+    let resd = &ad * &xd * ad.transpose() - &xd + &q;
+    assert!(resd.norm() <= 1e-12 * xd.norm());
+    // scalar: x = q / (1 - a^2)
+    let xs = dlyap(&m(1, 1, &[0.999]), &m(1, 1, &[1.0])).unwrap();
+    assert!((xs[(0, 0)] - 1.0 / (1.0 - 0.998001)).abs() <= 1e-9 * xs[(0, 0)]);
+    assert!(matches!(
+        dlyap(&m(1, 1, &[1.01]), &m(1, 1, &[1.0])),
+        Err(LyapunovError::NotStable { .. })
+    ));
+    assert!(matches!(
+        lyap(&m(1, 1, &[0.5]), &m(1, 1, &[1.0])),
+        Err(LyapunovError::NotStable { .. })
+    ));
+}
+
+fn small_spec() -> DesignSpec {
+    DesignSpec {
+        dofs: vec![Dof::X, Dof::Yaw],
+        m: m(2, 2, &[10.0, 0.0, 0.0, 1.0]),
+        d: m(2, 2, &[2.0, 0.0, 0.0, 0.5]),
+        q: DMatrix::identity(4, 4),
+        qe: DMatrix::identity(2, 2) * 0.01,
+        r: DMatrix::identity(2, 2) * 0.01,
+        disturbance_std: DVector::from_vec(vec![1.0, 0.1]),
+        measurement_std: DVector::from_vec(vec![0.05, 0.02]),
+        dt_s: 0.02,
+    }
+}
+
+#[test]
+fn design_full_rejects_bad_specs() {
+    let mut s = small_spec();
+    s.m = m(2, 2, &[10.0, 0.0, 0.0, -1.0]);
+    assert!(matches!(
+        design_full(&s),
+        Err(DesignError::Model(ModelError::Matrix(
+            MatrixError::NotPositiveDefinite { name: "M", .. }
+        )))
+    ));
+    let mut s = small_spec();
+    s.r = m(2, 2, &[0.01, 0.0, 0.0, 0.0]);
+    assert!(matches!(
+        design_full(&s),
+        Err(DesignError::Model(ModelError::Matrix(
+            MatrixError::NotPositiveDefinite { name: "R", .. }
+        )))
+    ));
+    let mut s = small_spec();
+    s.q[(3, 3)] = -1.0;
+    assert!(matches!(
+        design_full(&s),
+        Err(DesignError::Model(ModelError::Matrix(
+            MatrixError::NotPositiveSemidefinite { name: "Q", .. }
+        )))
+    ));
+    let mut s = small_spec();
+    s.measurement_std[1] = 0.0;
+    assert!(matches!(
+        design_full(&s),
+        Err(DesignError::Model(ModelError::BadStd { .. }))
+    ));
+    let mut s = small_spec();
+    s.dt_s = f64::NAN;
+    assert!(matches!(
+        design_full(&s),
+        Err(DesignError::Model(ModelError::NonPositiveStep { .. }))
+    ));
+    let mut s = small_spec();
+    s.dofs = vec![Dof::X, Dof::X];
+    assert!(matches!(
+        design_full(&s),
+        Err(DesignError::DuplicateDof { .. })
+    ));
+    let mut s = small_spec();
+    s.disturbance_std = DVector::from_vec(vec![1.0]);
+    assert!(matches!(
+        design_full(&s),
+        Err(DesignError::Model(ModelError::Length { .. }))
+    ));
+}
+
+#[test]
+fn design_full_n2_and_n4_work_and_report_optional_rms() {
+    let d = design_full(&small_spec()).unwrap();
+    assert!(d.predicted.rms_position_m.is_some());
+    assert!(d.predicted.rms_heading_rad.is_some());
+    assert!(d.extra.predicted_detail.rms_depth_m.is_none());
+    let n = 4;
+    let spec = DesignSpec {
+        dofs: vec![Dof::X, Dof::Y, Dof::Z, Dof::Yaw],
+        m: DMatrix::from_diagonal(&DVector::from_vec(vec![19.86, 20.62, 32.0, 0.592])),
+        d: DMatrix::from_diagonal(&DVector::from_vec(vec![13.7, 0.0, 33.0, 0.0])),
+        q: DMatrix::identity(2 * n, 2 * n),
+        qe: DMatrix::identity(n, n) * 0.01,
+        r: DMatrix::from_diagonal(&DVector::from_vec(vec![0.00125, 0.00125, 0.00125, 0.02])),
+        disturbance_std: DVector::from_vec(vec![8.0, 8.0, 8.0, 2.0]),
+        measurement_std: DVector::from_vec(vec![0.05, 0.05, 0.02, 0.02]),
+        dt_s: 0.02,
+    };
+    let d4 = design_full(&spec).unwrap();
+    assert_eq!(d4.discrete.k.shape(), (4, 12));
+    assert!(d4.extra.predicted_detail.rms_depth_m.unwrap() > 0.0);
+    assert!(
+        d4.discrete
+            .poles_regulator
+            .iter()
+            .all(|p| p[0].hypot(p[1]) < 1.0)
+    );
+    let st = step_response(&d4, 2, 1.0, 120.0).unwrap();
+    assert!(st.settling_2pct_s > 0.0 && st.settling_2pct_s < 120.0);
+    assert!(step_response(&d4, 4, 1.0, 10.0).is_err());
+    assert!(step_response(&d4, 0, 0.0, 10.0).is_err());
+}
+
+prop_compose! {
+    fn system(max_n: usize, a_scale: f64)(n in 1..=max_n, m_in in 1..=3usize)
+        (a in prop::collection::vec(-1.0..1.0f64, n * n),
+         b in prop::collection::vec(-1.0..1.0f64, n * m_in),
+         f in prop::collection::vec(-1.0..1.0f64, n * n),
+         g in prop::collection::vec(-1.0..1.0f64, m_in * m_in),
+         n in Just(n), m_in in Just(m_in))
+        -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+        let a = DMatrix::from_vec(n, n, a) * a_scale;
+        let b = DMatrix::from_vec(n, m_in, b);
+        let f = DMatrix::from_vec(n, n, f);
+        let g = DMatrix::from_vec(m_in, m_in, g);
+        let q = &f * f.transpose() + DMatrix::identity(n, n) * 0.1;
+        let r = &g * g.transpose() + DMatrix::identity(m_in, m_in) * 0.5;
+        (a, b, q, r)
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(96))]
+
+    #[test]
+    fn care_random_residual_and_stability((a, b, q, r) in system(6, 1.0)) {
+        let sol = care(&a, &b, &q, &r).unwrap();
+        prop_assert!(care_residual(&a, &b, &q, &r, &sol.x) <= 1e-9);
+        prop_assert!(sol.relative_residual <= 1e-9);
+        prop_assert!(sol.poles.iter().all(|p| p[0] < 0.0));
+        // X symmetric positive semidefinite
+        let ev = sol.x.clone().symmetric_eigenvalues();
+        prop_assert!(ev.iter().all(|&l| l >= -1e-9 * sol.x.norm()));
+    }
+
+    #[test]
+    fn dare_random_residual_and_stability((a, b, q, r) in system(7, 1.2)) {
+        let sol = dare(&a, &b, &q, &r).unwrap();
+        prop_assert!(dare_residual(&a, &b, &q, &r, &sol.x) <= 1e-9);
+        prop_assert!(sol.poles.iter().all(|p| p[0].hypot(p[1]) < 1.0));
+    }
+
+    #[test]
+    fn dlyap_random_residual((a, _b, q, _r) in system(9, 1.0)) {
+        // scale to spectral radius 0.95
+        let ev = super::linalg::eigenvalues(&a).unwrap();
+        let rho = super::linalg::spectral_radius(&ev).max(1e-3);
+        let a = a * (0.95 / rho);
+        let x = dlyap(&a, &q).unwrap();
+        let res = &a * &x * a.transpose() - &x + &q;
+        prop_assert!(res.norm() <= 1e-10 * x.norm());
+    }
+
+    #[test]
+    fn lyap_random_residual((a, _b, q, _r) in system(9, 1.0)) {
+        let ev = super::linalg::eigenvalues(&a).unwrap();
+        let shift = super::linalg::spectral_abscissa(&ev) + 0.1;
+        let a = a - DMatrix::identity(q.nrows(), q.nrows()) * shift;
+        let x = lyap(&a, &q).unwrap();
+        let res = &a * &x + &x * a.transpose() + &q;
+        prop_assert!(res.norm() <= 1e-9 * (2.0 * (&a * &x).norm() + q.norm()));
+    }
+}
