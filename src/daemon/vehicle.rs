@@ -7,12 +7,12 @@ use std::collections::VecDeque;
 use std::net::SocketAddr;
 use std::time::Duration;
 
-use mavlink::dialects::common::MavMessage;
+use nalgebra::Vector3;
 use tokio::sync::{mpsc, watch};
 
 use crate::config::Config;
 use crate::link::codec::{Decoder, Encoder};
-use crate::link::convert::{self, OdometryAssembler};
+use crate::link::convert::{self, OdometryAssembler, VehicleFrame};
 use crate::link::{Endpoint, EndpointUrl, LinkStats};
 use crate::types::{Odometry, ThrusterCommand, VehicleStatus};
 
@@ -135,18 +135,18 @@ impl MavlinkVehicle {
             };
             let datagram = &self.buf[..n];
             for frame in self.decoder.decode(datagram).into_iter().flatten() {
-                let input = match &frame.msg {
-                    MavMessage::ODOMETRY(d) => {
+                let input = match convert::vehicle_frame(&frame) {
+                    VehicleFrame::Odometry(r) => {
                         self.source = Some((from, frame.system_id, frame.component_id));
-                        match convert::odometry_from(&frame) {
+                        match r {
                             Ok(o) => VehicleInput::Odometry(o),
-                            Err(e) => VehicleInput::Refused {
-                                time_usec: Some(d.time_usec),
+                            Err((time_usec, e)) => VehicleInput::Refused {
+                                time_usec: Some(time_usec),
                                 reason: e.to_string(),
                             },
                         }
                     }
-                    MavMessage::LOCAL_POSITION_NED(_) | MavMessage::ATTITUDE(_) => {
+                    VehicleFrame::SplitOdometry => {
                         self.source = Some((from, frame.system_id, frame.component_id));
                         match self.assembler.push(&frame) {
                             Some(Ok(o)) => VehicleInput::Odometry(o),
@@ -157,7 +157,7 @@ impl MavlinkVehicle {
                             None => continue,
                         }
                     }
-                    _ => continue,
+                    VehicleFrame::Other => continue,
                 };
                 self.pending.push_back(input);
             }
@@ -244,16 +244,18 @@ async fn sim_task(
 /// The simulator's sample as the domain's odometry (the in-process twin of
 /// `link::convert::odometry_from`).
 fn from_sim(s: &holdfast_sitl::SensorSample) -> Odometry {
+    // A variance of 0 (a --calm run) means "no noise added", not "infinitely precise".
+    let positive = |v: f64| (v > 0.0).then_some(v);
     Odometry {
         time_usec: s.time_usec,
-        position_ned_m: s.position_ned_m,
+        position_ned_m: Vector3::from(s.position_ned_m),
         roll_rad: s.roll_rad,
         pitch_rad: s.pitch_rad,
         yaw_rad: s.yaw_rad,
-        velocity_body_mps: s.velocity_body_mps,
-        rates_body_radps: s.rates_body_radps,
-        position_variance_m2: None,
-        yaw_variance_rad2: None,
-        velocity_variance: None,
+        velocity_body_mps: Vector3::from(s.velocity_body_mps),
+        rates_body_radps: Vector3::from(s.rates_body_radps),
+        position_variance_m2: positive(s.position_var_m2).map(Vector3::repeat),
+        yaw_variance_rad2: positive(s.yaw_var_rad2),
+        velocity_variance: positive(s.velocity_var_m2ps2).map(Vector3::repeat),
     }
 }

@@ -649,6 +649,28 @@ pub fn set_actuator_control_target(
     ))
 }
 
+/// What a vehicle-link frame is, for the daemon's vehicle backend.
+#[derive(Debug, Clone, PartialEq)]
+pub enum VehicleFrame {
+    /// ODOMETRY, decoded or refused with its time stamp (the refusal is still answered).
+    Odometry(Result<Odometry, (u64, RejectReason)>),
+    /// LOCAL_POSITION_NED or ATTITUDE: one half of a split odometry, for [`OdometryAssembler`].
+    SplitOdometry,
+    /// Anything else (HEARTBEAT, ...): not acted on.
+    Other,
+}
+
+/// Classifies a frame received on the vehicle link.
+pub fn vehicle_frame(frame: &Frame) -> VehicleFrame {
+    match &frame.msg {
+        MavMessage::ODOMETRY(d) => {
+            VehicleFrame::Odometry(odometry(d).map_err(|e| (d.time_usec, e)))
+        }
+        MavMessage::LOCAL_POSITION_NED(_) | MavMessage::ATTITUDE(_) => VehicleFrame::SplitOdometry,
+        _ => VehicleFrame::Other,
+    }
+}
+
 /// AUTOPILOT_VERSION: MAVLink 2 (QGC falls back to v1 without it), COMMAND_INT,
 /// SET_POSITION_TARGET_LOCAL_NED, PARAM_ENCODE_C_CAST (all parameters are REAL32).
 pub fn autopilot_version() -> MavMessage {

@@ -1,0 +1,772 @@
+//! The synchronous, deterministic core of the daemon: estimator -> reference -> control ->
+//! allocation per odometry sample, the supervisor for arming/modes/failsafes, and the
+//! parameter table. Time is an input (`now`, a monotonic instant from the shell; the samples'
+//! own `time_usec` for the filter), so tests drive it without sockets or clocks.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use nalgebra::DVector;
+
+use crate::allocation::{Allocation, Allocator, AllocationError};
+use crate::config::{Config, ControlMode, Dof};
+use crate::control::{ControlError, ControlGains, ControlInput, Controller, RefState, ReferenceModel};
+use crate::design::Design;
+use crate::estimator::{EstimatorError, KalmanFilter, KalmanMatrices, Measurement};
+use crate::link::LinkStats;
+use crate::supervisor::{Decision, Event, Supervisor, Target};
+use crate::types::{
+    CommandResult, EstimateTelemetry, GcsOut, GcsRequest, Odometry, ParamRef, Rejection, Setpoint,
+    Severity, TargetTelemetry, ThrusterCommand, VehicleStatus,
+};
+
+/// Heartbeat and SYS_STATUS period.
+const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
+/// MANUAL_CONTROL older than this is treated as centred sticks.
+const MANUAL_TIMEOUT: Duration = Duration::from_millis(500);
+/// At most one STATUSTEXT about refused odometry per this period.
+const REFUSAL_TEXT_PERIOD: Duration = Duration::from_secs(5);
+
+/// MAV_CMD numbers the core answers itself.
+mod cmd {
+    pub const DO_SET_MODE: u16 = 176;
+    pub const COMPONENT_ARM_DISARM: u16 = 400;
+    pub const REQUEST_MESSAGE: u16 = 512;
+    pub const REQUEST_AUTOPILOT_CAPABILITIES: u16 = 520;
+}
+
+/// MAVLink message ids accepted by MAV_CMD_REQUEST_MESSAGE.
+mod msg_id {
+    pub const HEARTBEAT: f32 = 0.0;
+    pub const SYS_STATUS: f32 = 1.0;
+    pub const AUTOPILOT_VERSION: f32 = 148.0;
+}
+
+/// Start-up errors of the core.
+#[derive(Debug, thiserror::Error)]
+pub enum CoreError {
+    #[error("estimator: {0}")]
+    Estimator(#[from] EstimatorError),
+    #[error("controller: {0}")]
+    Control(#[from] ControlError),
+    #[error("allocation: {0}")]
+    Allocation(#[from] AllocationError),
+    #[error("saved parameter {name} = {value}: {reason}")]
+    SavedParam {
+        name: String,
+        value: f64,
+        reason: String,
+    },
+}
+
+/// Who sent a GCS request (its MAVLink system and component), for the COMMAND_ACK target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sender {
+    pub system: u8,
+    pub component: u8,
+}
+
+/// Where a reply goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Route {
+    /// Back to the peer that asked.
+    Sender,
+    /// To every GCS.
+    All,
+}
+
+/// What one input produced.
+#[derive(Debug, Default)]
+pub struct Outputs {
+    /// A thruster command for the vehicle.
+    pub command: Option<ThrusterCommand>,
+    /// Messages to ground stations.
+    pub out: Vec<(Route, GcsOut)>,
+}
+
+/// What a tick produced: the heartbeat for the vehicle link too.
+#[derive(Debug, Default)]
+pub struct TickOut {
+    pub heartbeat: Option<VehicleStatus>,
+    pub command: Option<ThrusterCommand>,
+    pub out: Vec<GcsOut>,
+}
+
+/// One step's result for the vehicle and telemetry.
+#[derive(Debug, Default)]
+pub struct Step {
+    pub command: Option<ThrusterCommand>,
+    pub out: Vec<GcsOut>,
+}
+
+/// The runtime parameters (the full parameter protocol extends this table).
+const PARAMS: &[&str] = &["CTRL_MODE"];
+
+/// The autopilot core.
+pub struct Core {
+    config: Config,
+    dofs: Vec<Dof>,
+    dt_s: f64,
+    epoch_instant: Instant,
+    filter: KalmanFilter,
+    controller: Controller,
+    reference: ReferenceModel,
+    reference_live: bool,
+    allocator: Allocator,
+    supervisor: Supervisor,
+    /// Epoch of the supervisor's hold request last applied.
+    applied_epoch: Option<u64>,
+    /// Pose target in NED (dofs order), what the reference model moves toward.
+    target: Option<DVector<f64>>,
+    /// The latest accepted GUIDED setpoint (axes it ignores keep the current target).
+    setpoint: Option<Setpoint>,
+    manual: Option<(Instant, [f64; 4])>,
+    /// tau actually applied since the last sample (body, N / N m): the filter's input.
+    tau_applied: DVector<f64>,
+    saturated: Vec<bool>,
+    last_time_usec: u64,
+    thruster_count: usize,
+    last_heartbeat: Option<Instant>,
+    last_refusal_text: Option<Instant>,
+    refused_since_text: u64,
+    allocation_faults: u64,
+    params_dirty: bool,
+}
+
+impl Core {
+    /// Builds the core from a validated config, its design and the parameters saved earlier.
+    pub fn new(
+        config: Config,
+        design: Design,
+        saved: &BTreeMap<String, f64>,
+    ) -> Result<Core, CoreError> {
+        let dofs = config.controller.dofs.clone();
+        let n = dofs.len();
+        let (ad, bd) = design.discrete_plant();
+        let (kx, ke) = design.discrete_gains();
+        let filter = KalmanFilter::new(
+            KalmanMatrices {
+                ad,
+                bd,
+                c: design.plant.c.clone(),
+                wd: design.discrete.wd.clone(),
+                vd: design.discrete.vd.clone(),
+                p0: design.extra.s_pred.clone(),
+                dt_s: design.dt_s,
+            },
+            &dofs,
+            config.estimator.innovation_gate_sigma,
+        )?;
+        let mut controller = Controller::new(
+            &config.controller,
+            ControlGains {
+                kx,
+                ke,
+                k0: design.extra.k_plain_discrete.clone(),
+            },
+        )?;
+        for (name, value) in saved {
+            match name.as_str() {
+                "CTRL_MODE" => {
+                    let mode = ControlMode::from_param(*value).ok_or_else(|| CoreError::SavedParam {
+                        name: name.clone(),
+                        value: *value,
+                        reason: "must be 0 (PID), 1 (LQG) or 2 (integral LQG)".to_string(),
+                    })?;
+                    controller.set_mode(mode);
+                }
+                other => {
+                    tracing::warn!("saved parameter {other} is not known to this version; ignored");
+                }
+            }
+        }
+        let reference = ReferenceModel::new(&config.controller.reference, &dofs)?;
+        let allocator = Allocator::new(&config.vehicle, &dofs)?;
+        let supervisor = Supervisor::new(&config.failsafe, dofs.contains(&Dof::Z));
+        let thruster_count = config.vehicle.thrusters.len();
+        Ok(Core {
+            dt_s: design.dt_s,
+            config,
+            dofs,
+            epoch_instant: Instant::now(),
+            filter,
+            controller,
+            reference,
+            reference_live: false,
+            allocator,
+            supervisor,
+            applied_epoch: None,
+            target: None,
+            setpoint: None,
+            manual: None,
+            tau_applied: DVector::zeros(n),
+            saturated: vec![false; n],
+            last_time_usec: 0,
+            thruster_count,
+            last_heartbeat: None,
+            last_refusal_text: None,
+            refused_since_text: 0,
+            allocation_faults: 0,
+            params_dirty: false,
+        })
+    }
+
+    /// Monotonic time for the supervisor.
+    fn t(&self, now: Instant) -> Duration {
+        now.saturating_duration_since(self.epoch_instant)
+    }
+
+    /// The active control law.
+    pub fn control_mode(&self) -> ControlMode {
+        self.controller.mode()
+    }
+
+    /// Zero thrust, stamped with the last sample time (sent at shutdown and on failsafe).
+    pub fn zero_command(&self) -> ThrusterCommand {
+        ThrusterCommand {
+            time_usec: self.last_time_usec,
+            controls: [0.0; 8],
+            count: self.thruster_count,
+        }
+    }
+
+    /// Parameters to persist, once after each change.
+    pub fn take_dirty_params(&mut self) -> Option<BTreeMap<String, f64>> {
+        if !std::mem::take(&mut self.params_dirty) {
+            return None;
+        }
+        let mut m = BTreeMap::new();
+        m.insert(
+            "CTRL_MODE".to_string(),
+            f64::from(self.controller.mode().param_value()),
+        );
+        Some(m)
+    }
+
+    fn status(&self, stats: &LinkStats) -> VehicleStatus {
+        VehicleStatus {
+            armed: self.supervisor.armed(),
+            mode: self.supervisor.mode(),
+            system_status: self.supervisor.system_status(),
+            errors_comm: stats.errors_comm(),
+            drop_rate_comm_centipercent: stats.drop_rate_comm(),
+        }
+    }
+
+    fn measurement(&self, o: &Odometry) -> Measurement {
+        let n = self.dofs.len();
+        let mut y = DVector::zeros(n);
+        let mut var = Some(DVector::zeros(n));
+        for (i, d) in self.dofs.iter().enumerate() {
+            let (value, v) = match d {
+                Dof::X => (o.position_ned_m.x, o.position_variance_m2.map(|p| p.x)),
+                Dof::Y => (o.position_ned_m.y, o.position_variance_m2.map(|p| p.y)),
+                Dof::Z => (o.position_ned_m.z, o.position_variance_m2.map(|p| p.z)),
+                Dof::Roll => (o.roll_rad, None),
+                Dof::Pitch => (o.pitch_rad, None),
+                Dof::Yaw => (o.yaw_rad, o.yaw_variance_rad2),
+            };
+            y[i] = value;
+            match (v, var.as_mut()) {
+                (Some(v), Some(acc)) if v > 0.0 => acc[i] = v,
+                _ => var = None,
+            }
+        }
+        Measurement {
+            time_usec: o.time_usec,
+            y,
+            variance: var,
+        }
+    }
+
+    /// One odometry sample: fuse, control, allocate. Always answers with exactly one command.
+    pub fn on_odometry(&mut self, now: Instant, o: &Odometry) -> Step {
+        let t = self.t(now);
+        let meas = self.measurement(o);
+        let mut out = Vec::new();
+        let (fused, steps) = match self.filter.step(&meas, &self.tau_applied) {
+            Ok(report) => {
+                self.supervisor.odometry_fused(t);
+                (true, report.predicted_steps.max(1))
+            }
+            Err(e) => {
+                self.supervisor.odometry_refused(t, &e.to_string());
+                self.refusal_text(now, &e.to_string(), &mut out);
+                (false, 1)
+            }
+        };
+        if o.time_usec > self.last_time_usec || !fused {
+            self.last_time_usec = self.last_time_usec.max(o.time_usec);
+        }
+        let y = fused.then_some(meas.y);
+        let command = self.control(now, o.time_usec, y.as_ref(), steps as f64 * self.dt_s);
+        for e in self.supervisor.tick(t) {
+            out.push(event_text(&e));
+        }
+        Step {
+            command: Some(command),
+            out,
+        }
+    }
+
+    /// A sample that could not even be decoded into odometry: counted, answered if its time
+    /// stamp is known (with the filter's prediction, no measurement fused).
+    pub fn on_refused(&mut self, now: Instant, time_usec: Option<u64>, reason: &str) -> Step {
+        let t = self.t(now);
+        self.supervisor.odometry_refused(t, reason);
+        let mut out = Vec::new();
+        self.refusal_text(now, reason, &mut out);
+        let command = time_usec.map(|ts| self.control(now, ts, None, self.dt_s));
+        Step { command, out }
+    }
+
+    fn refusal_text(&mut self, now: Instant, reason: &str, out: &mut Vec<GcsOut>) {
+        self.refused_since_text += 1;
+        let due = self
+            .last_refusal_text
+            .is_none_or(|t| now.saturating_duration_since(t) >= REFUSAL_TEXT_PERIOD);
+        if due {
+            tracing::warn!("odometry refused ({} since last report): {reason}", self.refused_since_text);
+            out.push(GcsOut::StatusText {
+                severity: Severity::Warning,
+                text: format!("Odometry refused x{}: {reason}", self.refused_since_text),
+            });
+            self.last_refusal_text = Some(now);
+            self.refused_since_text = 0;
+        }
+    }
+
+    /// Applies a new hold request from the supervisor (mode entry, arming, setpoint).
+    fn apply_hold_request(&mut self) {
+        let req = self.supervisor.hold_request();
+        if self.applied_epoch == Some(req.epoch) {
+            return;
+        }
+        if !self.filter.is_initialized() {
+            return;
+        }
+        self.applied_epoch = Some(req.epoch);
+        let pose = self.filter.pose_ned();
+        let vel = self.filter.velocity_ned();
+        let restart = !self.reference_live;
+        match req.target {
+            Target::HoldCurrentPose | Target::Manual => {
+                // Hold where we are: start the reference at the estimate (bumpless).
+                let _ = self.reference.reset(&pose, &vel);
+                let _ = self.reference.set_target(&pose);
+                self.target = Some(pose);
+                self.setpoint = None;
+            }
+            Target::Setpoint => {
+                let mut tgt = self.target.clone().unwrap_or_else(|| pose.clone());
+                if let Some(sp) = self.setpoint {
+                    for (i, d) in self.dofs.iter().enumerate() {
+                        let v = match d {
+                            Dof::X => sp.position_ned_m[0],
+                            Dof::Y => sp.position_ned_m[1],
+                            Dof::Z => sp.position_ned_m[2],
+                            Dof::Yaw => sp.yaw_rad,
+                            Dof::Roll | Dof::Pitch => None,
+                        };
+                        if let Some(v) = v {
+                            tgt[i] = v;
+                        }
+                    }
+                }
+                if restart {
+                    let _ = self.reference.reset(&pose, &vel);
+                }
+                let _ = self.reference.set_target(&tgt);
+                self.target = Some(tgt);
+            }
+            Target::Surface { .. } => {
+                let mut tgt = pose.clone();
+                if let Some(i) = self.dofs.iter().position(|d| *d == Dof::Z) {
+                    tgt[i] = 0.0;
+                }
+                let _ = self.reference.reset(&pose, &vel);
+                let _ = self.reference.set_target(&tgt);
+                self.target = Some(tgt);
+            }
+        }
+        self.reference_live = true;
+    }
+
+    /// The control step for the sample at `time_usec` (`y` = the fused measurement).
+    fn control(&mut self, now: Instant, time_usec: u64, y: Option<&DVector<f64>>, dt_s: f64) -> ThrusterCommand {
+        let n = self.dofs.len();
+        let zero = DVector::zeros(n);
+        if !self.supervisor.thrust_allowed() || !self.filter.is_initialized() {
+            // Disarmed: zero thrust, and the next arming starts the law afresh.
+            self.controller.reset();
+            self.reference_live = false;
+            self.applied_epoch = None;
+            return self.finish(time_usec, &zero);
+        }
+        self.apply_hold_request();
+        let hold = self.supervisor.hold_request().target;
+        let tau = match hold {
+            Target::Manual => {
+                let sticks = match self.manual {
+                    Some((at, s)) if now.saturating_duration_since(at) <= MANUAL_TIMEOUT => s,
+                    _ => [0.0; 4],
+                };
+                let mut tau = DVector::zeros(n);
+                for (i, d) in self.dofs.iter().enumerate() {
+                    let s = match d {
+                        Dof::X => sticks[0],
+                        Dof::Y => sticks[1],
+                        Dof::Z => sticks[2],
+                        Dof::Yaw => sticks[3],
+                        Dof::Roll | Dof::Pitch => 0.0,
+                    };
+                    tau[i] = s * self.config.controller.tau_max[i];
+                }
+                // The position law rests; re-entering a position mode starts it bumplessly.
+                self.controller.reset();
+                tau
+            }
+            Target::HoldCurrentPose | Target::Setpoint | Target::Surface { .. } => {
+                let reference: RefState = self.reference.step(dt_s);
+                let x_hat = self.filter.state_ned();
+                let input = ControlInput {
+                    x_hat_ned: &x_hat,
+                    y_ned: y,
+                    reference: &reference,
+                    heading_rad: self.filter.heading_rad(),
+                    saturated: &self.saturated,
+                    dt_s,
+                };
+                match self.controller.step(&input) {
+                    Ok(o) => {
+                        let mut tau = o.tau_body;
+                        if let Target::Surface { .. } = hold {
+                            // SURFACE: no horizontal thrust and no yaw; depth (if controlled)
+                            // ascends under the law.
+                            for (i, d) in self.dofs.iter().enumerate() {
+                                if *d != Dof::Z {
+                                    tau[i] = 0.0;
+                                }
+                            }
+                        }
+                        tau
+                    }
+                    Err(e) => {
+                        tracing::error!("control step refused its inputs: {e}; zero thrust");
+                        zero.clone()
+                    }
+                }
+            }
+        };
+        self.finish(time_usec, &tau)
+    }
+
+    fn finish(&mut self, time_usec: u64, tau: &DVector<f64>) -> ThrusterCommand {
+        let alloc: Allocation = self.allocator.allocate(tau);
+        if alloc.fault.is_some() {
+            self.allocation_faults += 1;
+        }
+        self.saturated = alloc.saturated_dofs.clone();
+        self.tau_applied = alloc.achieved_tau.clone();
+        let mut controls = [0.0f32; 8];
+        for (c, v) in controls.iter_mut().zip(alloc.commands.iter()) {
+            // Allocation keeps commands finite and in [-1, 1]; the clamp is a last guard.
+            *c = if v.is_finite() { v.clamp(-1.0, 1.0) as f32 } else { 0.0 };
+        }
+        ThrusterCommand {
+            time_usec,
+            controls,
+            count: self.thruster_count.min(8),
+        }
+    }
+
+    /// A request from a ground station. `ack` is the command number that must be answered
+    /// with exactly one COMMAND_ACK (None for plain messages such as PARAM_SET).
+    pub fn on_gcs(&mut self, now: Instant, sender: Sender, req: GcsRequest, ack: Option<u16>) -> Outputs {
+        let t = self.t(now);
+        let mut o = Outputs::default();
+        let acker = |o: &mut Outputs, command: u16, result: CommandResult| {
+            o.out.push((
+                Route::Sender,
+                GcsOut::CommandAck {
+                    command,
+                    result,
+                    target_system: sender.system,
+                    target_component: sender.component,
+                },
+            ));
+        };
+        match req {
+            GcsRequest::Heartbeat { .. } => {}
+            GcsRequest::Arm { force } => {
+                let d = self.supervisor.request_arm(t, force);
+                self.decision(&mut o, &d);
+                acker(&mut o, ack.unwrap_or(cmd::COMPONENT_ARM_DISARM), d.result);
+            }
+            GcsRequest::Disarm { force } => {
+                let d = self.supervisor.request_disarm(t, force);
+                self.decision(&mut o, &d);
+                acker(&mut o, ack.unwrap_or(cmd::COMPONENT_ARM_DISARM), d.result);
+                if !self.supervisor.armed() {
+                    o.command = Some(self.zero_command());
+                }
+            }
+            GcsRequest::SetMode(mode) => {
+                let d = self.supervisor.request_mode(t, mode.custom_mode());
+                self.decision(&mut o, &d);
+                acker(&mut o, ack.unwrap_or(cmd::DO_SET_MODE), d.result);
+            }
+            GcsRequest::SetModeUnknown { custom_mode } => {
+                let d = self.supervisor.request_mode(t, custom_mode);
+                self.decision(&mut o, &d);
+                acker(&mut o, ack.unwrap_or(cmd::DO_SET_MODE), d.result);
+            }
+            GcsRequest::SetPositionTarget(sp) => {
+                let d = self.supervisor.setpoint_received(t);
+                if d.result == CommandResult::Accepted {
+                    self.setpoint = Some(sp);
+                    tracing::info!("setpoint {:?} yaw {:?}", sp.position_ned_m, sp.yaw_rad);
+                }
+                self.decision(&mut o, &d);
+            }
+            GcsRequest::ParamSet { name, value } => self.param_set(&mut o, &name, value),
+            GcsRequest::ParamRequestRead(r) => {
+                let idx = match r {
+                    ParamRef::Index(i) => Some(usize::from(i)),
+                    ParamRef::Name(n) => PARAMS.iter().position(|p| *p == n),
+                };
+                if let Some(i) = idx.filter(|i| *i < PARAMS.len()) {
+                    o.out.push((Route::Sender, self.param_value(i)));
+                }
+            }
+            GcsRequest::ParamRequestList => {
+                for i in 0..PARAMS.len() {
+                    o.out.push((Route::Sender, self.param_value(i)));
+                }
+            }
+            GcsRequest::Command { id, params, .. } => {
+                let result = match id {
+                    cmd::REQUEST_AUTOPILOT_CAPABILITIES => {
+                        o.out.push((Route::Sender, GcsOut::AutopilotVersion));
+                        CommandResult::Accepted
+                    }
+                    cmd::REQUEST_MESSAGE => {
+                        let which = params[0];
+                        if which == msg_id::AUTOPILOT_VERSION {
+                            o.out.push((Route::Sender, GcsOut::AutopilotVersion));
+                            CommandResult::Accepted
+                        } else if which == msg_id::HEARTBEAT {
+                            o.out.push((Route::Sender, GcsOut::Heartbeat(self.status(&LinkStats::default()))));
+                            CommandResult::Accepted
+                        } else if which == msg_id::SYS_STATUS {
+                            o.out.push((Route::Sender, GcsOut::SysStatus(self.status(&LinkStats::default()))));
+                            CommandResult::Accepted
+                        } else {
+                            CommandResult::Unsupported
+                        }
+                    }
+                    _ => CommandResult::Unsupported,
+                };
+                if result == CommandResult::Unsupported {
+                    tracing::debug!("command {id} unsupported");
+                }
+                acker(&mut o, ack.unwrap_or(id), result);
+            }
+            GcsRequest::ManualControl { x, y, z, r, .. } => {
+                // Axes are [-1000, 1000]; z (throttle) is [0, 1000] with 500 = neutral, as
+                // ArduSub reads it for heave.
+                let s = |v: i16| (f64::from(v) / 1000.0).clamp(-1.0, 1.0);
+                let heave = ((f64::from(z) - 500.0) / 500.0).clamp(-1.0, 1.0);
+                self.manual = Some((now, [s(x), s(y), heave, s(r)]));
+            }
+            GcsRequest::Rejected(rej) => {
+                let text = rejection_text(&rej);
+                o.out.push((
+                    Route::All,
+                    GcsOut::StatusText {
+                        severity: Severity::Warning,
+                        text: text.clone(),
+                    },
+                ));
+                tracing::info!("refused a GCS request: {text}");
+                if let Some(command) = ack {
+                    acker(&mut o, command, CommandResult::Denied);
+                }
+            }
+        }
+        o
+    }
+
+    fn decision(&mut self, o: &mut Outputs, d: &Decision) {
+        if let Some(text) = &d.text {
+            tracing::info!("{text}");
+            o.out.push((
+                Route::All,
+                GcsOut::StatusText {
+                    severity: d.severity,
+                    text: text.clone(),
+                },
+            ));
+        }
+        for e in &d.events {
+            o.out.push((Route::All, event_text(e)));
+        }
+        if !d.events.is_empty() {
+            o.out.push((Route::All, GcsOut::Heartbeat(self.status(&LinkStats::default()))));
+        }
+    }
+
+    fn param_value(&self, index: usize) -> GcsOut {
+        let value = match PARAMS[index] {
+            "CTRL_MODE" => f32::from(self.controller.mode().param_value()),
+            _ => f32::NAN,
+        };
+        GcsOut::ParamValue {
+            name: PARAMS[index].to_string(),
+            value,
+            index: index as u16,
+            count: PARAMS.len() as u16,
+        }
+    }
+
+    fn param_set(&mut self, o: &mut Outputs, name: &str, value: f32) {
+        let Some(index) = PARAMS.iter().position(|p| *p == name) else {
+            o.out.push((
+                Route::Sender,
+                GcsOut::StatusText {
+                    severity: Severity::Warning,
+                    text: format!("PARAM_SET: unknown parameter {name}"),
+                },
+            ));
+            return;
+        };
+        match ControlMode::from_param(f64::from(value)) {
+            Some(mode) => {
+                if mode != self.controller.mode() {
+                    tracing::info!("CTRL_MODE {} -> {}", self.controller.mode().name(), mode.name());
+                    self.controller.set_mode(mode);
+                    self.params_dirty = true;
+                    o.out.push((
+                        Route::All,
+                        GcsOut::StatusText {
+                            severity: Severity::Info,
+                            text: format!("CTRL_MODE {} ({})", mode.param_value(), mode.name()),
+                        },
+                    ));
+                }
+            }
+            None => o.out.push((
+                Route::All,
+                GcsOut::StatusText {
+                    severity: Severity::Warning,
+                    text: format!("CTRL_MODE {value} refused: use 0 PID, 1 LQG, 2 ILQG"),
+                },
+            )),
+        }
+        // Answered with the value now in force (the old one if refused).
+        o.out.push((Route::All, self.param_value(index)));
+    }
+
+    /// The 10 Hz housekeeping: failsafe checks, heartbeat at 1 Hz, telemetry.
+    pub fn tick(&mut self, now: Instant, stats: &LinkStats, dropped_datagrams: u64) -> TickOut {
+        let t = self.t(now);
+        let mut tick = TickOut::default();
+        let was_failsafe = self.supervisor.failsafe().is_some();
+        for e in self.supervisor.tick(t) {
+            if let Event::FailsafeEntered { .. } = e {
+                tracing::warn!("{}", e.text());
+            }
+            tick.out.push(event_text(&e));
+        }
+        if !was_failsafe && self.supervisor.failsafe().is_some() {
+            // The vehicle may have gone silent: stop the thrusters now, do not wait for a sample.
+            tick.command = Some(self.zero_command());
+        }
+        let due = self
+            .last_heartbeat
+            .is_none_or(|h| now.saturating_duration_since(h) >= HEARTBEAT_PERIOD);
+        let mut status = self.status(stats);
+        if dropped_datagrams > 0 {
+            status.errors_comm = status.errors_comm.saturating_add(dropped_datagrams.min(u64::from(u16::MAX)) as u16);
+        }
+        if due {
+            self.last_heartbeat = Some(now);
+            tick.heartbeat = Some(status);
+            tick.out.push(GcsOut::Heartbeat(status));
+            tick.out.push(GcsOut::SysStatus(status));
+        }
+        if self.filter.is_initialized() {
+            let time_boot_ms = (self.last_time_usec / 1000).min(u64::from(u32::MAX)) as u32;
+            tick.out.push(GcsOut::Estimate(self.estimate(time_boot_ms)));
+            if let Some(tgt) = &self.target {
+                let mut pos = [None; 3];
+                let mut yaw = None;
+                for (i, d) in self.dofs.iter().enumerate() {
+                    match d {
+                        Dof::X => pos[0] = Some(tgt[i]),
+                        Dof::Y => pos[1] = Some(tgt[i]),
+                        Dof::Z => pos[2] = Some(tgt[i]),
+                        Dof::Yaw => yaw = Some(tgt[i]),
+                        Dof::Roll | Dof::Pitch => {}
+                    }
+                }
+                tick.out.push(GcsOut::Target(TargetTelemetry {
+                    time_boot_ms,
+                    position_ned_m: pos,
+                    yaw_rad: yaw,
+                }));
+            }
+        }
+        tick
+    }
+
+    fn estimate(&self, time_boot_ms: u32) -> EstimateTelemetry {
+        let pose = self.filter.pose_ned();
+        let vel = self.filter.velocity_ned();
+        let mut p = nalgebra::Vector3::zeros();
+        let mut v = nalgebra::Vector3::zeros();
+        let mut yaw = 0.0;
+        let mut r = 0.0;
+        for (i, d) in self.dofs.iter().enumerate() {
+            match d {
+                Dof::X => (p.x, v.x) = (pose[i], vel[i]),
+                Dof::Y => (p.y, v.y) = (pose[i], vel[i]),
+                Dof::Z => (p.z, v.z) = (pose[i], vel[i]),
+                Dof::Yaw => (yaw, r) = (pose[i], vel[i]),
+                Dof::Roll | Dof::Pitch => {}
+            }
+        }
+        EstimateTelemetry {
+            time_boot_ms,
+            position_ned_m: p,
+            velocity_ned_mps: v,
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+            yaw_rad: crate::control::wrap_pi(yaw),
+            rates_body_radps: nalgebra::Vector3::new(0.0, 0.0, r),
+        }
+    }
+}
+
+fn event_text(e: &Event) -> GcsOut {
+    GcsOut::StatusText {
+        severity: e.severity(),
+        text: e.text(),
+    }
+}
+
+fn rejection_text(r: &Rejection) -> String {
+    match r {
+        Rejection::UnsupportedFrame { frame } => {
+            format!("Setpoint refused: frame {frame}, use LOCAL_NED (1)")
+        }
+        Rejection::NonFinite { field } => format!("Refused: {field} is not finite"),
+        Rejection::CustomModeFlagMissing { base_mode } => {
+            format!("Mode refused: base_mode {base_mode} lacks CUSTOM_MODE")
+        }
+        Rejection::InvalidArmParam { param1 } => format!("Arm refused: param1 {param1} not 0/1"),
+        Rejection::UnsupportedTypeMask { type_mask } => {
+            format!("Setpoint refused: type_mask {type_mask}, position+yaw only")
+        }
+    }
+}
