@@ -1,0 +1,146 @@
+//! Frames: NED and body-aligned coordinates of the controlled DOFs, and heading wrap.
+//!
+//! The design is made at psi = 0, where eta_dot = nu (paper eq. 3). To make it hold at any
+//! heading the estimator and the laws work in *body-aligned* coordinates: with
+//! T(psi) = blockdiag(R2(psi) on the (x, y) pair when both are controlled, 1 for z and yaw),
+//! a NED vector v_n (positions, or NED velocities R(psi) nu) is v_b = T(psi)^T v_n in
+//! body-aligned coordinates (Fossen 2021 eq. 2.40 restricted to the horizontal plane). A state
+//! x = [eta; nu] (2n) is transformed with blockdiag(T, T).
+
+use std::f64::consts::{PI, TAU};
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::config::Dof;
+
+use super::ControlError;
+
+/// Wrap an angle to (-pi, pi]. A non-finite input stays non-finite.
+pub fn wrap_pi(angle_rad: f64) -> f64 {
+    let w = angle_rad.rem_euclid(TAU); // [0, 2 pi)
+    if w > PI { w - TAU } else { w }
+}
+
+/// Where each controlled DOF sits in the n-vectors (order of `controller.dofs`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DofLayout {
+    dofs: Vec<Dof>,
+    /// Indices of x and y when both are controlled (the rotated pair).
+    xy: Option<(usize, usize)>,
+    yaw: Option<usize>,
+}
+
+impl DofLayout {
+    /// Layout of `dofs`; each DOF at most once, at least one.
+    pub fn new(dofs: &[Dof]) -> Result<DofLayout, ControlError> {
+        if dofs.is_empty() {
+            return Err(ControlError::NoDofs);
+        }
+        for (i, d) in dofs.iter().enumerate() {
+            if dofs[..i].contains(d) {
+                return Err(ControlError::DuplicateDof(d.name()));
+            }
+        }
+        let pos = |d: Dof| dofs.iter().position(|&x| x == d);
+        let xy = match (pos(Dof::X), pos(Dof::Y)) {
+            (Some(ix), Some(iy)) => Some((ix, iy)),
+            _ => None,
+        };
+        Ok(DofLayout {
+            dofs: dofs.to_vec(),
+            xy,
+            yaw: pos(Dof::Yaw),
+        })
+    }
+
+    /// Number of controlled DOFs n.
+    pub fn n(&self) -> usize {
+        self.dofs.len()
+    }
+
+    pub fn dofs(&self) -> &[Dof] {
+        &self.dofs
+    }
+
+    /// Index of the heading in the n-vectors, if yaw is controlled.
+    pub fn yaw_index(&self) -> Option<usize> {
+        self.yaw
+    }
+
+    /// T(psi) (n x n): NED = T body.
+    pub fn rotation(&self, psi_rad: f64) -> DMatrix<f64> {
+        let mut t = DMatrix::identity(self.n(), self.n());
+        if let Some((ix, iy)) = self.xy {
+            let (s, c) = psi_rad.sin_cos();
+            t[(ix, ix)] = c;
+            t[(ix, iy)] = -s;
+            t[(iy, ix)] = s;
+            t[(iy, iy)] = c;
+        }
+        t
+    }
+
+    /// blockdiag(T, T) (2n x 2n) for x = [eta; nu].
+    pub fn state_rotation(&self, psi_rad: f64) -> DMatrix<f64> {
+        let n = self.n();
+        let t = self.rotation(psi_rad);
+        let mut out = DMatrix::zeros(2 * n, 2 * n);
+        out.view_mut((0, 0), (n, n)).copy_from(&t);
+        out.view_mut((n, n), (n, n)).copy_from(&t);
+        out
+    }
+
+    /// v_b = T(psi)^T v_n for an n-vector.
+    pub fn ned_to_body(&self, v_ned: &DVector<f64>, psi_rad: f64) -> DVector<f64> {
+        self.rotation(psi_rad).transpose() * v_ned
+    }
+
+    /// v_n = T(psi) v_b for an n-vector.
+    pub fn body_to_ned(&self, v_body: &DVector<f64>, psi_rad: f64) -> DVector<f64> {
+        self.rotation(psi_rad) * v_body
+    }
+
+    /// Wrap every angular entry of an n-vector (or the first n of a 2n state) to (-pi, pi].
+    pub fn wrap_angles(&self, v: &mut DVector<f64>) {
+        for (i, d) in self.dofs.iter().enumerate() {
+            if d.is_angular() && i < v.len() {
+                v[i] = wrap_pi(v[i]);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrap_takes_the_short_way() {
+        // A step 3.0 -> -3.0 rad turns +0.283 rad, not -6.0.
+        let turn = wrap_pi(-3.0 - 3.0);
+        assert!((turn - (TAU - 6.0)).abs() < 1e-12, "got {turn}");
+        assert!((wrap_pi(PI) - PI).abs() < 1e-15);
+        assert!((wrap_pi(-PI) - PI).abs() < 1e-15);
+        assert!(wrap_pi(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn rotation_is_orthogonal_and_ned_equals_t_body() {
+        let l = DofLayout::new(&[Dof::X, Dof::Y, Dof::Yaw]).unwrap();
+        let t = l.rotation(0.7);
+        let i = &t * t.transpose();
+        assert!((i - DMatrix::identity(3, 3)).norm() < 1e-12);
+        // Surge 1 m/s at heading 90 deg is 1 m/s east.
+        let v_n = l.body_to_ned(&DVector::from_vec(vec![1.0, 0.0, 0.0]), PI / 2.0);
+        assert!((v_n - DVector::from_vec(vec![0.0, 1.0, 0.0])).norm() < 1e-12);
+    }
+
+    #[test]
+    fn layout_rejects_duplicates() {
+        assert!(DofLayout::new(&[Dof::X, Dof::X]).is_err());
+        assert!(DofLayout::new(&[]).is_err());
+        let l = DofLayout::new(&[Dof::X, Dof::Z, Dof::Yaw]).unwrap();
+        // x without y: nothing to rotate.
+        assert_eq!(l.rotation(1.0), DMatrix::identity(3, 3));
+    }
+}
