@@ -368,3 +368,332 @@ impl Controller {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::test_support::{paper, truth::Plant};
+    use super::*;
+    use crate::estimator::{KalmanFilter, KalmanMatrices, Measurement};
+    use std::f64::consts::FRAC_PI_2;
+
+    const DOFS: [Dof; 3] = [Dof::X, Dof::Y, Dof::Yaw];
+    const PID: ([f64; 3], [f64; 3], [f64; 3]) = (
+        [300.0, 300.0, 200.0],
+        [20.0, 20.0, 10.0],
+        [900.0, 1300.0, 400.0],
+    );
+
+    fn controller(mode: ControlMode) -> Controller {
+        Controller::with_parts(
+            &DOFS,
+            mode,
+            &paper::TAU_MAX,
+            IlqgLaw::new(paper::kx(), paper::ke()).unwrap(),
+            LqgLaw::new(paper::k0()).unwrap(),
+            PidLaw::new(&PID.0, &PID.1, &PID.2).unwrap(),
+        )
+        .unwrap()
+    }
+
+    fn ref_cfg(enabled: bool) -> config::ReferenceModel {
+        config::ReferenceModel {
+            enabled,
+            omega_rad_s: 0.3,
+            zeta: 1.0,
+            max_speed_mps: 0.25,
+            max_accel_mps2: 0.05,
+            max_yaw_rate_radps: 0.15,
+            max_yaw_accel_radps2: 0.05,
+        }
+    }
+
+    fn kf() -> KalmanFilter {
+        let (ad, bd) = paper::ad_bd();
+        let m = KalmanMatrices {
+            ad,
+            bd,
+            c: paper::c(),
+            wd: paper::wd(),
+            vd: paper::vd(),
+            p0: paper::p0(),
+            dt_s: paper::DT_S,
+        };
+        KalmanFilter::new(m, &DOFS, 6.0).unwrap()
+    }
+
+    fn v(a: &[f64]) -> DVector<f64> {
+        DVector::from_row_slice(a)
+    }
+
+    fn one_step(c: &mut Controller, x_hat: &DVector<f64>, r: &RefState, psi: f64) -> ControlOutput {
+        c.step(&ControlInput {
+            x_hat_ned: x_hat,
+            y_ned: None,
+            reference: r,
+            heading_rad: psi,
+            saturated: &[],
+            dt_s: paper::DT_S,
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn heading_error_is_wrapped_the_short_way() {
+        let mut c = controller(ControlMode::Lqg);
+        let x_hat = v(&[0.0, 0.0, 3.0, 0.0, 0.0, 0.0]);
+        let out = one_step(&mut c, &x_hat, &RefState::hold(v(&[0.0, 0.0, -3.0])), 3.0);
+        // Error 3.0 - (-3.0) wraps to -0.283 rad: a positive (short-way) yaw moment.
+        let want = -paper::k0()[(2, 2)] * (6.0 - std::f64::consts::TAU);
+        assert!(
+            (out.tau_body[2] - want).abs() < 1e-9,
+            "{} vs {want}",
+            out.tau_body[2]
+        );
+    }
+
+    #[test]
+    fn same_ned_error_gives_tau_rotated_with_the_heading() {
+        // Isotropic horizontal gains, so the NED force must not depend on the heading.
+        let kx = DMatrix::from_row_slice(
+            3,
+            6,
+            &[
+                400.0, 0.0, 0.0, 1000.0, 0.0, 0.0, //
+                0.0, 400.0, 0.0, 0.0, 1000.0, 0.0, //
+                0.0, 0.0, 240.0, 0.0, 0.0, 470.0,
+            ],
+        );
+        let mk = || {
+            Controller::with_parts(
+                &DOFS,
+                ControlMode::Ilqg,
+                &[1e6, 1e6, 1e6],
+                IlqgLaw::new(kx.clone(), paper::ke()).unwrap(),
+                LqgLaw::new(paper::k0()).unwrap(),
+                PidLaw::new(&PID.0, &PID.1, &PID.2).unwrap(),
+            )
+            .unwrap()
+        };
+        let at = |psi: f64| {
+            let x_hat = v(&[0.3, -0.2, psi, 0.05, 0.1, 0.0]);
+            let r = RefState::hold(v(&[0.0, 0.0, psi]));
+            one_step(&mut mk(), &x_hat, &r, psi).tau_body
+        };
+        let t0 = at(0.0);
+        let t90 = at(FRAC_PI_2);
+        let layout = DofLayout::new(&DOFS).unwrap();
+        let t90_ned = layout.body_to_ned(&t90, FRAC_PI_2);
+        assert!((&t90_ned - &t0).norm() < 1e-9, "{t0} vs {t90_ned}");
+        // At 90 deg body +y points south: the north error is corrected by sway, not surge.
+        assert!(t90[1].abs() > 100.0 && t0[0] < 0.0);
+        // With the paper's (anisotropic) gains it is the body-aligned law at any heading.
+        let mut c = controller(ControlMode::Lqg);
+        let x_hat = v(&[1.0, 0.0, FRAC_PI_2, 0.0, 0.0, 0.0]);
+        let out = one_step(
+            &mut c,
+            &x_hat,
+            &RefState::hold(v(&[0.0, 0.0, FRAC_PI_2])),
+            FRAC_PI_2,
+        );
+        assert!(
+            (out.tau_body[1] - paper::k0()[(1, 1)]).abs() < 1e-9,
+            "{}",
+            out.tau_body
+        );
+        assert!(out.tau_body[0].abs() < 1e-9);
+    }
+
+    struct Run {
+        /// Final truth pose.
+        eta: DVector<f64>,
+        /// Largest |tau_k - tau_{k-1}| (inf norm) at each mode switch.
+        switch_jumps: Vec<f64>,
+        /// Largest |tau_k - tau_{k-1}| away from switches.
+        max_step_change: f64,
+    }
+
+    /// The full loop on the paper AUV's linear model with the current force (REPORT sec. 7,
+    /// constant in NED): KF + controller + reference model, no noise.
+    fn current_loop(mode: ControlMode, t_s: f64, switches: &[(f64, ControlMode)]) -> Run {
+        let dt = paper::DT_S;
+        let mut plant = Plant::new([0.8, -0.5, 0.3]);
+        let mut kf = kf();
+        let mut c = controller(mode);
+        let mut rm = ReferenceModel::new(&ref_cfg(true), &DOFS).unwrap();
+        let mut tau = DVector::zeros(3);
+        let mut run = Run {
+            eta: DVector::zeros(3),
+            switch_jumps: vec![],
+            max_step_change: 0.0,
+        };
+        let steps = (t_s / dt) as u64;
+        for k in 0..steps {
+            let t = k as f64 * dt;
+            let y = plant.y();
+            let m = Measurement {
+                time_usec: 1_000_000 + k * 20_000,
+                y: y.clone(),
+                variance: None,
+            };
+            kf.step(&m, &tau).unwrap();
+            if k == 0 {
+                rm.reset(&kf.pose_ned(), &kf.velocity_ned()).unwrap();
+                rm.set_target(&DVector::zeros(3)).unwrap();
+            }
+            let switched = switches.iter().find(|(ts, _)| (t - ts).abs() < dt / 2.0);
+            if let Some((_, m)) = switched {
+                c.set_mode(*m);
+            }
+            let r = rm.step(dt);
+            let out = c
+                .step(&ControlInput {
+                    x_hat_ned: &kf.state_ned(),
+                    y_ned: Some(&y),
+                    reference: &r,
+                    heading_rad: kf.heading_rad(),
+                    saturated: &[],
+                    dt_s: dt,
+                })
+                .unwrap();
+            let jump = (&out.tau_body - &tau).amax();
+            if switched.is_some() {
+                run.switch_jumps.push(jump);
+            } else if k > 0 {
+                run.max_step_change = run.max_step_change.max(jump);
+            }
+            tau = out.tau_body;
+            let f = &tau + plant.ned_force_in_body(paper::TAU_C);
+            plant.step(&f);
+        }
+        run.eta = plant.eta_ned.clone();
+        run
+    }
+
+    #[test]
+    fn integral_lqg_removes_the_current_offset_and_plain_lqg_does_not() {
+        let ilqg = current_loop(ControlMode::Ilqg, 300.0, &[]);
+        let off = ilqg.eta.rows(0, 2).norm();
+        assert!(off < 1e-3, "integral LQG offset {off} m, {:?}", ilqg.eta);
+        assert!(wrap_pi(ilqg.eta[2]).abs() < 1e-3, "heading {}", ilqg.eta[2]);
+
+        let lqg = current_loop(ControlMode::Lqg, 300.0, &[]);
+        let off = lqg.eta.rows(0, 2).norm();
+        assert!(
+            off > 0.5,
+            "plain LQG offset {off} m (REPORT sec. 7: about 1 m)"
+        );
+    }
+
+    #[test]
+    fn mode_switches_are_bumpless() {
+        use ControlMode::*;
+        let run = current_loop(Ilqg, 240.0, &[(60.0, Pid), (120.0, Lqg), (180.0, Ilqg)]);
+        let j = &run.switch_jumps;
+        assert_eq!(j.len(), 3);
+        assert!(j[0] < 1e-6, "Ilqg -> Pid jump {} N", j[0]);
+        assert!(j[2] < 1e-6, "Lqg -> Ilqg jump {} N", j[2]);
+        // Plain LQG has no state: its jump is bounded by the box only.
+        assert!(j[1] <= 2.0 * 500.0, "Pid -> Lqg jump {}", j[1]);
+        assert!(
+            run.max_step_change < 50.0,
+            "largest change between steps {}",
+            run.max_step_change
+        );
+    }
+
+    /// Perfect state, integral LQG, reference off: a 700 N push in x (beyond the 500 N box)
+    /// for 60 s, then released. Returns (max excursion, overshoot past the setpoint after release).
+    fn saturated_push(anti_windup: bool) -> (f64, f64) {
+        let dt = paper::DT_S;
+        let mut plant = Plant::new([0.0, 0.0, 0.0]);
+        let mut c = controller(ControlMode::Ilqg);
+        c.anti_windup = anti_windup;
+        let r = RefState::hold(DVector::zeros(3));
+        let (mut excursion, mut overshoot) = (0.0f64, 0.0f64);
+        let mut sat = vec![false; 3];
+        for k in 0..(300.0 / dt) as usize {
+            let t = k as f64 * dt;
+            let mut x_hat = DVector::zeros(6);
+            x_hat.rows_mut(0, 3).copy_from(&plant.eta_ned);
+            x_hat.rows_mut(3, 3).copy_from(&plant.velocity_ned());
+            let y = plant.y();
+            let out = c
+                .step(&ControlInput {
+                    x_hat_ned: &x_hat,
+                    y_ned: Some(&y),
+                    reference: &r,
+                    heading_rad: plant.psi(),
+                    saturated: &sat,
+                    dt_s: dt,
+                })
+                .unwrap();
+            sat = out.clipped.clone();
+            let push = if t < 60.0 { 700.0 } else { 0.0 };
+            let f = &out.tau_body + plant.ned_force_in_body([push, 0.0, 0.0]);
+            plant.step(&f);
+            excursion = excursion.max(plant.eta_ned[0]);
+            if t >= 60.0 {
+                overshoot = overshoot.max(-plant.eta_ned[0]);
+            }
+        }
+        (excursion, overshoot)
+    }
+
+    #[test]
+    fn anti_windup_bounds_the_overshoot_after_a_saturated_push() {
+        let (exc_aw, over_aw) = saturated_push(true);
+        let (exc_naive, over_naive) = saturated_push(false);
+        assert!(
+            exc_aw > 10.0 && exc_naive > 5.0,
+            "the push must saturate: {exc_aw} {exc_naive}"
+        );
+        assert!(
+            over_aw < 0.3 * exc_aw,
+            "anti-windup overshoot {over_aw} m of {exc_aw} m"
+        );
+        assert!(
+            over_naive > 3.0 * over_aw.max(0.1),
+            "naive {over_naive} m vs anti-windup {over_aw} m"
+        );
+    }
+
+    #[test]
+    fn integrator_only_shrinks_on_a_saturated_dof() {
+        let layout = DofLayout::new(&DOFS).unwrap();
+        let mut i = Integrator::zeros(3);
+        i.set_body(&layout, 0.0, &v(&[1.0, -1.0, 0.5]));
+        i.advance(
+            &layout,
+            0.0,
+            &v(&[0.1, 0.1, 0.1]),
+            &[true, true, false],
+            true,
+        );
+        let e = i.body(&layout, 0.0);
+        assert_eq!(e, v(&[1.0, -0.9, 0.6]));
+    }
+
+    #[test]
+    fn bad_inputs_are_refused() {
+        let mut c = controller(ControlMode::Ilqg);
+        let r = RefState::hold(DVector::zeros(3));
+        let bad = v(&[f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        let input = ControlInput {
+            x_hat_ned: &bad,
+            y_ned: None,
+            reference: &r,
+            heading_rad: 0.0,
+            saturated: &[],
+            dt_s: 0.02,
+        };
+        assert!(matches!(c.step(&input), Err(ControlError::NonFinite(_))));
+        let short = DVector::zeros(4);
+        assert!(matches!(
+            c.step(&ControlInput {
+                x_hat_ned: &short,
+                ..input
+            }),
+            Err(ControlError::Shape { .. })
+        ));
+    }
+}

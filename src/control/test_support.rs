@@ -120,3 +120,68 @@ pub mod paper {
         c
     }
 }
+
+/// Truth model for closed-loop tests: the paper AUV's discrete linear model in body-aligned
+/// coordinates (exactly what the filter assumes), state kept as NED pose and body velocity.
+pub mod truth {
+    use nalgebra::{DMatrix, DVector};
+
+    use super::paper;
+    use crate::config::Dof;
+    use crate::control::frame::DofLayout;
+
+    pub struct Plant {
+        pub eta_ned: DVector<f64>,
+        pub nu_body: DVector<f64>,
+        ad: DMatrix<f64>,
+        bd: DMatrix<f64>,
+        layout: DofLayout,
+    }
+
+    impl Plant {
+        pub fn new(eta_ned: [f64; 3]) -> Plant {
+            let (ad, bd) = paper::ad_bd();
+            Plant {
+                eta_ned: DVector::from_row_slice(&eta_ned),
+                nu_body: DVector::zeros(3),
+                ad,
+                bd,
+                layout: DofLayout::new(&[Dof::X, Dof::Y, Dof::Yaw]).expect("layout"),
+            }
+        }
+
+        pub fn psi(&self) -> f64 {
+            self.eta_ned[2]
+        }
+
+        /// A NED force (x, y) and yaw moment as body-axis tau at the current heading.
+        pub fn ned_force_in_body(&self, f_ned: [f64; 3]) -> DVector<f64> {
+            self.layout
+                .ned_to_body(&DVector::from_row_slice(&f_ned), self.psi())
+        }
+
+        /// NED velocity R nu.
+        pub fn velocity_ned(&self) -> DVector<f64> {
+            self.layout.body_to_ned(&self.nu_body, self.psi())
+        }
+
+        /// One 20 ms step with the body force `tau_body` held.
+        pub fn step(&mut self, tau_body: &DVector<f64>) {
+            let psi = self.psi();
+            let mut xb = DVector::zeros(6);
+            xb.rows_mut(0, 3)
+                .copy_from(&self.layout.ned_to_body(&self.eta_ned, psi));
+            xb.rows_mut(3, 3).copy_from(&self.nu_body);
+            let xb = &self.ad * xb + &self.bd * tau_body;
+            self.eta_ned = self.layout.body_to_ned(&xb.rows(0, 3).into_owned(), psi);
+            self.nu_body = xb.rows(3, 3).into_owned();
+        }
+
+        /// Measured pose, heading wrapped.
+        pub fn y(&self) -> DVector<f64> {
+            let mut y = self.eta_ned.clone();
+            y[2] = crate::control::wrap_pi(y[2]);
+            y
+        }
+    }
+}
