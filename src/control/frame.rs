@@ -136,6 +136,18 @@ mod tests {
     }
 
     #[test]
+    fn four_dof_rotates_only_the_horizontal_pair() {
+        let l = DofLayout::new(&[Dof::X, Dof::Y, Dof::Z, Dof::Yaw]).unwrap();
+        let t = l.rotation(1.2);
+        assert_eq!(t[(2, 2)], 1.0);
+        assert_eq!(t[(3, 3)], 1.0);
+        assert!((t[(0, 1)] + 1.2f64.sin()).abs() < 1e-15);
+        let s = l.state_rotation(1.2);
+        assert!((s.view((4, 4), (4, 4)) - &t).norm() < 1e-15);
+        assert_eq!(l.yaw_index(), Some(3));
+    }
+
+    #[test]
     fn layout_rejects_duplicates() {
         assert!(DofLayout::new(&[Dof::X, Dof::X]).is_err());
         assert!(DofLayout::new(&[]).is_err());

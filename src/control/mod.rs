@@ -506,6 +506,8 @@ mod tests {
     struct Run {
         /// Final truth pose.
         eta: DVector<f64>,
+        /// Final tau (body).
+        tau: DVector<f64>,
         /// Largest |tau_k - tau_{k-1}| (inf norm) at each mode switch.
         switch_jumps: Vec<f64>,
         /// Largest |tau_k - tau_{k-1}| away from switches.
@@ -523,6 +525,7 @@ mod tests {
         let mut tau = DVector::zeros(3);
         let mut run = Run {
             eta: DVector::zeros(3),
+            tau: DVector::zeros(3),
             switch_jumps: vec![],
             max_step_change: 0.0,
         };
@@ -566,6 +569,7 @@ mod tests {
             plant.step(&f);
         }
         run.eta = plant.eta_ned.clone();
+        run.tau = tau;
         run
     }
 
@@ -575,6 +579,13 @@ mod tests {
         let off = ilqg.eta.rows(0, 2).norm();
         assert!(off < 1e-3, "integral LQG offset {off} m, {:?}", ilqg.eta);
         assert!(wrap_pi(ilqg.eta[2]).abs() < 1e-3, "heading {}", ilqg.eta[2]);
+        // Sign of Ke (REPORT sec. 10.2): the steady tau cancels the current, tau = -tau_c.
+        let tau_c = DVector::from_row_slice(&paper::TAU_C);
+        assert!(
+            (&ilqg.tau + &tau_c).amax() < 1e-3,
+            "steady tau {}",
+            ilqg.tau
+        );
 
         let lqg = current_loop(ControlMode::Lqg, 300.0, &[]);
         let off = lqg.eta.rows(0, 2).norm();
