@@ -1,1 +1,710 @@
-//! TODO(control): filled by its issue work.
+//! Control laws: integral LQG (paper eq. 12-14, the default), plain LQG and PID baselines,
+//! anti-windup tied to saturation, bumpless switching, and the reference model.
+//!
+//! # Frames
+//! The gains are designed at psi = 0 with eta_dot = nu (paper eq. 3). Every law runs in
+//! body-aligned coordinates ([`frame`]): with T(psi) = blockdiag(R2(psi) on (x, y), 1 for z
+//! and yaw), the error is err_b = blockdiag(T, T)^T (x_hat_n - x_ref_n) with the heading
+//! error wrapped to (-pi, pi], and tau comes out in body axes (N, N m). The integral state e
+//! is stored in NED, so a world-fixed current force stays put while the vehicle turns, and is
+//! rotated into body axes for the law.
+//!
+//! # One control step ([`Controller::step`]), REPORT sec. 5 order
+//! The caller has already fused y_k into the filter (current-estimator form). Then:
+//! 1. err_b = T^T (x_hat_k - x_ref_k), heading wrapped;
+//! 2. u_k = law(err_b, e_b), clipped per DOF to `tau_max`;
+//! 3. e_{k+1} = e_k + dt T^T (ref_k - y_k) (forward Euler of the **measurement**, REPORT
+//!    sec. 10.1; heading wrapped), with the anti-windup rule below;
+//! 4. the caller applies u_k and uses the tau actually applied in the filter's time update.
+//!
+//! # Anti-windup
+//! A DOF counts as saturated when this step's clip hit `tau_max` on it, or the last
+//! allocation reported it saturated. On a saturated DOF the integrator may only shrink: an
+//! update that would grow |e_b,i| is skipped (conditional integration, as
+//! ArduPilot's `AC_PID` limit flag). Unsaturated DOFs integrate normally.
+//!
+//! # Bumpless switching
+//! [`Controller::set_mode`] takes effect at the next step, which initialises the new law's
+//! integrator so that its first (clipped) output equals the last output:
+//! integral LQG solves -Ke e = u_prev + Kx err_b; PID sets Ki e = u_prev - P - D per DOF.
+//! Plain LQG has no state: its first output jumps by u_lqg - u_prev, at most the distance
+//! between two points of the tau_max box (2 tau_max per DOF). A PID DOF with Ki = 0 (or a
+//! singular Ke) can also jump. Setpoint changes are made bumpless by the reference model
+//! ([`reference`]), which starts from the estimate and moves continuously.
+
+pub mod frame;
+pub mod ilqg;
+pub mod pid;
+pub mod reference;
+
+#[cfg(test)]
+pub(crate) mod test_support;
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::config::{self, ControlMode, Dof};
+
+pub use frame::{DofLayout, wrap_pi};
+pub use ilqg::{IlqgLaw, LqgLaw};
+pub use pid::PidLaw;
+pub use reference::{RefState, ReferenceModel};
+
+/// Errors of construction and of malformed inputs.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ControlError {
+    #[error("no controlled DOFs")]
+    NoDofs,
+    #[error("DOF {0} listed twice")]
+    DuplicateDof(&'static str),
+    #[error("{what}: expected {expected:?} (rows, cols), got {got:?}")]
+    Shape {
+        what: &'static str,
+        expected: (usize, usize),
+        got: (usize, usize),
+    },
+    #[error("{0}: non-finite or out-of-range value")]
+    NonFinite(&'static str),
+}
+
+/// Gains from the design (n = number of controlled DOFs, columns of Kx and K0 are [eta; nu]).
+#[derive(Debug, Clone)]
+pub struct ControlGains {
+    /// Integral LQG state gain, n x 2n.
+    pub kx: DMatrix<f64>,
+    /// Integral LQG integral gain, n x n (negative with e = int(ref - y)).
+    pub ke: DMatrix<f64>,
+    /// Plain LQG gain, n x 2n.
+    pub k0: DMatrix<f64>,
+}
+
+/// Inputs of one control step. All NED, in the order of `dofs`.
+#[derive(Debug, Clone, Copy)]
+pub struct ControlInput<'a> {
+    /// Filter estimate x_hat = [eta; R nu] (2n) after fusing this sample.
+    pub x_hat_ned: &'a DVector<f64>,
+    /// This sample's measured pose y (n), or None when it was not fused (refused by the
+    /// filter): the integrator then holds.
+    pub y_ned: Option<&'a DVector<f64>>,
+    /// Reference state from [`ReferenceModel::step`].
+    pub reference: &'a RefState,
+    /// Heading used for the body-aligned transform (the estimate's, rad).
+    pub heading_rad: f64,
+    /// Per-DOF saturation reported by the last allocation (empty = none).
+    pub saturated: &'a [bool],
+    /// Step length, s (the integrator's dt).
+    pub dt_s: f64,
+}
+
+/// Outputs of one control step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControlOutput {
+    /// Generalized force in body axes, N / N m, clipped to `tau_max`.
+    pub tau_body: DVector<f64>,
+    /// The law's demand before the clip.
+    pub tau_demand_body: DVector<f64>,
+    /// Per DOF: the clip was active.
+    pub clipped: Vec<bool>,
+}
+
+/// An integral state stored in NED (see module docs), with the anti-windup rule.
+#[derive(Debug, Clone)]
+struct Integrator {
+    e_ned: DVector<f64>,
+}
+
+impl Integrator {
+    fn zeros(n: usize) -> Integrator {
+        Integrator {
+            e_ned: DVector::zeros(n),
+        }
+    }
+
+    fn body(&self, layout: &DofLayout, psi: f64) -> DVector<f64> {
+        layout.ned_to_body(&self.e_ned, psi)
+    }
+
+    fn set_body(&mut self, layout: &DofLayout, psi: f64, e_body: &DVector<f64>) {
+        self.e_ned = layout.body_to_ned(e_body, psi);
+    }
+
+    /// e_b += inc_b, except where saturated and the update would grow |e_b,i|.
+    fn advance(
+        &mut self,
+        layout: &DofLayout,
+        psi: f64,
+        inc_body: &DVector<f64>,
+        saturated: &[bool],
+        anti_windup: bool,
+    ) {
+        let mut e = self.body(layout, psi);
+        for i in 0..e.len() {
+            let next = e[i] + inc_body[i];
+            let sat = saturated.get(i).copied().unwrap_or(false);
+            if !(anti_windup && sat && next.abs() > e[i].abs()) {
+                e[i] = next;
+            }
+        }
+        self.set_body(layout, psi, &e);
+    }
+}
+
+/// The active law behind one interface (parameter `CTRL_MODE`).
+#[derive(Debug, Clone)]
+pub struct Controller {
+    layout: DofLayout,
+    mode: ControlMode,
+    ilqg: IlqgLaw,
+    lqg: LqgLaw,
+    pid: PidLaw,
+    tau_max: DVector<f64>,
+    e_ilqg: Integrator,
+    e_pid: Integrator,
+    last_tau: DVector<f64>,
+    /// A mode switch waiting for the next step's bumpless initialisation.
+    pending_switch: bool,
+    anti_windup: bool,
+}
+
+impl Controller {
+    /// From the validated config (`dofs`, `mode`, `tau_max`, `pid`) and the design's gains.
+    pub fn new(cfg: &config::Controller, gains: ControlGains) -> Result<Controller, ControlError> {
+        Controller::with_parts(
+            &cfg.dofs,
+            cfg.mode,
+            &cfg.tau_max,
+            IlqgLaw::new(gains.kx, gains.ke)?,
+            LqgLaw::new(gains.k0)?,
+            PidLaw::new(&cfg.pid.kp, &cfg.pid.ki, &cfg.pid.kd)?,
+        )
+    }
+
+    /// From explicit parts; every law must have n = `dofs.len()`, `tau_max` > 0.
+    pub fn with_parts(
+        dofs: &[Dof],
+        mode: ControlMode,
+        tau_max: &[f64],
+        ilqg: IlqgLaw,
+        lqg: LqgLaw,
+        pid: PidLaw,
+    ) -> Result<Controller, ControlError> {
+        let layout = DofLayout::new(dofs)?;
+        let n = layout.n();
+        for (what, m) in [
+            ("IlqgLaw", ilqg.n()),
+            ("LqgLaw", lqg.n()),
+            ("PidLaw", pid.n()),
+            ("tau_max", tau_max.len()),
+        ] {
+            if m != n {
+                return Err(ControlError::Shape {
+                    what,
+                    expected: (n, 1),
+                    got: (m, 1),
+                });
+            }
+        }
+        if tau_max.iter().any(|t| !t.is_finite() || *t <= 0.0) {
+            return Err(ControlError::NonFinite("tau_max"));
+        }
+        Ok(Controller {
+            layout,
+            mode,
+            ilqg,
+            lqg,
+            pid,
+            tau_max: DVector::from_column_slice(tau_max),
+            e_ilqg: Integrator::zeros(n),
+            e_pid: Integrator::zeros(n),
+            last_tau: DVector::zeros(n),
+            pending_switch: false,
+            anti_windup: true,
+        })
+    }
+
+    pub fn mode(&self) -> ControlMode {
+        self.mode
+    }
+
+    pub fn layout(&self) -> &DofLayout {
+        &self.layout
+    }
+
+    /// Switch law; bumpless from the last output at the next [`step`](Self::step). Setting the
+    /// active mode again does nothing.
+    pub fn set_mode(&mut self, mode: ControlMode) {
+        if mode != self.mode {
+            self.mode = mode;
+            self.pending_switch = true;
+        }
+    }
+
+    /// Zero the integrators and the last output (e.g. on arming, after zero thrust).
+    pub fn reset(&mut self) {
+        let n = self.layout.n();
+        self.e_ilqg = Integrator::zeros(n);
+        self.e_pid = Integrator::zeros(n);
+        self.last_tau = DVector::zeros(n);
+        self.pending_switch = false;
+    }
+
+    /// The last clipped output, body axes.
+    pub fn last_tau_body(&self) -> &DVector<f64> {
+        &self.last_tau
+    }
+
+    /// The active law's integral state e = int(ref - y) in NED (zeros for plain LQG).
+    pub fn integral_ned(&self) -> DVector<f64> {
+        match self.mode {
+            ControlMode::Ilqg => self.e_ilqg.e_ned.clone(),
+            ControlMode::Pid => self.e_pid.e_ned.clone(),
+            ControlMode::Lqg => DVector::zeros(self.layout.n()),
+        }
+    }
+
+    /// One control step (see the module docs for the order and the anti-windup rule).
+    /// Malformed or non-finite inputs are refused and change nothing.
+    pub fn step(&mut self, input: &ControlInput<'_>) -> Result<ControlOutput, ControlError> {
+        let n = self.layout.n();
+        let psi = input.heading_rad;
+        self.check(input)?;
+
+        // err_b = T^T (x_hat - x_ref), heading wrapped.
+        let mut err_n = DVector::zeros(2 * n);
+        for i in 0..n {
+            err_n[i] = input.x_hat_ned[i] - input.reference.position[i];
+            err_n[n + i] = input.x_hat_ned[n + i] - input.reference.velocity[i];
+        }
+        self.layout.wrap_angles(&mut err_n);
+        let err_b = self.layout.state_rotation(psi).transpose() * err_n;
+
+        if self.pending_switch {
+            self.pending_switch = false;
+            let u_prev = self.last_tau.clone();
+            match self.mode {
+                ControlMode::Ilqg => {
+                    let e = self
+                        .ilqg
+                        .integral_for_output(&u_prev, &err_b)
+                        .unwrap_or_else(|| DVector::zeros(n));
+                    self.e_ilqg.set_body(&self.layout, psi, &e);
+                }
+                ControlMode::Pid => {
+                    let e = self.pid.integral_for_output(&u_prev, &err_b);
+                    self.e_pid.set_body(&self.layout, psi, &e);
+                }
+                ControlMode::Lqg => {}
+            }
+        }
+
+        let demand = match self.mode {
+            ControlMode::Ilqg => self
+                .ilqg
+                .output(&err_b, &self.e_ilqg.body(&self.layout, psi)),
+            ControlMode::Lqg => self.lqg.output(&err_b),
+            ControlMode::Pid => self.pid.output(&err_b, &self.e_pid.body(&self.layout, psi)),
+        };
+        let mut tau = demand.clone();
+        let mut clipped = vec![false; n];
+        for i in 0..n {
+            let lim = self.tau_max[i];
+            if tau[i].abs() > lim {
+                tau[i] = tau[i].clamp(-lim, lim);
+                clipped[i] = true;
+            }
+        }
+
+        if let Some(y) = input.y_ned {
+            let mut d = &input.reference.position - y;
+            self.layout.wrap_angles(&mut d);
+            let inc_b = self.layout.ned_to_body(&d, psi) * input.dt_s;
+            let sat: Vec<bool> = (0..n)
+                .map(|i| clipped[i] || input.saturated.get(i).copied().unwrap_or(false))
+                .collect();
+            let integ = match self.mode {
+                ControlMode::Ilqg => Some(&mut self.e_ilqg),
+                ControlMode::Pid => Some(&mut self.e_pid),
+                ControlMode::Lqg => None,
+            };
+            if let Some(integ) = integ {
+                integ.advance(&self.layout, psi, &inc_b, &sat, self.anti_windup);
+            }
+        }
+
+        self.last_tau = tau.clone();
+        Ok(ControlOutput {
+            tau_body: tau,
+            tau_demand_body: demand,
+            clipped,
+        })
+    }
+
+    fn check(&self, input: &ControlInput<'_>) -> Result<(), ControlError> {
+        let n = self.layout.n();
+        let shape = |what, v: &DVector<f64>, len: usize| {
+            if v.len() != len {
+                Err(ControlError::Shape {
+                    what,
+                    expected: (len, 1),
+                    got: (v.len(), 1),
+                })
+            } else if v.iter().any(|x| !x.is_finite()) {
+                Err(ControlError::NonFinite(what))
+            } else {
+                Ok(())
+            }
+        };
+        shape("x_hat_ned", input.x_hat_ned, 2 * n)?;
+        shape("reference.position", &input.reference.position, n)?;
+        shape("reference.velocity", &input.reference.velocity, n)?;
+        if let Some(y) = input.y_ned {
+            shape("y_ned", y, n)?;
+        }
+        if !input.heading_rad.is_finite() {
+            return Err(ControlError::NonFinite("heading_rad"));
+        }
+        if !(input.dt_s.is_finite() && input.dt_s >= 0.0) {
+            return Err(ControlError::NonFinite("dt_s"));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::test_support::{paper, truth::Plant};
+    use super::*;
+    use crate::estimator::{KalmanFilter, KalmanMatrices, Measurement};
+    use std::f64::consts::FRAC_PI_2;
+
+    const DOFS: [Dof; 3] = [Dof::X, Dof::Y, Dof::Yaw];
+    const PID: ([f64; 3], [f64; 3], [f64; 3]) = (
+        [300.0, 300.0, 200.0],
+        [20.0, 20.0, 10.0],
+        [900.0, 1300.0, 400.0],
+    );
+
+    fn controller(mode: ControlMode) -> Controller {
+        Controller::with_parts(
+            &DOFS,
+            mode,
+            &paper::TAU_MAX,
+            IlqgLaw::new(paper::kx(), paper::ke()).unwrap(),
+            LqgLaw::new(paper::k0()).unwrap(),
+            PidLaw::new(&PID.0, &PID.1, &PID.2).unwrap(),
+        )
+        .unwrap()
+    }
+
+    fn ref_cfg(enabled: bool) -> config::ReferenceModel {
+        config::ReferenceModel {
+            enabled,
+            omega_rad_s: 0.3,
+            zeta: 1.0,
+            max_speed_mps: 0.25,
+            max_accel_mps2: 0.05,
+            max_yaw_rate_radps: 0.15,
+            max_yaw_accel_radps2: 0.05,
+        }
+    }
+
+    fn kf() -> KalmanFilter {
+        let (ad, bd) = paper::ad_bd();
+        let m = KalmanMatrices {
+            ad,
+            bd,
+            c: paper::c(),
+            wd: paper::wd(),
+            vd: paper::vd(),
+            p0: paper::p0(),
+            dt_s: paper::DT_S,
+        };
+        KalmanFilter::new(m, &DOFS, 6.0).unwrap()
+    }
+
+    fn v(a: &[f64]) -> DVector<f64> {
+        DVector::from_row_slice(a)
+    }
+
+    fn one_step(c: &mut Controller, x_hat: &DVector<f64>, r: &RefState, psi: f64) -> ControlOutput {
+        c.step(&ControlInput {
+            x_hat_ned: x_hat,
+            y_ned: None,
+            reference: r,
+            heading_rad: psi,
+            saturated: &[],
+            dt_s: paper::DT_S,
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn heading_error_is_wrapped_the_short_way() {
+        let mut c = controller(ControlMode::Lqg);
+        let x_hat = v(&[0.0, 0.0, 3.0, 0.0, 0.0, 0.0]);
+        let out = one_step(&mut c, &x_hat, &RefState::hold(v(&[0.0, 0.0, -3.0])), 3.0);
+        // Error 3.0 - (-3.0) wraps to -0.283 rad: a positive (short-way) yaw moment.
+        let want = -paper::k0()[(2, 2)] * (6.0 - std::f64::consts::TAU);
+        assert!(
+            (out.tau_body[2] - want).abs() < 1e-9,
+            "{} vs {want}",
+            out.tau_body[2]
+        );
+    }
+
+    #[test]
+    fn same_ned_error_gives_tau_rotated_with_the_heading() {
+        // Isotropic horizontal gains, so the NED force must not depend on the heading.
+        let kx = DMatrix::from_row_slice(
+            3,
+            6,
+            &[
+                400.0, 0.0, 0.0, 1000.0, 0.0, 0.0, //
+                0.0, 400.0, 0.0, 0.0, 1000.0, 0.0, //
+                0.0, 0.0, 240.0, 0.0, 0.0, 470.0,
+            ],
+        );
+        let mk = || {
+            Controller::with_parts(
+                &DOFS,
+                ControlMode::Ilqg,
+                &[1e6, 1e6, 1e6],
+                IlqgLaw::new(kx.clone(), paper::ke()).unwrap(),
+                LqgLaw::new(paper::k0()).unwrap(),
+                PidLaw::new(&PID.0, &PID.1, &PID.2).unwrap(),
+            )
+            .unwrap()
+        };
+        let at = |psi: f64| {
+            let x_hat = v(&[0.3, -0.2, psi, 0.05, 0.1, 0.0]);
+            let r = RefState::hold(v(&[0.0, 0.0, psi]));
+            one_step(&mut mk(), &x_hat, &r, psi).tau_body
+        };
+        let t0 = at(0.0);
+        let t90 = at(FRAC_PI_2);
+        let layout = DofLayout::new(&DOFS).unwrap();
+        let t90_ned = layout.body_to_ned(&t90, FRAC_PI_2);
+        assert!((&t90_ned - &t0).norm() < 1e-9, "{t0} vs {t90_ned}");
+        // At 90 deg body +y points south: the north error is corrected by sway, not surge.
+        assert!(t90[1].abs() > 100.0 && t0[0] < 0.0);
+        // With the paper's (anisotropic) gains it is the body-aligned law at any heading.
+        let mut c = controller(ControlMode::Lqg);
+        let x_hat = v(&[1.0, 0.0, FRAC_PI_2, 0.0, 0.0, 0.0]);
+        let out = one_step(
+            &mut c,
+            &x_hat,
+            &RefState::hold(v(&[0.0, 0.0, FRAC_PI_2])),
+            FRAC_PI_2,
+        );
+        assert!(
+            (out.tau_body[1] - paper::k0()[(1, 1)]).abs() < 1e-9,
+            "{}",
+            out.tau_body
+        );
+        assert!(out.tau_body[0].abs() < 1e-9);
+    }
+
+    struct Run {
+        /// Final truth pose.
+        eta: DVector<f64>,
+        /// Final tau (body).
+        tau: DVector<f64>,
+        /// Largest |tau_k - tau_{k-1}| (inf norm) at each mode switch.
+        switch_jumps: Vec<f64>,
+        /// Largest |tau_k - tau_{k-1}| away from switches.
+        max_step_change: f64,
+    }
+
+    /// The full loop on the paper AUV's linear model with the current force (REPORT sec. 7,
+    /// constant in NED): KF + controller + reference model, no noise.
+    fn current_loop(mode: ControlMode, t_s: f64, switches: &[(f64, ControlMode)]) -> Run {
+        let dt = paper::DT_S;
+        let mut plant = Plant::new([0.8, -0.5, 0.3]);
+        let mut kf = kf();
+        let mut c = controller(mode);
+        let mut rm = ReferenceModel::new(&ref_cfg(true), &DOFS).unwrap();
+        let mut tau = DVector::zeros(3);
+        let mut run = Run {
+            eta: DVector::zeros(3),
+            tau: DVector::zeros(3),
+            switch_jumps: vec![],
+            max_step_change: 0.0,
+        };
+        let steps = (t_s / dt) as u64;
+        for k in 0..steps {
+            let t = k as f64 * dt;
+            let y = plant.y();
+            let m = Measurement {
+                time_usec: 1_000_000 + k * 20_000,
+                y: y.clone(),
+                variance: None,
+            };
+            kf.step(&m, &tau).unwrap();
+            if k == 0 {
+                rm.reset(&kf.pose_ned(), &kf.velocity_ned()).unwrap();
+                rm.set_target(&DVector::zeros(3)).unwrap();
+            }
+            let switched = switches.iter().find(|(ts, _)| (t - ts).abs() < dt / 2.0);
+            if let Some((_, m)) = switched {
+                c.set_mode(*m);
+            }
+            let r = rm.step(dt);
+            let out = c
+                .step(&ControlInput {
+                    x_hat_ned: &kf.state_ned(),
+                    y_ned: Some(&y),
+                    reference: &r,
+                    heading_rad: kf.heading_rad(),
+                    saturated: &[],
+                    dt_s: dt,
+                })
+                .unwrap();
+            let jump = (&out.tau_body - &tau).amax();
+            if switched.is_some() {
+                run.switch_jumps.push(jump);
+            } else if k > 0 {
+                run.max_step_change = run.max_step_change.max(jump);
+            }
+            tau = out.tau_body;
+            let f = &tau + plant.ned_force_in_body(paper::TAU_C);
+            plant.step(&f);
+        }
+        run.eta = plant.eta_ned.clone();
+        run.tau = tau;
+        run
+    }
+
+    #[test]
+    fn integral_lqg_removes_the_current_offset_and_plain_lqg_does_not() {
+        let ilqg = current_loop(ControlMode::Ilqg, 300.0, &[]);
+        let off = ilqg.eta.rows(0, 2).norm();
+        assert!(off < 1e-3, "integral LQG offset {off} m, {:?}", ilqg.eta);
+        assert!(wrap_pi(ilqg.eta[2]).abs() < 1e-3, "heading {}", ilqg.eta[2]);
+        // Sign of Ke (REPORT sec. 10.2): the steady tau cancels the current, tau = -tau_c.
+        let tau_c = DVector::from_row_slice(&paper::TAU_C);
+        assert!(
+            (&ilqg.tau + &tau_c).amax() < 1e-3,
+            "steady tau {}",
+            ilqg.tau
+        );
+
+        let lqg = current_loop(ControlMode::Lqg, 300.0, &[]);
+        let off = lqg.eta.rows(0, 2).norm();
+        assert!(
+            off > 0.5,
+            "plain LQG offset {off} m (REPORT sec. 7: about 1 m)"
+        );
+    }
+
+    #[test]
+    fn mode_switches_are_bumpless() {
+        use ControlMode::*;
+        let run = current_loop(Ilqg, 240.0, &[(60.0, Pid), (120.0, Lqg), (180.0, Ilqg)]);
+        let j = &run.switch_jumps;
+        assert_eq!(j.len(), 3);
+        assert!(j[0] < 1e-6, "Ilqg -> Pid jump {} N", j[0]);
+        assert!(j[2] < 1e-6, "Lqg -> Ilqg jump {} N", j[2]);
+        // Plain LQG has no state: its jump is bounded by the box only.
+        assert!(j[1] <= 2.0 * 500.0, "Pid -> Lqg jump {}", j[1]);
+        assert!(
+            run.max_step_change < 50.0,
+            "largest change between steps {}",
+            run.max_step_change
+        );
+    }
+
+    /// Perfect state, integral LQG, reference off: a 700 N push in x (beyond the 500 N box)
+    /// for 60 s, then released. Returns (max excursion, overshoot past the setpoint after release).
+    fn saturated_push(anti_windup: bool) -> (f64, f64) {
+        let dt = paper::DT_S;
+        let mut plant = Plant::new([0.0, 0.0, 0.0]);
+        let mut c = controller(ControlMode::Ilqg);
+        c.anti_windup = anti_windup;
+        let r = RefState::hold(DVector::zeros(3));
+        let (mut excursion, mut overshoot) = (0.0f64, 0.0f64);
+        let mut sat = vec![false; 3];
+        for k in 0..(300.0 / dt) as usize {
+            let t = k as f64 * dt;
+            let mut x_hat = DVector::zeros(6);
+            x_hat.rows_mut(0, 3).copy_from(&plant.eta_ned);
+            x_hat.rows_mut(3, 3).copy_from(&plant.velocity_ned());
+            let y = plant.y();
+            let out = c
+                .step(&ControlInput {
+                    x_hat_ned: &x_hat,
+                    y_ned: Some(&y),
+                    reference: &r,
+                    heading_rad: plant.psi(),
+                    saturated: &sat,
+                    dt_s: dt,
+                })
+                .unwrap();
+            sat = out.clipped.clone();
+            let push = if t < 60.0 { 700.0 } else { 0.0 };
+            let f = &out.tau_body + plant.ned_force_in_body([push, 0.0, 0.0]);
+            plant.step(&f);
+            excursion = excursion.max(plant.eta_ned[0]);
+            if t >= 60.0 {
+                overshoot = overshoot.max(-plant.eta_ned[0]);
+            }
+        }
+        (excursion, overshoot)
+    }
+
+    #[test]
+    fn anti_windup_bounds_the_overshoot_after_a_saturated_push() {
+        let (exc_aw, over_aw) = saturated_push(true);
+        let (exc_naive, over_naive) = saturated_push(false);
+        assert!(
+            exc_aw > 10.0 && exc_naive > 5.0,
+            "the push must saturate: {exc_aw} {exc_naive}"
+        );
+        assert!(
+            over_aw < 0.3 * exc_aw,
+            "anti-windup overshoot {over_aw} m of {exc_aw} m"
+        );
+        assert!(
+            over_naive > 3.0 * over_aw.max(0.1),
+            "naive {over_naive} m vs anti-windup {over_aw} m"
+        );
+    }
+
+    #[test]
+    fn integrator_only_shrinks_on_a_saturated_dof() {
+        let layout = DofLayout::new(&DOFS).unwrap();
+        let mut i = Integrator::zeros(3);
+        i.set_body(&layout, 0.0, &v(&[1.0, -1.0, 0.5]));
+        i.advance(
+            &layout,
+            0.0,
+            &v(&[0.1, 0.1, 0.1]),
+            &[true, true, false],
+            true,
+        );
+        let e = i.body(&layout, 0.0);
+        assert_eq!(e, v(&[1.0, -0.9, 0.6]));
+    }
+
+    #[test]
+    fn bad_inputs_are_refused() {
+        let mut c = controller(ControlMode::Ilqg);
+        let r = RefState::hold(DVector::zeros(3));
+        let bad = v(&[f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        let input = ControlInput {
+            x_hat_ned: &bad,
+            y_ned: None,
+            reference: &r,
+            heading_rad: 0.0,
+            saturated: &[],
+            dt_s: 0.02,
+        };
+        assert!(matches!(c.step(&input), Err(ControlError::NonFinite(_))));
+        let short = DVector::zeros(4);
+        assert!(matches!(
+            c.step(&ControlInput {
+                x_hat_ned: &short,
+                ..input
+            }),
+            Err(ControlError::Shape { .. })
+        ));
+    }
+}
