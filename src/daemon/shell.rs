@@ -116,18 +116,21 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 let now = Instant::now();
                 let frames = gcs[i].decoder.decode(&bytes);
                 for r in frames {
-                    let (sender, request) = match r {
+                    let (sender, request, ack) = match r {
                         Ok(frame) => {
                             let sender = Sender { system: frame.system_id, component: frame.component_id };
                             match convert::from_gcs(&frame) {
-                                Some(req) => (sender, req),
+                                Some(req) => {
+                                    let ack = convert::ack_for(&frame, &req);
+                                    (sender, req, ack)
+                                }
                                 None => continue,
                             }
                         }
                         Err(FrameError::InvalidEnum { header, command: Some(raw), .. }) => {
                             let sender = Sender { system: header.system_id, component: header.component_id };
                             match convert::from_raw_command(&raw) {
-                                Some(req) => (sender, req),
+                                Some(req) => (sender, req, Some(raw.command)),
                                 None => continue,
                             }
                         }
@@ -136,8 +139,11 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                             continue;
                         }
                     };
-                    let outs = core.on_gcs(now, sender, request);
-                    for (route, out) in outs {
+                    let outputs = core.on_gcs(now, sender, request, ack);
+                    if let Some(cmd) = outputs.command {
+                        vehicle.send_command(&cmd).await;
+                    }
+                    for (route, out) in outputs.out {
                         match route {
                             Route::Sender => send_to(&mut gcs[i], from, &out).await,
                             Route::All => broadcast(&mut gcs, std::slice::from_ref(&out)).await,
@@ -157,6 +163,9 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                     stats = add(stats, *g.decoder.stats());
                 }
                 let tick_out = core.tick(now, &stats, dropped.load(Ordering::Relaxed));
+                if let Some(cmd) = tick_out.command {
+                    vehicle.send_command(&cmd).await;
+                }
                 if let Some(status) = tick_out.heartbeat {
                     vehicle.send_heartbeat(&status).await;
                 }

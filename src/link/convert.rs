@@ -649,6 +649,17 @@ pub fn set_actuator_control_target(
     ))
 }
 
+/// The command number a request owes exactly one COMMAND_ACK for: the COMMAND_LONG /
+/// COMMAND_INT number, and MAV_CMD_DO_SET_MODE for a SET_MODE message (as ArduPilot answers
+/// it); `None` for messages that are not acknowledged.
+#[allow(deprecated)] // SET_MODE is superseded, but pymavlink's set_mode() still sends it
+pub fn ack_for(frame: &Frame, req: &GcsRequest) -> Option<u16> {
+    command_id(frame).or(match (&frame.msg, req) {
+        (MavMessage::SET_MODE(_), _) => Some(MavCmd::MAV_CMD_DO_SET_MODE as u16),
+        _ => None,
+    })
+}
+
 /// What a vehicle-link frame is, for the daemon's vehicle backend.
 #[derive(Debug, Clone, PartialEq)]
 pub enum VehicleFrame {
