@@ -33,7 +33,6 @@ struct Outcome {
     rows: Vec<TruthRow>,
     /// Simulated time at which the setpoint was sent.
     t_setpoint_s: f64,
-    statustexts: Vec<String>,
 }
 
 fn config_file(dir: &std::path::Path, edits: &[(&str, &str)]) -> std::path::PathBuf {
@@ -124,7 +123,6 @@ fn run(s: &Scenario) -> Outcome {
     Outcome {
         rows: read_truth(&truth),
         t_setpoint_s,
-        statustexts: gcs.statustexts.clone(),
     }
 }
 

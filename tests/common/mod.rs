@@ -105,21 +105,25 @@ pub fn holdfast_bin() -> &'static str {
     env!("CARGO_BIN_EXE_holdfast")
 }
 
-/// The SITL binary, built by cargo for the workspace (it lives in the same target dir).
+/// The SITL binary, (re)built by cargo with the profile of this test run so the integration
+/// tests never pick up a stale copy (cargo builds only this package's binaries for its tests).
 pub fn sitl_bin() -> PathBuf {
-    let me = PathBuf::from(holdfast_bin());
-    let p = me.with_file_name("holdfast-sitl");
-    if !p.exists() {
-        // `cargo test` builds every default member's binaries; say so if it did not.
-        let status = Command::new(env!("CARGO"))
-            .args(["build", "-p", "holdfast-sitl", "--bin", "holdfast-sitl"])
-            .arg(if cfg!(debug_assertions) { "--profile=test" } else { "--release" })
-            .status()
-            .expect("cargo build holdfast-sitl");
-        assert!(status.success(), "building holdfast-sitl failed");
-    }
-    assert!(p.exists(), "holdfast-sitl binary not found at {}", p.display());
-    p
+    static BUILT: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    BUILT
+        .get_or_init(|| {
+            let me = PathBuf::from(holdfast_bin());
+            let profile_dir = me.parent().expect("bin dir").to_path_buf();
+            let profile = if profile_dir.ends_with("release") { "release" } else { "test" };
+            let status = Command::new(env!("CARGO"))
+                .args(["build", "--quiet", "-p", "holdfast-sitl", "--bin", "holdfast-sitl", "--profile", profile])
+                .status()
+                .expect("run cargo build for holdfast-sitl");
+            assert!(status.success(), "building holdfast-sitl failed");
+            let p = profile_dir.join("holdfast-sitl");
+            assert!(p.exists(), "holdfast-sitl binary not found at {}", p.display());
+            p
+        })
+        .clone()
 }
 
 /// A minimal ground station: system 255, component 190, talking to the daemon on loopback.
