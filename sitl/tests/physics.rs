@@ -143,7 +143,10 @@ fn rk4_conserves_kinetic_energy_without_damping_or_forces() {
         worst = worst.max(((model.kinetic_energy_j(&s.nu) - e0) / e0).abs());
     }
     // Stated tolerance: 1e-8 relative over 100 s at h = 10 ms.
-    assert!(worst < 1e-8, "kinetic energy drifted by {worst:e} (relative) over 100 s");
+    assert!(
+        worst < 1e-8,
+        "kinetic energy drifted by {worst:e} (relative) over 100 s"
+    );
     println!("max relative kinetic-energy drift over 100 s at h = {h} s: {worst:e}");
 }
 
@@ -181,7 +184,10 @@ fn zero_thrust_drifts_with_the_current() {
     let v_ned = r * Vector3::new(s.nu[0], s.nu[1], s.nu[2]);
     let want = Vector3::new(0.5, 0.5, 0.0) * std::f64::consts::FRAC_1_SQRT_2;
     let err = (v_ned - want).norm();
-    assert!(err < 1e-3, "NED velocity {v_ned} after 400 s, want the current {want} (error {err})");
+    assert!(
+        err < 1e-3,
+        "NED velocity {v_ned} after 400 s, want the current {want} (error {err})"
+    );
 }
 
 #[test]
@@ -193,15 +199,25 @@ fn constant_surge_thrust_reaches_the_damping_balance_speed() {
     let mut sim = calm(&cfg);
     let c = 0.15;
     let f = 4.0 * 180.0 * c * std::f64::consts::FRAC_1_SQRT_2;
-    let (dl, dq) = (cfg.vehicle.damping_linear[0], cfg.vehicle.damping_quadratic[0]);
+    let (dl, dq) = (
+        cfg.vehicle.damping_linear[0],
+        cfg.vehicle.damping_quadratic[0],
+    );
     // F = d_l u + d_q u² (Fossen 2021 eq. 6.62 at steady state).
     let u_want = (-dl + (dl * dl + 4.0 * dq * f).sqrt()) / (2.0 * dq);
     for _ in 0..(200.0 / sim.period_s()) as usize {
         sim.advance(&[c, c, -c, -c]);
     }
     let u = sim.state().nu[0];
-    assert!(((u - u_want) / u_want).abs() < 1e-6, "surge {u} m/s, want {u_want} m/s");
-    assert!(sim.state().nu.remove_row(0).abs().max() < 1e-8, "other DOFs moved: {}", sim.state().nu);
+    assert!(
+        ((u - u_want) / u_want).abs() < 1e-6,
+        "surge {u} m/s, want {u_want} m/s"
+    );
+    assert!(
+        sim.state().nu.remove_row(0).abs().max() < 1e-8,
+        "other DOFs moved: {}",
+        sim.state().nu
+    );
 }
 
 #[test]
@@ -212,7 +228,10 @@ fn thruster_lag_is_exact_first_order() {
     let t = sim.period_s();
     let want = 180.0 * (1.0 - (-t / 0.1f64).exp());
     let got = sim.truth().thrust_n[0];
-    assert!((got - want).abs() < 1e-9, "thrust {got} N after {t} s, want {want} N");
+    assert!(
+        (got - want).abs() < 1e-9,
+        "thrust {got} N after {t} s, want {want} N"
+    );
     // Clamp, NaN -> 0 (counted), asymmetric limits come from the config.
     sim.set_command(&[f64::NAN, 7.0, -7.0]);
     let tr = sim.truth();
@@ -228,7 +247,10 @@ fn rk4_error(model: &Model, h: f64, reference: &State, t_end: f64) -> f64 {
     for _ in 0..(t_end / h).round() as usize {
         s = model.rk4_step(&s, h, &f);
     }
-    (s.eta - reference.eta).abs().max().max((s.nu - reference.nu).abs().max())
+    (s.eta - reference.eta)
+        .abs()
+        .max()
+        .max((s.nu - reference.nu).abs().max())
 }
 
 fn initial() -> State {
@@ -257,7 +279,10 @@ fn rk4_error_falls_at_fourth_order() {
             r = model.rk4_step(&r, h_ref, &[forcing(); 3]);
         }
         let hs = [0.04, 0.02, 0.01];
-        let e: Vec<f64> = hs.iter().map(|&h| rk4_error(&model, h, &r, t_end)).collect();
+        let e: Vec<f64> = hs
+            .iter()
+            .map(|&h| rk4_error(&model, h, &r, t_end))
+            .collect();
         for i in 0..2 {
             let ratio = e[i] / e[i + 1];
             assert!(
