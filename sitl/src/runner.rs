@@ -119,9 +119,10 @@ pub fn run<W: Write>(
             next_heartbeat_s += HEARTBEAT_PERIOD_S;
         }
         if let Some(sample) = sim.sample() {
-            link.send_odometry(&sample)?;
-            summary.samples_sent += 1;
-            if opts.lockstep {
+            // Not sent (no udpin peer yet, or refused): nothing to wait for.
+            let sent = link.send_odometry(&sample)?;
+            summary.samples_sent += u64::from(sent);
+            if opts.lockstep && sent {
                 match wait_answer(
                     link,
                     sample.time_usec,
