@@ -90,7 +90,10 @@ fn design(args: DesignArgs) -> ExitCode {
     let design = match holdfast::plan::design(&config) {
         Ok(d) => d,
         Err(e) => {
-            eprintln!("holdfast: {}: the controller design failed: {e}", config.source);
+            eprintln!(
+                "holdfast: {}: the controller design failed: {e}",
+                config.source
+            );
             return ExitCode::from(2);
         }
     };

@@ -38,7 +38,12 @@ fn poles_block(out: &mut String, title: &str, poles: &[[f64; 2]], discrete_dt: O
         };
         let (zeta, tau) = zeta_tau(re, im);
         let pole = match discrete_dt {
-            Some(_) => format!("z = {:+.6} {:+.6}j  (|z| {:.6})", p[0], p[1], p[0].hypot(p[1])),
+            Some(_) => format!(
+                "z = {:+.6} {:+.6}j  (|z| {:.6})",
+                p[0],
+                p[1],
+                p[0].hypot(p[1])
+            ),
             None => format!("s = {:+.4} {:+.4}j", p[0], p[1]),
         };
         let _ = writeln!(out, "    {pole:<44} zeta {zeta:5.3}  tau {tau:7.2} s");
@@ -51,14 +56,21 @@ pub fn text(config: &Config, design: &Design) -> String {
     let n = dofs.len();
     let mut out = String::new();
     let names: Vec<&str> = dofs.iter().map(|d| d.name()).collect();
-    let _ = writeln!(out, "holdfast design: {} ({})", config.vehicle.name, config.source);
+    let _ = writeln!(
+        out,
+        "holdfast design: {} ({})",
+        config.vehicle.name, config.source
+    );
     let _ = writeln!(
         out,
         "  controlled DOFs {:?}, dt {} s ({} Hz), law u = -K [x - x_ref; e], e = int(setpoint - y)",
         names, design.dt_s, config.controller.rate_hz
     );
     let _ = writeln!(out);
-    let _ = writeln!(out, "Plant (paper eq. 3-4): M = rigid body + added mass, D = linear damping");
+    let _ = writeln!(
+        out,
+        "Plant (paper eq. 3-4): M = rigid body + added mass, D = linear damping"
+    );
     for (i, d) in dofs.iter().enumerate() {
         let _ = writeln!(
             out,
@@ -127,8 +139,18 @@ pub fn text(config: &Config, design: &Design) -> String {
     }
     let _ = writeln!(out);
     let _ = writeln!(out, "Poles:");
-    poles_block(&mut out, "regulator, continuous", &design.continuous.poles_regulator, None);
-    poles_block(&mut out, "estimator, continuous", &design.continuous.poles_estimator, None);
+    poles_block(
+        &mut out,
+        "regulator, continuous",
+        &design.continuous.poles_regulator,
+        None,
+    );
+    poles_block(
+        &mut out,
+        "estimator, continuous",
+        &design.continuous.poles_estimator,
+        None,
+    );
     poles_block(
         &mut out,
         "regulator, discrete (zeta, tau of ln(z)/dt)",
@@ -152,7 +174,11 @@ pub fn text(config: &Config, design: &Design) -> String {
         ("plain LQG", &design.extra.predicted_plain_lqg),
         ("filter floor", &design.extra.floor_apriori),
     ];
-    let _ = writeln!(out, "  {:<14} {:>16} {:>16} {:>16}", "", "position", "heading", "depth");
+    let _ = writeln!(
+        out,
+        "  {:<14} {:>16} {:>16} {:>16}",
+        "", "position", "heading", "depth"
+    );
     for (label, r) in rows {
         let _ = writeln!(
             out,

@@ -12,7 +12,9 @@ use std::path::{Path, PathBuf};
 pub enum StateError {
     #[error("{path}: {reason}")]
     Io { path: PathBuf, reason: String },
-    #[error("{path}: corrupt state file ({reason}); move it aside or delete it to start from the defaults")]
+    #[error(
+        "{path}: corrupt state file ({reason}); move it aside or delete it to start from the defaults"
+    )]
     Corrupt { path: PathBuf, reason: String },
 }
 
@@ -95,7 +97,9 @@ impl StateDir {
 
     /// Replaces the saved parameter values atomically.
     pub fn save_params(&self, params: &BTreeMap<String, f64>) -> Result<(), StateError> {
-        let mut text = String::from("# holdfast parameters set over MAVLink (PARAM_SET); written atomically\n");
+        let mut text = String::from(
+            "# holdfast parameters set over MAVLink (PARAM_SET); written atomically\n",
+        );
         for (k, v) in params {
             text.push_str(&format!("{k} = {v:?}\n"));
         }
@@ -151,7 +155,10 @@ mod tests {
         s.save_params(&p).unwrap();
         assert_eq!(s.load_params().unwrap(), p);
         // No temp file left behind.
-        let names: Vec<_> = fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let names: Vec<_> = fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         assert_eq!(names, vec![std::ffi::OsString::from(PARAMS_FILE)]);
         let _ = fs::remove_dir_all(&d);
     }

@@ -28,7 +28,14 @@ fn design_json_has_exactly_the_contract_keys_and_the_reference_gain() {
     assert_eq!(code, 0, "stderr: {err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("one JSON object");
     let obj = v.as_object().expect("object");
-    for key in ["dt_s", "plant", "weights", "continuous", "discrete", "predicted"] {
+    for key in [
+        "dt_s",
+        "plant",
+        "weights",
+        "continuous",
+        "discrete",
+        "predicted",
+    ] {
         assert!(obj.contains_key(key), "missing top-level key {key}");
     }
     for (section, keys) in [
@@ -36,11 +43,31 @@ fn design_json_has_exactly_the_contract_keys_and_the_reference_gain() {
         ("weights", &["Q", "Qe", "R", "W", "V"][..]),
         (
             "continuous",
-            &["A_aug", "B_aug", "K", "P", "L", "S", "poles_regulator", "poles_estimator"][..],
+            &[
+                "A_aug",
+                "B_aug",
+                "K",
+                "P",
+                "L",
+                "S",
+                "poles_regulator",
+                "poles_estimator",
+            ][..],
         ),
         (
             "discrete",
-            &["Ad", "Bd", "Qd", "Rd", "K", "Wd", "Vd", "L", "poles_regulator", "poles_estimator"][..],
+            &[
+                "Ad",
+                "Bd",
+                "Qd",
+                "Rd",
+                "K",
+                "Wd",
+                "Vd",
+                "L",
+                "poles_regulator",
+                "poles_estimator",
+            ][..],
         ),
         ("predicted", &["rms_position_m", "rms_heading_rad"][..]),
     ] {
@@ -55,7 +82,10 @@ fn design_json_has_exactly_the_contract_keys_and_the_reference_gain() {
     let kd00 = v["discrete"]["K"][0][0].as_f64().expect("discrete K[0][0]");
     assert!((kd00 - 407.464).abs() < 1e-3, "discrete K[0][0] = {kd00}");
     let rms = v["predicted"]["rms_position_m"].as_f64().expect("rms");
-    assert!((rms - 0.04193).abs() < 0.0005, "predicted rms_position_m = {rms}");
+    assert!(
+        (rms - 0.04193).abs() < 0.0005,
+        "predicted rms_position_m = {rms}"
+    );
     // Matrices are arrays of rows: K is 3 x 9.
     assert_eq!(v["continuous"]["K"].as_array().map(|r| r.len()), Some(3));
     assert_eq!(v["continuous"]["K"][0].as_array().map(|r| r.len()), Some(9));
@@ -65,10 +95,20 @@ fn design_json_has_exactly_the_contract_keys_and_the_reference_gain() {
 fn design_report_reads_like_a_control_engineers_summary() {
     let (code, out, err) = holdfast(&["design"]);
     assert_eq!(code, 0, "stderr: {err}");
-    for needle in ["Gains per DOF", "Poles", "zeta", "Predicted stationary RMS", "filter floor", "Step of 1 m"] {
+    for needle in [
+        "Gains per DOF",
+        "Poles",
+        "zeta",
+        "Predicted stationary RMS",
+        "filter floor",
+        "Step of 1 m",
+    ] {
         assert!(out.contains(needle), "report lacks `{needle}`:\n{out}");
     }
-    assert!(out.contains("410.3"), "continuous Kp for x should show:\n{out}");
+    assert!(
+        out.contains("410.3"),
+        "continuous Kp for x should show:\n{out}"
+    );
 }
 
 #[test]
@@ -78,7 +118,10 @@ fn design_for_bluerov2_heavy_controls_four_dofs() {
     assert_eq!(code, 0, "stderr: {err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("json");
     assert_eq!(v["continuous"]["K"].as_array().map(|r| r.len()), Some(4));
-    assert_eq!(v["continuous"]["K"][0].as_array().map(|r| r.len()), Some(12));
+    assert_eq!(
+        v["continuous"]["K"][0].as_array().map(|r| r.len()),
+        Some(12)
+    );
 }
 
 #[test]
@@ -87,20 +130,29 @@ fn config_errors_name_file_key_reason_and_exit_2() {
     let bad = dir.join("bad.toml");
     std::fs::write(
         &bad,
-        holdfast::config::DEFAULT_TOML.replace("q_integral = [0.01, 0.01, 0.01]", "q_integral = [0.01, 0.01, 0.01]\nq_integrl = 1"),
+        holdfast::config::DEFAULT_TOML.replace(
+            "q_integral = [0.01, 0.01, 0.01]",
+            "q_integral = [0.01, 0.01, 0.01]\nq_integrl = 1",
+        ),
     )
     .unwrap();
     let p = bad.to_str().unwrap();
     let (code, _, err) = holdfast(&["design", "--config", p]);
     assert_eq!(code, 2, "stderr: {err}");
-    assert!(err.contains("bad.toml") && err.contains("q_integrl"), "stderr: {err}");
+    assert!(
+        err.contains("bad.toml") && err.contains("q_integrl"),
+        "stderr: {err}"
+    );
     // The daemon refuses the same file the same way, before binding anything.
     let (code, _, err) = holdfast(&["run", "--config", p, "--vehicle", "udpin:127.0.0.1:0"]);
     assert_eq!(code, 2, "stderr: {err}");
     assert!(err.contains("q_integrl"), "stderr: {err}");
     let (code, _, err) = holdfast(&["design", "--config", "/nonexistent.toml"]);
     assert_eq!(code, 2);
-    assert!(err.contains("/nonexistent.toml") && err.contains("cannot read"), "{err}");
+    assert!(
+        err.contains("/nonexistent.toml") && err.contains("cannot read"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -110,16 +162,29 @@ fn weights_that_leave_no_stabilizing_design_are_a_clear_error() {
     let dir = temp_dir("cli-q0");
     let bad = dir.join("q0.toml");
     let text = holdfast::config::DEFAULT_TOML
-        .replace("q_position = [1.0, 1.0, 1.0]", "q_position = [0.0, 0.0, 0.0]")
-        .replace("q_velocity = [1.0, 1.0, 1.0]", "q_velocity = [0.0, 0.0, 0.0]")
-        .replace("q_integral = [0.01, 0.01, 0.01]", "q_integral = [0.0, 0.0, 0.0]");
+        .replace(
+            "q_position = [1.0, 1.0, 1.0]",
+            "q_position = [0.0, 0.0, 0.0]",
+        )
+        .replace(
+            "q_velocity = [1.0, 1.0, 1.0]",
+            "q_velocity = [0.0, 0.0, 0.0]",
+        )
+        .replace(
+            "q_integral = [0.01, 0.01, 0.01]",
+            "q_integral = [0.0, 0.0, 0.0]",
+        );
     std::fs::write(&bad, text).unwrap();
     let (code, out, err) = holdfast(&["design", "--config", bad.to_str().unwrap()]);
     assert_eq!(code, 2, "stdout: {out}\nstderr: {err}");
-    assert!(err.contains("q0.toml") && err.contains("design failed"), "{err}");
+    assert!(
+        err.contains("q0.toml") && err.contains("design failed"),
+        "{err}"
+    );
     // A thruster with a negative limit is refused by the configuration, naming the key.
     let bad = dir.join("thr.toml");
-    let text = holdfast::config::DEFAULT_TOML.replacen("max_forward_n = 180.0", "max_forward_n = -1.0", 1);
+    let text =
+        holdfast::config::DEFAULT_TOML.replacen("max_forward_n = 180.0", "max_forward_n = -1.0", 1);
     std::fs::write(&bad, text).unwrap();
     let (code, _, err) = holdfast(&["design", "--config", bad.to_str().unwrap()]);
     assert_eq!(code, 2, "{err}");
@@ -128,7 +193,13 @@ fn weights_that_leave_no_stabilizing_design_are_a_clear_error() {
 
 #[test]
 fn bad_urls_are_refused_with_exit_2() {
-    let (code, _, err) = holdfast(&["run", "--gcs", "udpx:127.0.0.1:5", "--vehicle", "udpin:127.0.0.1:0"]);
+    let (code, _, err) = holdfast(&[
+        "run",
+        "--gcs",
+        "udpx:127.0.0.1:5",
+        "--vehicle",
+        "udpin:127.0.0.1:0",
+    ]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("udpx"), "{err}");
     let (code, _, err) = holdfast(&["run", "--vehicle", "tcp:1.2.3.4"]);
@@ -140,7 +211,14 @@ fn bad_urls_are_refused_with_exit_2() {
 fn help_explains_the_commands() {
     let (code, out, _) = holdfast(&["--help"]);
     assert_eq!(code, 0);
-    for needle in ["design", "--gcs", "--vehicle", "--config", "--state-dir", "14550"] {
+    for needle in [
+        "design",
+        "--gcs",
+        "--vehicle",
+        "--config",
+        "--state-dir",
+        "14550",
+    ] {
         assert!(out.contains(needle), "--help lacks {needle}:\n{out}");
     }
 }
@@ -164,15 +242,20 @@ fn no_arguments_flies_the_built_in_vehicle_from_udp_14550() {
     let target_x = start.x + 0.5;
     gcs.setpoint(target_x, start.y, 0.0);
     // Real time: the reference model moves it 0.5 m in well under 20 s.
-    let reached = gcs.wait_for(Duration::from_secs(30), "the vehicle moving 0.3 m north", |_, m| {
-        match m {
+    let reached = gcs.wait_for(
+        Duration::from_secs(30),
+        "the vehicle moving 0.3 m north",
+        |_, m| match m {
             MavMessage::LOCAL_POSITION_NED(d) if d.x > start.x + 0.3 => Some(d.x),
             _ => None,
-        }
-    });
+        },
+    );
     assert!(reached > start.x + 0.3);
     let hb = gcs.wait_daemon(Duration::from_secs(5));
-    assert!(hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+    assert!(
+        hb.base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+    );
     assert_eq!(hb.custom_mode, 4);
     daemon.terminate();
     let status = daemon.wait(Duration::from_secs(10));

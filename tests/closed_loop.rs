@@ -109,11 +109,11 @@ fn run(s: &Scenario) -> Outcome {
     let deadline = std::time::Instant::now() + wall_budget;
     loop {
         gcs.drain_for(Duration::from_millis(100));
-        if let Some(c) = sitl.child.as_mut() {
-            if let Some(status) = c.try_wait().expect("try_wait") {
-                assert!(status.success(), "holdfast-sitl failed: {status}");
-                break;
-            }
+        if let Some(c) = sitl.child.as_mut()
+            && let Some(status) = c.try_wait().expect("try_wait")
+        {
+            assert!(status.success(), "holdfast-sitl failed: {status}");
+            break;
         }
         assert!(
             std::time::Instant::now() < deadline,
@@ -139,14 +139,35 @@ fn paper_sec41_step_with_noise_settles_without_overshoot() {
     });
     let t0 = o.t_setpoint_s;
     let (mean, rms, _) = offset_stats(&o.rows, 1.0, 1.0, t0 + 90.0, t0 + 140.0);
-    assert!(mean < 0.03, "mean offset after settling: want < 0.03 m, got {mean:.4} m");
-    assert!(rms < 0.12, "RMS radial error after settling: want < 0.12 m, got {rms:.4} m");
+    assert!(
+        mean < 0.03,
+        "mean offset after settling: want < 0.03 m, got {mean:.4} m"
+    );
+    assert!(
+        rms < 0.12,
+        "RMS radial error after settling: want < 0.12 m, got {rms:.4} m"
+    );
     // The reference model shapes the step: no overshoot beyond the noise.
-    let peak_x = o.rows.iter().filter(|r| r.t_s > t0).map(|r| r.x_m).fold(f64::MIN, f64::max);
-    assert!(peak_x < 1.15, "x overshoot: want peak < 1.15 m, got {peak_x:.3} m");
-    let last = o.rows.iter().filter(|r| r.t_s > t0 + 90.0).collect::<Vec<_>>();
+    let peak_x = o
+        .rows
+        .iter()
+        .filter(|r| r.t_s > t0)
+        .map(|r| r.x_m)
+        .fold(f64::MIN, f64::max);
+    assert!(
+        peak_x < 1.15,
+        "x overshoot: want peak < 1.15 m, got {peak_x:.3} m"
+    );
+    let last = o
+        .rows
+        .iter()
+        .filter(|r| r.t_s > t0 + 90.0)
+        .collect::<Vec<_>>();
     let yaw_mean = last.iter().map(|r| r.yaw_rad).sum::<f64>() / last.len() as f64;
-    assert!((yaw_mean - 0.5).abs() < 0.03, "heading after settling: want 0.5, got {yaw_mean:.4}");
+    assert!(
+        (yaw_mean - 0.5).abs() < 0.03,
+        "heading after settling: want 0.5, got {yaw_mean:.4}"
+    );
 }
 
 #[test]
@@ -173,10 +194,22 @@ fn paper_sec42_current_plain_lqg_off_target_integral_lqg_holds() {
     let end = 300.0;
     let (mean_i, rms_i, _) = offset_stats(&ilqg.rows, 0.0, 0.0, end - 100.0, end);
     let (mean_l, _, _) = offset_stats(&lqg.rows, 0.0, 0.0, end - 100.0, end);
-    assert!(mean_i < 0.03, "integral LQG steady offset: want < 3 cm, got {mean_i:.4} m");
-    assert!(rms_i < 0.12, "integral LQG RMS: want < 0.12 m, got {rms_i:.4} m");
-    assert!(mean_l > 0.3, "plain LQG must stop visibly off target: want > 0.3 m, got {mean_l:.4} m");
-    assert!(mean_l > 10.0 * mean_i, "plain {mean_l:.4} m vs integral {mean_i:.4} m");
+    assert!(
+        mean_i < 0.03,
+        "integral LQG steady offset: want < 3 cm, got {mean_i:.4} m"
+    );
+    assert!(
+        rms_i < 0.12,
+        "integral LQG RMS: want < 0.12 m, got {rms_i:.4} m"
+    );
+    assert!(
+        mean_l > 0.3,
+        "plain LQG must stop visibly off target: want > 0.3 m, got {mean_l:.4} m"
+    );
+    assert!(
+        mean_l > 10.0 * mean_i,
+        "plain {mean_l:.4} m vs integral {mean_i:.4} m"
+    );
 }
 
 #[test]
@@ -192,8 +225,16 @@ fn heading_across_pi_takes_the_short_way() {
     });
     let t0 = o.t_setpoint_s;
     // The short way from 3.0 to -3.0 is +0.28 rad through pi: |yaw| never comes near 0.
-    let min_abs = o.rows.iter().filter(|r| r.t_s > t0).map(|r| r.yaw_rad.abs()).fold(f64::MAX, f64::min);
-    assert!(min_abs > 2.5, "heading went the long way: min |yaw| = {min_abs:.3} rad");
+    let min_abs = o
+        .rows
+        .iter()
+        .filter(|r| r.t_s > t0)
+        .map(|r| r.yaw_rad.abs())
+        .fold(f64::MAX, f64::min);
+    assert!(
+        min_abs > 2.5,
+        "heading went the long way: min |yaw| = {min_abs:.3} rad"
+    );
     let last: Vec<_> = o.rows.iter().filter(|r| r.t_s > t0 + 50.0).collect();
     let err = last
         .iter()
@@ -203,7 +244,10 @@ fn heading_across_pi_takes_the_short_way() {
         })
         .sum::<f64>()
         / last.len() as f64;
-    assert!(err.abs() < 0.05, "heading error after the turn: {err:.4} rad");
+    assert!(
+        err.abs() < 0.05,
+        "heading error after the turn: {err:.4} rad"
+    );
 }
 
 #[test]
@@ -221,7 +265,10 @@ fn model_mismatch_still_holds_station() {
         seed: 13,
     });
     let (mean, rms, _) = offset_stats(&o.rows, 2.0, -1.0, 150.0, 250.0);
-    assert!(mean < 0.05, "mismatch steady offset: want < 5 cm, got {mean:.4} m");
+    assert!(
+        mean < 0.05,
+        "mismatch steady offset: want < 5 cm, got {mean:.4} m"
+    );
     assert!(rms < 0.15, "mismatch RMS: want < 0.15 m, got {rms:.4} m");
 }
 
@@ -251,13 +298,19 @@ fn odometry_loss_enters_surface() {
     assert_eq!(gcs.arm(), MavResult::MAV_RESULT_ACCEPTED);
     assert_eq!(gcs.set_mode(16), MavResult::MAV_RESULT_ACCEPTED, "POSHOLD");
     drop(sitl); // the vehicle goes silent
-    let hb = gcs.wait_for(Duration::from_secs(10), "HEARTBEAT in SURFACE", |h, m| match m {
-        MavMessage::HEARTBEAT(d) if h.system_id == 1 && d.custom_mode == 9 => Some(d.clone()),
-        _ => None,
-    });
+    let hb = gcs.wait_for(
+        Duration::from_secs(10),
+        "HEARTBEAT in SURFACE",
+        |h, m| match m {
+            MavMessage::HEARTBEAT(d) if h.system_id == 1 && d.custom_mode == 9 => Some(d.clone()),
+            _ => None,
+        },
+    );
     assert_eq!(hb.system_status, MavState::MAV_STATE_CRITICAL);
     assert!(
-        gcs.statustexts.iter().any(|t| t.to_lowercase().contains("odometry")),
+        gcs.statustexts
+            .iter()
+            .any(|t| t.to_lowercase().contains("odometry")),
         "a STATUSTEXT must say why: {:?}",
         gcs.statustexts
     );

@@ -181,7 +181,7 @@ impl Default for SitlToml {
         SitlToml {
             scenario: "station-keeping".to_string(),
             seed: 1,
-            physics_step_s: 0.001,
+            physics_step_s: 0.005,
             odometry_rate_hz: 50.0,
             lockstep_timeout_s: 1.0,
             disturbance_std: [0.0; 6],

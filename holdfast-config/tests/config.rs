@@ -224,6 +224,6 @@ fn missing_file_names_the_file() {
 
 #[test]
 fn sensor_period_must_be_whole_physics_steps() {
-    let e = with("physics_step_s = 0.001", "physics_step_s = 0.0015").unwrap_err();
+    let e = with("physics_step_s = 0.005", "physics_step_s = 0.0015").unwrap_err();
     assert_eq!(e.key, "sitl.physics_step_s", "{e}");
 }

@@ -8,9 +8,11 @@ use std::time::{Duration, Instant};
 
 use nalgebra::DVector;
 
-use crate::allocation::{Allocation, Allocator, AllocationError};
+use crate::allocation::{Allocation, AllocationError, Allocator};
 use crate::config::{Config, ControlMode, Dof};
-use crate::control::{ControlError, ControlGains, ControlInput, Controller, RefState, ReferenceModel};
+use crate::control::{
+    ControlError, ControlGains, ControlInput, Controller, RefState, ReferenceModel,
+};
 use crate::design::Design;
 use crate::estimator::{EstimatorError, KalmanFilter, KalmanMatrices, Measurement};
 use crate::link::LinkStats;
@@ -168,11 +170,12 @@ impl Core {
         for (name, value) in saved {
             match name.as_str() {
                 "CTRL_MODE" => {
-                    let mode = ControlMode::from_param(*value).ok_or_else(|| CoreError::SavedParam {
-                        name: name.clone(),
-                        value: *value,
-                        reason: "must be 0 (PID), 1 (LQG) or 2 (integral LQG)".to_string(),
-                    })?;
+                    let mode =
+                        ControlMode::from_param(*value).ok_or_else(|| CoreError::SavedParam {
+                            name: name.clone(),
+                            value: *value,
+                            reason: "must be 0 (PID), 1 (LQG) or 2 (integral LQG)".to_string(),
+                        })?;
                     controller.set_mode(mode);
                 }
                 other => {
@@ -326,7 +329,10 @@ impl Core {
             .last_refusal_text
             .is_none_or(|t| now.saturating_duration_since(t) >= REFUSAL_TEXT_PERIOD);
         if due {
-            tracing::warn!("odometry refused ({} since last report): {reason}", self.refused_since_text);
+            tracing::warn!(
+                "odometry refused ({} since last report): {reason}",
+                self.refused_since_text
+            );
             out.push(GcsOut::StatusText {
                 severity: Severity::Warning,
                 text: format!("Odometry refused x{}: {reason}", self.refused_since_text),
@@ -393,7 +399,13 @@ impl Core {
     }
 
     /// The control step for the sample at `time_usec` (`y` = the fused measurement).
-    fn control(&mut self, now: Instant, time_usec: u64, y: Option<&DVector<f64>>, dt_s: f64) -> ThrusterCommand {
+    fn control(
+        &mut self,
+        now: Instant,
+        time_usec: u64,
+        y: Option<&DVector<f64>>,
+        dt_s: f64,
+    ) -> ThrusterCommand {
         let n = self.dofs.len();
         let zero = DVector::zeros(n);
         if !self.supervisor.thrust_allowed() || !self.filter.is_initialized() {
@@ -471,7 +483,11 @@ impl Core {
         let mut controls = [0.0f32; 8];
         for (c, v) in controls.iter_mut().zip(alloc.commands.iter()) {
             // Allocation keeps commands finite and in [-1, 1]; the clamp is a last guard.
-            *c = if v.is_finite() { v.clamp(-1.0, 1.0) as f32 } else { 0.0 };
+            *c = if v.is_finite() {
+                v.clamp(-1.0, 1.0) as f32
+            } else {
+                0.0
+            };
         }
         ThrusterCommand {
             time_usec,
@@ -482,7 +498,13 @@ impl Core {
 
     /// A request from a ground station. `ack` is the command number that must be answered
     /// with exactly one COMMAND_ACK (None for plain messages such as PARAM_SET).
-    pub fn on_gcs(&mut self, now: Instant, sender: Sender, req: GcsRequest, ack: Option<u16>) -> Outputs {
+    pub fn on_gcs(
+        &mut self,
+        now: Instant,
+        sender: Sender,
+        req: GcsRequest,
+        ack: Option<u16>,
+    ) -> Outputs {
         let t = self.t(now);
         let mut o = Outputs::default();
         let acker = |o: &mut Outputs, command: u16, result: CommandResult| {
@@ -556,10 +578,16 @@ impl Core {
                             o.out.push((Route::Sender, GcsOut::AutopilotVersion));
                             CommandResult::Accepted
                         } else if which == msg_id::HEARTBEAT {
-                            o.out.push((Route::Sender, GcsOut::Heartbeat(self.status(&LinkStats::default()))));
+                            o.out.push((
+                                Route::Sender,
+                                GcsOut::Heartbeat(self.status(&LinkStats::default())),
+                            ));
                             CommandResult::Accepted
                         } else if which == msg_id::SYS_STATUS {
-                            o.out.push((Route::Sender, GcsOut::SysStatus(self.status(&LinkStats::default()))));
+                            o.out.push((
+                                Route::Sender,
+                                GcsOut::SysStatus(self.status(&LinkStats::default())),
+                            ));
                             CommandResult::Accepted
                         } else {
                             CommandResult::Unsupported
@@ -612,7 +640,10 @@ impl Core {
             o.out.push((Route::All, event_text(e)));
         }
         if !d.events.is_empty() {
-            o.out.push((Route::All, GcsOut::Heartbeat(self.status(&LinkStats::default()))));
+            o.out.push((
+                Route::All,
+                GcsOut::Heartbeat(self.status(&LinkStats::default())),
+            ));
         }
     }
 
@@ -643,7 +674,11 @@ impl Core {
         match ControlMode::from_param(f64::from(value)) {
             Some(mode) => {
                 if mode != self.controller.mode() {
-                    tracing::info!("CTRL_MODE {} -> {}", self.controller.mode().name(), mode.name());
+                    tracing::info!(
+                        "CTRL_MODE {} -> {}",
+                        self.controller.mode().name(),
+                        mode.name()
+                    );
                     self.controller.set_mode(mode);
                     self.params_dirty = true;
                     o.out.push((
@@ -687,7 +722,9 @@ impl Core {
             .is_none_or(|h| now.saturating_duration_since(h) >= HEARTBEAT_PERIOD);
         let mut status = self.status(stats);
         if dropped_datagrams > 0 {
-            status.errors_comm = status.errors_comm.saturating_add(dropped_datagrams.min(u64::from(u16::MAX)) as u16);
+            status.errors_comm = status
+                .errors_comm
+                .saturating_add(dropped_datagrams.min(u64::from(u16::MAX)) as u16);
         }
         if due {
             self.last_heartbeat = Some(now);

@@ -150,10 +150,10 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                         }
                     }
                 }
-                if let Some(params) = core.take_dirty_params() {
-                    if let Err(e) = state.save_params(&params) {
-                        tracing::error!("{e}");
-                    }
+                if let Some(params) = core.take_dirty_params()
+                    && let Err(e) = state.save_params(&params)
+                {
+                    tracing::error!("{e}");
                 }
             }
             _ = tick.tick() => {

@@ -31,7 +31,7 @@ pub enum VehicleInput {
 
 /// The vehicle backend.
 pub enum Vehicle {
-    Mavlink(MavlinkVehicle),
+    Mavlink(Box<MavlinkVehicle>),
     Sim(SimVehicle),
 }
 
@@ -41,12 +41,12 @@ impl Vehicle {
         if spec == "sim" {
             Ok(Vehicle::Sim(SimVehicle::start(config)?))
         } else {
-            let url = EndpointUrl::parse(spec)
-                .map_err(|e| anyhow::anyhow!("--vehicle {spec}: {e}"))?;
+            let url =
+                EndpointUrl::parse(spec).map_err(|e| anyhow::anyhow!("--vehicle {spec}: {e}"))?;
             let endpoint = Endpoint::bind(&url)
                 .await
                 .map_err(|e| anyhow::anyhow!("--vehicle {spec}: cannot bind: {e}"))?;
-            Ok(Vehicle::Mavlink(MavlinkVehicle::new(endpoint)))
+            Ok(Vehicle::Mavlink(Box::new(MavlinkVehicle::new(endpoint))))
         }
     }
 
@@ -233,10 +233,10 @@ async fn sim_task(
             controls = commands.borrow_and_update().clone();
         }
         sim.advance(&controls);
-        if let Some(s) = sim.sample() {
-            if samples.send(from_sim(&s)).await.is_err() {
-                return;
-            }
+        if let Some(s) = sim.sample()
+            && samples.send(from_sim(&s)).await.is_err()
+        {
+            return;
         }
     }
 }

@@ -4,12 +4,12 @@
 //! at the field that makes it.
 
 use mavlink::dialects::common::{
-    AUTOPILOT_VERSION_DATA, ATTITUDE_DATA, MavProtocolCapability, COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
-    MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavParamType, MavResult, MavSeverity,
-    MavState, MavSysStatusSensor, MavSysStatusSensorExtended, MavType, ODOMETRY_DATA,
-    PARAM_VALUE_DATA, POSITION_TARGET_LOCAL_NED_DATA, PositionTargetTypemask,
-    SET_ACTUATOR_CONTROL_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA,
-    SYS_STATUS_DATA,
+    ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA,
+    LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavParamType,
+    MavProtocolCapability, MavResult, MavSeverity, MavState, MavSysStatusSensor,
+    MavSysStatusSensorExtended, MavType, ODOMETRY_DATA, PARAM_VALUE_DATA,
+    POSITION_TARGET_LOCAL_NED_DATA, PositionTargetTypemask, SET_ACTUATOR_CONTROL_TARGET_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
 };
 use mavlink::types::CharArray;
 use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
@@ -17,8 +17,8 @@ use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
 use super::codec::{Frame, Outgoing, RawCommand};
 use super::{OUR_COMPONENT_ID, OUR_SYSTEM_ID};
 use crate::types::{
-    CommandResult, EstimateTelemetry, GcsOut, GcsRequest, Mode, Odometry, ParamRef, Rejection, Setpoint,
-    Severity, SystemStatus, TargetTelemetry, ThrusterCommand, VehicleStatus,
+    CommandResult, EstimateTelemetry, GcsOut, GcsRequest, Mode, Odometry, ParamRef, Rejection,
+    Setpoint, Severity, SystemStatus, TargetTelemetry, ThrusterCommand, VehicleStatus,
 };
 
 /// MAV_CMD_COMPONENT_ARM_DISARM param2 magic that forces arming/disarming.
@@ -714,7 +714,12 @@ pub fn to_gcs(out: &GcsOut) -> Vec<Outgoing> {
             result,
             target_system,
             target_component,
-        } => vec![command_ack(*command, *result, *target_system, *target_component)],
+        } => vec![command_ack(
+            *command,
+            *result,
+            *target_system,
+            *target_component,
+        )],
         GcsOut::ParamValue {
             name,
             value,

@@ -47,22 +47,6 @@ impl ChildGuard {
         }
     }
 
-    /// Waits for exit and returns (status, stdout, stderr); the command must have piped them.
-    pub fn wait_output(mut self, timeout: Duration) -> (std::process::ExitStatus, String, String) {
-        let status = self.wait(timeout);
-        let mut child = self.child.take().expect("child");
-        let mut out = String::new();
-        let mut err = String::new();
-        use std::io::Read;
-        if let Some(mut s) = child.stdout.take() {
-            let _ = s.read_to_string(&mut out);
-        }
-        if let Some(mut s) = child.stderr.take() {
-            let _ = s.read_to_string(&mut err);
-        }
-        (status, out, err)
-    }
-
     /// Sends SIGTERM (the daemon must stop cleanly on it).
     pub fn terminate(&mut self) {
         if let Some(c) = &self.child {
@@ -113,14 +97,31 @@ pub fn sitl_bin() -> PathBuf {
         .get_or_init(|| {
             let me = PathBuf::from(holdfast_bin());
             let profile_dir = me.parent().expect("bin dir").to_path_buf();
-            let profile = if profile_dir.ends_with("release") { "release" } else { "test" };
+            let profile = if profile_dir.ends_with("release") {
+                "release"
+            } else {
+                "test"
+            };
             let status = Command::new(env!("CARGO"))
-                .args(["build", "--quiet", "-p", "holdfast-sitl", "--bin", "holdfast-sitl", "--profile", profile])
+                .args([
+                    "build",
+                    "--quiet",
+                    "-p",
+                    "holdfast-sitl",
+                    "--bin",
+                    "holdfast-sitl",
+                    "--profile",
+                    profile,
+                ])
                 .status()
                 .expect("run cargo build for holdfast-sitl");
             assert!(status.success(), "building holdfast-sitl failed");
             let p = profile_dir.join("holdfast-sitl");
-            assert!(p.exists(), "holdfast-sitl binary not found at {}", p.display());
+            assert!(
+                p.exists(),
+                "holdfast-sitl binary not found at {}",
+                p.display()
+            );
             p
         })
         .clone()
@@ -171,25 +172,22 @@ impl Gcs {
 
     fn pump(&mut self) {
         let mut buf = [0u8; 65536];
-        match self.sock.recv_from(&mut buf) {
-            Ok((n, from)) => {
-                self.daemon.get_or_insert(from);
-                let mut reader = MavlinkReader::with_capacity(n, &buf[..n]);
-                while let Ok((h, m)) = reader.read_any_message::<MavMessage>() {
-                    match &m {
-                        MavMessage::LOCAL_POSITION_NED(d) => self.last_time_boot_ms = d.time_boot_ms,
-                        MavMessage::HEARTBEAT(d) if h.system_id == 1 && h.component_id == 1 => {
-                            self.last_heartbeat = Some(d.clone())
-                        }
-                        MavMessage::STATUSTEXT(d) => {
-                            self.statustexts.push(d.text.to_str().unwrap_or("?").to_string())
-                        }
-                        _ => {}
+        if let Ok((n, from)) = self.sock.recv_from(&mut buf) {
+            self.daemon.get_or_insert(from);
+            let mut reader = MavlinkReader::with_capacity(n, &buf[..n]);
+            while let Ok((h, m)) = reader.read_any_message::<MavMessage>() {
+                match &m {
+                    MavMessage::LOCAL_POSITION_NED(d) => self.last_time_boot_ms = d.time_boot_ms,
+                    MavMessage::HEARTBEAT(d) if h.system_id == 1 && h.component_id == 1 => {
+                        self.last_heartbeat = Some(d.clone())
                     }
-                    self.queue.push_back((h, m));
+                    MavMessage::STATUSTEXT(d) => self
+                        .statustexts
+                        .push(d.text.to_str().unwrap_or("?").to_string()),
+                    _ => {}
                 }
+                self.queue.push_back((h, m));
             }
-            Err(_) => {}
         }
     }
 
@@ -208,7 +206,10 @@ impl Gcs {
                 }
             }
             if Instant::now() > deadline {
-                panic!("timed out after {timeout:?} waiting for {what}; statustexts so far: {:?}", self.statustexts);
+                panic!(
+                    "timed out after {timeout:?} waiting for {what}; statustexts so far: {:?}",
+                    self.statustexts
+                );
             }
             self.pump();
         }
@@ -345,11 +346,20 @@ pub fn read_truth(path: &Path) -> Vec<TruthRow> {
             .position(|h| *h == name)
             .unwrap_or_else(|| panic!("truth file has no column {name}: {header:?}"))
     };
-    let (t, x, y, z, yaw) = (col("t_s"), col("x_m"), col("y_m"), col("z_m"), col("yaw_rad"));
+    let (t, x, y, z, yaw) = (
+        col("t_s"),
+        col("x_m"),
+        col("y_m"),
+        col("z_m"),
+        col("yaw_rad"),
+    );
     lines
         .filter(|l| !l.is_empty())
         .map(|l| {
-            let v: Vec<f64> = l.split(',').map(|c| c.parse().unwrap_or(f64::NAN)).collect();
+            let v: Vec<f64> = l
+                .split(',')
+                .map(|c| c.parse().unwrap_or(f64::NAN))
+                .collect();
             TruthRow {
                 t_s: v[t],
                 x_m: v[x],
@@ -363,8 +373,15 @@ pub fn read_truth(path: &Path) -> Vec<TruthRow> {
 
 /// Mean and RMS of the horizontal distance to (x, y) over rows with t in [from, to].
 pub fn offset_stats(rows: &[TruthRow], x: f64, y: f64, from_s: f64, to_s: f64) -> (f64, f64, f64) {
-    let sel: Vec<&TruthRow> = rows.iter().filter(|r| r.t_s >= from_s && r.t_s <= to_s).collect();
-    assert!(sel.len() > 10, "too few truth rows in [{from_s}, {to_s}]: {}", sel.len());
+    let sel: Vec<&TruthRow> = rows
+        .iter()
+        .filter(|r| r.t_s >= from_s && r.t_s <= to_s)
+        .collect();
+    assert!(
+        sel.len() > 10,
+        "too few truth rows in [{from_s}, {to_s}]: {}",
+        sel.len()
+    );
     let n = sel.len() as f64;
     let mx = sel.iter().map(|r| r.x_m).sum::<f64>() / n;
     let my = sel.iter().map(|r| r.y_m).sum::<f64>() / n;
