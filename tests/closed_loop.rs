@@ -53,20 +53,12 @@ fn run(s: &Scenario) -> Outcome {
     let vport = free_udp_port();
     let mut gcs = Gcs::new();
 
-    let mut daemon_cmd = Command::new(holdfast_bin());
-    daemon_cmd
-        .arg("run")
-        .arg("--config")
-        .arg(&config)
-        .arg("--vehicle")
-        .arg(format!("udpin:127.0.0.1:{vport}"))
-        .arg("--gcs")
-        .arg(gcs.url())
-        .arg("--state-dir")
-        .arg(dir.join("state"))
-        .env("RUST_LOG", "warn");
-    let _daemon = ChildGuard::spawn("holdfast", daemon_cmd);
-    gcs.wait_daemon(Duration::from_secs(20));
+    let _daemon = start_daemon(
+        &mut gcs,
+        vport,
+        &dir,
+        &["--config".as_ref(), config.as_os_str()],
+    );
 
     let mut sitl_cmd = Command::new(sitl_bin());
     sitl_cmd
@@ -277,17 +269,7 @@ fn odometry_loss_enters_surface() {
     let dir = temp_dir("odomloss");
     let vport = free_udp_port();
     let mut gcs = Gcs::new();
-    let mut daemon_cmd = Command::new(holdfast_bin());
-    daemon_cmd
-        .args(["run", "--vehicle"])
-        .arg(format!("udpin:127.0.0.1:{vport}"))
-        .arg("--gcs")
-        .arg(gcs.url())
-        .arg("--state-dir")
-        .arg(dir.join("state"))
-        .env("RUST_LOG", "warn");
-    let _daemon = ChildGuard::spawn("holdfast", daemon_cmd);
-    gcs.wait_daemon(Duration::from_secs(20));
+    let _daemon = start_daemon(&mut gcs, vport, &dir, &[]);
     let mut sitl_cmd = Command::new(sitl_bin());
     sitl_cmd
         .arg("--autopilot")

@@ -85,6 +85,29 @@ pub fn temp_dir(tag: &str) -> PathBuf {
     d
 }
 
+/// Starts `holdfast run` with its vehicle link on udpin:127.0.0.1:`vehicle_port`, sending to
+/// `gcs`, its state in `dir/state`, plus `extra` arguments; waits for its first HEARTBEAT.
+pub fn start_daemon(
+    gcs: &mut Gcs,
+    vehicle_port: u16,
+    dir: &Path,
+    extra: &[&std::ffi::OsStr],
+) -> ChildGuard {
+    let mut cmd = Command::new(holdfast_bin());
+    cmd.arg("run")
+        .arg("--vehicle")
+        .arg(format!("udpin:127.0.0.1:{vehicle_port}"))
+        .arg("--gcs")
+        .arg(gcs.url())
+        .arg("--state-dir")
+        .arg(dir.join("state"))
+        .args(extra)
+        .env("RUST_LOG", "warn");
+    let guard = ChildGuard::spawn("holdfast", cmd);
+    gcs.wait_daemon(Duration::from_secs(20));
+    guard
+}
+
 pub fn holdfast_bin() -> &'static str {
     env!("CARGO_BIN_EXE_holdfast")
 }
