@@ -567,38 +567,33 @@ impl Core {
                 }
             }
             GcsRequest::Command { id, params, .. } => {
-                let result = match id {
+                // The ACK goes first, then the message asked for (as ArduPilot does).
+                let (result, reply) = match id {
                     cmd::REQUEST_AUTOPILOT_CAPABILITIES => {
-                        o.out.push((Route::Sender, GcsOut::AutopilotVersion));
-                        CommandResult::Accepted
+                        (CommandResult::Accepted, Some(GcsOut::AutopilotVersion))
                     }
                     cmd::REQUEST_MESSAGE => {
                         let which = params[0];
+                        let status = self.status(&LinkStats::default());
                         if which == msg_id::AUTOPILOT_VERSION {
-                            o.out.push((Route::Sender, GcsOut::AutopilotVersion));
-                            CommandResult::Accepted
+                            (CommandResult::Accepted, Some(GcsOut::AutopilotVersion))
                         } else if which == msg_id::HEARTBEAT {
-                            o.out.push((
-                                Route::Sender,
-                                GcsOut::Heartbeat(self.status(&LinkStats::default())),
-                            ));
-                            CommandResult::Accepted
+                            (CommandResult::Accepted, Some(GcsOut::Heartbeat(status)))
                         } else if which == msg_id::SYS_STATUS {
-                            o.out.push((
-                                Route::Sender,
-                                GcsOut::SysStatus(self.status(&LinkStats::default())),
-                            ));
-                            CommandResult::Accepted
+                            (CommandResult::Accepted, Some(GcsOut::SysStatus(status)))
                         } else {
-                            CommandResult::Unsupported
+                            (CommandResult::Unsupported, None)
                         }
                     }
-                    _ => CommandResult::Unsupported,
+                    _ => (CommandResult::Unsupported, None),
                 };
                 if result == CommandResult::Unsupported {
                     tracing::debug!("command {id} unsupported");
                 }
                 acker(&mut o, ack.unwrap_or(id), result);
+                if let Some(reply) = reply {
+                    o.out.push((Route::Sender, reply));
+                }
             }
             GcsRequest::ManualControl { x, y, z, r, .. } => {
                 // Axes are [-1000, 1000]; z (throttle) is [0, 1000] with 500 = neutral, as
@@ -694,7 +689,11 @@ impl Core {
                 Route::All,
                 GcsOut::StatusText {
                     severity: Severity::Warning,
-                    text: format!("CTRL_MODE {value} refused: use 0 PID, 1 LQG, 2 ILQG"),
+                    text: if value.is_finite() {
+                        format!("CTRL_MODE {value} refused: use 0 PID, 1 LQG, 2 ILQG")
+                    } else {
+                        "CTRL_MODE refused: value is not finite".to_string()
+                    },
                 },
             )),
         }

@@ -73,17 +73,11 @@ pub fn from_gcs(frame: &Frame) -> Option<GcsRequest> {
             addressed_to_us(d.target_system, d.target_component).then(|| setpoint(d))
         }
         MavMessage::PARAM_SET(d) => {
-            addressed_to_us(d.target_system, d.target_component).then(|| {
-                if d.param_value.is_finite() {
-                    GcsRequest::ParamSet {
-                        name: param_name(&d.param_id),
-                        value: d.param_value,
-                    }
-                } else {
-                    GcsRequest::Rejected(Rejection::NonFinite {
-                        field: "param_value",
-                    })
-                }
+            // A non-finite value is passed on: the core answers every PARAM_SET with the value
+            // in force (the old one when refused) and says why.
+            addressed_to_us(d.target_system, d.target_component).then(|| GcsRequest::ParamSet {
+                name: param_name(&d.param_id),
+                value: d.param_value,
             })
         }
         MavMessage::PARAM_REQUEST_READ(d) => addressed_to_us(d.target_system, d.target_component)

@@ -160,6 +160,8 @@ pub struct Gcs {
     pub last_time_boot_ms: u32,
     pub last_heartbeat: Option<HEARTBEAT_DATA>,
     pub statustexts: Vec<String>,
+    /// Every datagram received (the last few hundred), for frames the dialect cannot decode.
+    pub raw: VecDeque<Vec<u8>>,
 }
 
 impl Gcs {
@@ -175,6 +177,7 @@ impl Gcs {
             last_time_boot_ms: 0,
             last_heartbeat: None,
             statustexts: Vec::new(),
+            raw: VecDeque::new(),
         }
     }
 
@@ -197,6 +200,10 @@ impl Gcs {
         let mut buf = [0u8; 65536];
         if let Ok((n, from)) = self.sock.recv_from(&mut buf) {
             self.daemon.get_or_insert(from);
+            if self.raw.len() >= 512 {
+                self.raw.pop_front();
+            }
+            self.raw.push_back(buf[..n].to_vec());
             let mut reader = MavlinkReader::with_capacity(n, &buf[..n]);
             while let Ok((h, m)) = reader.read_any_message::<MavMessage>() {
                 match &m {
@@ -219,20 +226,32 @@ impl Gcs {
         &mut self,
         timeout: Duration,
         what: &str,
-        mut f: impl FnMut(&MavHeader, &MavMessage) -> Option<T>,
+        f: impl FnMut(&MavHeader, &MavMessage) -> Option<T>,
     ) -> T {
+        match self.try_wait_for(timeout, f) {
+            Some(t) => t,
+            None => panic!(
+                "timed out after {timeout:?} waiting for {what}; statustexts so far: {:?}",
+                self.statustexts
+            ),
+        }
+    }
+
+    /// Like [`Gcs::wait_for`], but `None` after `timeout`.
+    pub fn try_wait_for<T>(
+        &mut self,
+        timeout: Duration,
+        mut f: impl FnMut(&MavHeader, &MavMessage) -> Option<T>,
+    ) -> Option<T> {
         let deadline = Instant::now() + timeout;
         loop {
             while let Some((h, m)) = self.queue.pop_front() {
                 if let Some(t) = f(&h, &m) {
-                    return t;
+                    return Some(t);
                 }
             }
             if Instant::now() > deadline {
-                panic!(
-                    "timed out after {timeout:?} waiting for {what}; statustexts so far: {:?}",
-                    self.statustexts
-                );
+                return None;
             }
             self.pump();
         }
@@ -245,6 +264,25 @@ impl Gcs {
             self.pump();
             self.queue.clear();
         }
+    }
+
+    /// Sends bytes as they are (hand-made or corrupt frames).
+    pub fn send_raw(&mut self, bytes: &[u8]) {
+        let to = self.daemon.expect("the daemon has sent something first");
+        self.sock.send_to(bytes, to).expect("send");
+    }
+
+    /// Encodes a MAVLink 2 frame as this station (255/190).
+    pub fn encode(&mut self, msg: &MavMessage) -> Vec<u8> {
+        let header = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        let mut buf = Vec::new();
+        mavlink::write_versioned_msg(&mut buf, MavlinkVersion::V2, header, msg).expect("encode");
+        buf
     }
 
     pub fn send(&mut self, msg: &MavMessage) {
@@ -420,4 +458,81 @@ pub fn offset_stats(rows: &[TruthRow], x: f64, y: f64, from_s: f64, to_s: f64) -
         .map(|r| ((r.x_m - x).powi(2) + (r.y_m - y).powi(2)).sqrt())
         .fold(0.0, f64::max);
     (mean_offset, rms, max)
+}
+
+/// A vehicle played by the test: sends ODOMETRY to the daemon's vehicle port, reads the
+/// SET_ACTUATOR_CONTROL_TARGET answers.
+pub struct FakeVehicle {
+    sock: UdpSocket,
+    to: SocketAddr,
+    seq: u8,
+}
+
+impl FakeVehicle {
+    pub fn new(daemon_vehicle_port: u16) -> FakeVehicle {
+        let sock = UdpSocket::bind("127.0.0.1:0").expect("bind vehicle");
+        sock.set_read_timeout(Some(Duration::from_millis(50)))
+            .expect("timeout");
+        FakeVehicle {
+            sock,
+            to: SocketAddr::from(([127, 0, 0, 1], daemon_vehicle_port)),
+            seq: 0,
+        }
+    }
+
+    pub fn send_raw(&self, bytes: &[u8]) {
+        self.sock.send_to(bytes, self.to).expect("send");
+    }
+
+    /// ODOMETRY at (x, y, 0) NED, heading `yaw`, at rest, with `time_usec`.
+    pub fn odometry(&mut self, time_usec: u64, x: f32, y: f32, yaw: f32) {
+        let (s, c) = ((yaw / 2.0).sin(), (yaw / 2.0).cos());
+        let msg = MavMessage::ODOMETRY(ODOMETRY_DATA {
+            time_usec,
+            x,
+            y,
+            z: 0.0,
+            q: [c, 0.0, 0.0, s],
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            pose_covariance: [f32::NAN; 21],
+            velocity_covariance: [f32::NAN; 21],
+            ..Default::default()
+        });
+        let header = MavHeader {
+            system_id: 1,
+            component_id: 197,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        let mut buf = Vec::new();
+        mavlink::write_versioned_msg(&mut buf, MavlinkVersion::V2, header, &msg).expect("encode");
+        self.send_raw(&buf);
+    }
+
+    /// The next SET_ACTUATOR_CONTROL_TARGET answering `time_usec`.
+    pub fn answer(
+        &mut self,
+        time_usec: u64,
+        timeout: Duration,
+    ) -> SET_ACTUATOR_CONTROL_TARGET_DATA {
+        let deadline = Instant::now() + timeout;
+        let mut buf = [0u8; 65536];
+        loop {
+            assert!(
+                Instant::now() < deadline,
+                "no thruster command answered time_usec {time_usec}"
+            );
+            if let Ok((n, _)) = self.sock.recv_from(&mut buf) {
+                let mut reader = MavlinkReader::with_capacity(n, &buf[..n]);
+                while let Ok((_, m)) = reader.read_any_message::<MavMessage>() {
+                    if let MavMessage::SET_ACTUATOR_CONTROL_TARGET(d) = m
+                        && d.time_usec == time_usec
+                    {
+                        return d;
+                    }
+                }
+            }
+        }
+    }
 }

@@ -1,0 +1,342 @@
+//! The daemon's MAVLink behaviour, played by the test on both links (a fake vehicle that
+//! sends hand-made ODOMETRY, and a ground station): one COMMAND_ACK per command with the
+//! right result, refusals that say why, bad input counted and answered safely, parameters
+//! that survive a restart, several ground stations at once.
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+use mavlink::dialects::common::*;
+use mavlink::{MavHeader, MavlinkVersion, MessageData};
+
+const T: Duration = Duration::from_secs(5);
+
+/// Counts the COMMAND_ACKs for `command` arriving within `d`.
+fn acks_within(gcs: &mut Gcs, command: MavCmd, d: Duration) -> Vec<MavResult> {
+    let deadline = std::time::Instant::now() + d;
+    let mut got = Vec::new();
+    while let Some(left) = deadline.checked_duration_since(std::time::Instant::now()) {
+        if let Some(r) = gcs.try_wait_for(left, |_, m| match m {
+            MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
+            _ => None,
+        }) {
+            got.push(r);
+        }
+    }
+    got
+}
+
+/// Feeds `n` odometry samples at the origin, each answered.
+fn feed(v: &mut FakeVehicle, from_usec: u64, n: u64) -> u64 {
+    let mut t = from_usec;
+    for _ in 0..n {
+        t += 20_000;
+        v.odometry(t, 0.0, 0.0, 0.0);
+        v.answer(t, T);
+    }
+    t
+}
+
+#[test]
+fn arming_without_an_estimate_is_refused_with_a_reason_then_accepted() {
+    let dir = temp_dir("arm");
+    let vport = free_udp_port();
+    let mut gcs = Gcs::new();
+    let _d = start_daemon(&mut gcs, vport, &dir, &[]);
+    assert_eq!(gcs.arm(), MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+    gcs.drain_for(Duration::from_millis(200));
+    assert!(
+        gcs.statustexts.iter().any(|t| t.to_lowercase().contains("estimate") || t.to_lowercase().contains("odometry")),
+        "a STATUSTEXT must say why: {:?}",
+        gcs.statustexts
+    );
+    let mut v = FakeVehicle::new(vport);
+    feed(&mut v, 0, 20);
+    assert_eq!(gcs.arm(), MavResult::MAV_RESULT_ACCEPTED);
+    let hb = gcs.wait_daemon(T);
+    assert!(
+        hb.base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+    );
+}
+
+#[test]
+fn every_command_gets_exactly_one_ack_with_the_right_result() {
+    let dir = temp_dir("acks");
+    let vport = free_udp_port();
+    let mut gcs = Gcs::new();
+    let _d = start_daemon(&mut gcs, vport, &dir, &[]);
+    // An unimplemented command: UNSUPPORTED, once.
+    gcs.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        command: MavCmd::MAV_CMD_DO_SET_SERVO,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    }));
+    let acks = acks_within(
+        &mut gcs,
+        MavCmd::MAV_CMD_DO_SET_SERVO,
+        Duration::from_millis(800),
+    );
+    assert_eq!(acks, vec![MavResult::MAV_RESULT_UNSUPPORTED]);
+    // An unknown mode number: DENIED, once.
+    assert_eq!(gcs.set_mode(77), MavResult::MAV_RESULT_DENIED);
+    // A known mode: ACCEPTED, and the heartbeat shows it.
+    assert_eq!(gcs.set_mode(4), MavResult::MAV_RESULT_ACCEPTED);
+    let hb = gcs.wait_for(T, "HEARTBEAT in GUIDED", |h, m| match m {
+        MavMessage::HEARTBEAT(d) if h.system_id == 1 && d.custom_mode == 4 => Some(d.clone()),
+        _ => None,
+    });
+    assert_eq!(hb.mavtype, MavType::MAV_TYPE_SUBMARINE);
+    // AUTOPILOT_VERSION on request, with MAVLink 2 in the capabilities.
+    let r = gcs.command(
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+    let caps = gcs.wait_for(T, "AUTOPILOT_VERSION", |_, m| match m {
+        MavMessage::AUTOPILOT_VERSION(d) => Some(d.capabilities),
+        _ => None,
+    });
+    assert!(caps.contains(MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2));
+    // A command number outside the common dialect (42001): the daemon still answers
+    // UNSUPPORTED, with a COMMAND_ACK the dialect cannot name (checked on the raw bytes).
+    let mut raw = gcs.encode(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        command: MavCmd::MAV_CMD_USER_1,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    }));
+    set_command_field(&mut raw, 42001);
+    gcs.raw.clear();
+    gcs.send_raw(&raw);
+    gcs.drain_for(Duration::from_millis(500));
+    let acks: Vec<u8> = gcs
+        .raw
+        .iter()
+        .filter_map(|d| raw_command_ack(d, 42001))
+        .collect();
+    assert_eq!(
+        acks,
+        vec![MavResult::MAV_RESULT_UNSUPPORTED as u8],
+        "one raw ACK for 42001"
+    );
+}
+
+/// Rewrites COMMAND_LONG's command (payload bytes 28-29) and fixes the CRC.
+fn set_command_field(frame: &mut [u8], command: u16) {
+    let len = frame[1] as usize;
+    let c = command.to_le_bytes();
+    frame[10 + 28] = c[0];
+    frame[10 + 29] = c[1];
+    let crc = mavlink::calculate_crc(&frame[1..10 + len], COMMAND_LONG_DATA::EXTRA_CRC);
+    frame[10 + len] = (crc & 0xff) as u8;
+    frame[10 + len + 1] = (crc >> 8) as u8;
+}
+
+/// The result byte of a MAVLink 2 COMMAND_ACK (id 77) for `command` in a datagram.
+fn raw_command_ack(d: &[u8], command: u16) -> Option<u8> {
+    let mut i = 0;
+    while i + 12 <= d.len() {
+        if d[i] != 0xFD {
+            i += 1;
+            continue;
+        }
+        let len = d[i + 1] as usize;
+        let id = u32::from_le_bytes([d[i + 7], d[i + 8], d[i + 9], 0]);
+        let end = i + 10 + len + 2 + if d[i + 2] & 1 != 0 { 13 } else { 0 };
+        if id == 77 && len >= 2 {
+            let p = &d[i + 10..i + 10 + len];
+            if u16::from_le_bytes([p[0], p[1]]) == command {
+                return Some(p.get(2).copied().unwrap_or(0));
+            }
+        }
+        i = end.max(i + 1);
+    }
+    None
+}
+
+#[test]
+fn set_mode_message_is_acknowledged_like_do_set_mode() {
+    let dir = temp_dir("setmode");
+    let vport = free_udp_port();
+    let mut gcs = Gcs::new();
+    let _d = start_daemon(&mut gcs, vport, &dir, &[]);
+    #[allow(deprecated)]
+    gcs.send(&MavMessage::SET_MODE(SET_MODE_DATA {
+        custom_mode: 4,
+        target_system: 1,
+        base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    }));
+    let acks = acks_within(
+        &mut gcs,
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        Duration::from_millis(800),
+    );
+    assert_eq!(acks, vec![MavResult::MAV_RESULT_ACCEPTED]);
+}
+
+#[test]
+fn non_finite_odometry_is_refused_and_still_answered_with_a_safe_command() {
+    let dir = temp_dir("nan");
+    let vport = free_udp_port();
+    let mut gcs = Gcs::new();
+    let _d = start_daemon(&mut gcs, vport, &dir, &[]);
+    let mut v = FakeVehicle::new(vport);
+    let t = feed(&mut v, 0, 50);
+    assert_eq!(gcs.arm(), MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(gcs.set_mode(16), MavResult::MAV_RESULT_ACCEPTED);
+    let t = feed(&mut v, t, 20);
+    // NaN position, then an absurd jump beyond the innovation gate.
+    for (i, (x, y)) in [
+        (f32::NAN, 0.0),
+        (f32::INFINITY, 0.0),
+        (1.0e6, -1.0e6),
+        (0.0, f32::NAN),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let ts = t + 20_000 * (i as u64 + 1);
+        v.odometry(ts, x, y, 0.0);
+        let a = v.answer(ts, T);
+        for c in a.controls {
+            assert!(
+                c.is_finite() && (-1.0..=1.0).contains(&c),
+                "command {c} for a bad sample"
+            );
+        }
+    }
+    gcs.drain_for(Duration::from_millis(300));
+    assert!(
+        gcs.statustexts
+            .iter()
+            .any(|s| s.contains("Odometry refused")),
+        "refusals are reported: {:?}",
+        gcs.statustexts
+    );
+    // Garbage on the vehicle link is counted and never stops the loop.
+    v.send_raw(&[0xFD, 9, 0, 0, 0, 1, 1, 0, 0]);
+    v.send_raw(&[0u8; 300]);
+    let t2 = t + 200_000;
+    let t2 = feed(&mut v, t2, 5);
+    assert!(t2 > t);
+    let errors = gcs.wait_for(T, "SYS_STATUS with errors_comm > 0", |_, m| match m {
+        MavMessage::SYS_STATUS(s) if s.errors_comm > 0 => Some(s.errors_comm),
+        _ => None,
+    });
+    assert!(errors > 0);
+}
+
+#[test]
+fn ctrl_mode_parameter_is_validated_and_survives_a_restart() {
+    let dir = temp_dir("param");
+    let vport = free_udp_port();
+    {
+        let mut gcs = Gcs::new();
+        let mut d = start_daemon(&mut gcs, vport, &dir, &[]);
+        assert_eq!(gcs.param_set("CTRL_MODE", 1.0), 1.0);
+        // Refused: the old value comes back, and a STATUSTEXT says why.
+        assert_eq!(gcs.param_set("CTRL_MODE", 7.0), 1.0);
+        assert_eq!(gcs.param_set("CTRL_MODE", f32::NAN), 1.0);
+        gcs.drain_for(Duration::from_millis(200));
+        assert!(
+            gcs.statustexts.iter().any(|s| s.contains("CTRL_MODE")),
+            "{:?}",
+            gcs.statustexts
+        );
+        d.terminate();
+        assert!(d.wait(Duration::from_secs(10)).success(), "SIGTERM exits 0");
+    }
+    let mut gcs = Gcs::new();
+    let _d = start_daemon(&mut gcs, vport, &dir, &[]);
+    gcs.send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: 1,
+        target_component: 1,
+        param_id: "CTRL_MODE".into(),
+    }));
+    let v = gcs.wait_for(T, "PARAM_VALUE CTRL_MODE", |_, m| match m {
+        MavMessage::PARAM_VALUE(p) if p.param_id.to_str().ok() == Some("CTRL_MODE") => {
+            Some(p.clone())
+        }
+        _ => None,
+    });
+    assert_eq!(v.param_value, 1.0, "CTRL_MODE persisted in --state-dir");
+    assert_eq!(v.param_type, MavParamType::MAV_PARAM_TYPE_REAL32);
+}
+
+#[test]
+fn two_ground_stations_are_served_at_once_and_a_mavlink1_heartbeat_is_understood() {
+    let dir = temp_dir("twogcs");
+    let vport = free_udp_port();
+    let gport = free_udp_port();
+    let mut a = Gcs::new();
+    let mut d_cmd = std::process::Command::new(holdfast_bin());
+    d_cmd
+        .args(["run", "--vehicle"])
+        .arg(format!("udpin:127.0.0.1:{vport}"))
+        .arg("--gcs")
+        .arg(format!("udpin:127.0.0.1:{gport}"))
+        .arg("--gcs")
+        .arg(a.url())
+        .arg("--state-dir")
+        .arg(dir.join("state"))
+        .env("RUST_LOG", "warn");
+    let _d = ChildGuard::spawn("holdfast", d_cmd);
+    a.wait_daemon(T);
+    // Two stations on the udpin endpoint: one speaks MAVLink 1, one never sends a HEARTBEAT.
+    let b = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let c = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut hb1 = Vec::new();
+    mavlink::write_versioned_msg(
+        &mut hb1,
+        MavlinkVersion::V1,
+        MavHeader {
+            system_id: 254,
+            component_id: 190,
+            sequence: 0,
+        },
+        &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            ..Default::default()
+        }),
+    )
+    .unwrap();
+    b.send_to(&hb1, ("127.0.0.1", gport)).unwrap();
+    let mut req = Vec::new();
+    mavlink::write_versioned_msg(
+        &mut req,
+        MavlinkVersion::V2,
+        MavHeader {
+            system_id: 253,
+            component_id: 190,
+            sequence: 0,
+        },
+        &MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+        }),
+    )
+    .unwrap();
+    c.send_to(&req, ("127.0.0.1", gport)).unwrap();
+    for (name, s) in [("MAVLink 1 station", &b), ("silent station", &c)] {
+        s.set_read_timeout(Some(Duration::from_millis(100)))
+            .unwrap();
+        let deadline = std::time::Instant::now() + T;
+        let mut got_v2_heartbeat = false;
+        let mut buf = [0u8; 65536];
+        while !got_v2_heartbeat {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "{name} got no MAVLink 2 HEARTBEAT"
+            );
+            if let Ok((_, _)) = s.recv_from(&mut buf) {
+                got_v2_heartbeat = buf[0] == 0xFD && buf[7] == 0 && buf[8] == 0 && buf[9] == 0;
+            }
+        }
+    }
+}
