@@ -51,7 +51,8 @@ struct RunArgs {
     /// or ~/.local/state/holdfast.
     #[arg(long, value_name = "DIR")]
     state_dir: Option<PathBuf>,
-    /// MAVLink 2 signing key file (64 hex characters).
+    /// MAVLink 2 signing key file (64 hex characters). Signing is not available in this
+    /// version yet: with this flag the daemon refuses to start rather than run unsigned.
     #[arg(long, value_name = "FILE")]
     signing_key: Option<PathBuf>,
 }
@@ -139,8 +140,10 @@ fn run(args: RunArgs) -> ExitCode {
 fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    use std::io::IsTerminal as _;
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .init();
 }
