@@ -11,8 +11,10 @@ use common::*;
 use mavlink::dialects::common::*;
 
 fn holdfast(args: &[&str]) -> (i32, String, String) {
+    let state = temp_dir("cli-state");
     let out = Command::new(holdfast_bin())
         .args(args)
+        .env("XDG_STATE_HOME", &state)
         .output()
         .expect("run holdfast");
     (

@@ -632,6 +632,7 @@ impl Core {
             ));
         }
         for e in &d.events {
+            tracing::info!("{}", e.text());
             o.out.push((Route::All, event_text(e)));
         }
         if !d.events.is_empty() {
