@@ -159,8 +159,30 @@ pub enum GcsRequest {
         r: i16,
         buttons: u16,
     },
+    /// TIMESYNC request (tc1 == 0): echo ts1 with our time in tc1.
+    Timesync {
+        tc1: i64,
+        ts1: i64,
+    },
+    /// SET_GPS_GLOBAL_ORIGIN: the geodetic point the local NED frame is anchored at.
+    SetGlobalOrigin(GlobalOrigin),
+    /// REQUEST_DATA_STREAM (legacy ArduPilot streams): `stream_id` MAV_DATA_STREAM,
+    /// `rate_hz` 0 or `start` false = stop.
+    RequestDataStream {
+        stream_id: u8,
+        rate_hz: u16,
+        start: bool,
+    },
     /// Addressed to us and understood, but not acceptable.
     Rejected(Rejection),
+}
+
+/// A geodetic anchor of the local NED frame (WGS-84 degrees, metres above MSL).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GlobalOrigin {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub alt_m: f64,
 }
 
 /// STATUSTEXT severity, most severe first (the numeric order of the protocol).
@@ -258,4 +280,62 @@ pub enum GcsOut {
     },
     /// AUTOPILOT_VERSION with our capabilities (MAVLink 2, COMMAND_INT, ...).
     AutopilotVersion,
+    /// HOME_POSITION: home in the local frame (and geodetic when the origin is known).
+    HomePosition {
+        origin: Option<GlobalOrigin>,
+        position_ned_m: Vector3<f64>,
+        yaw_rad: f64,
+        time_usec: u64,
+    },
+    /// GPS_GLOBAL_ORIGIN.
+    GlobalOrigin(GlobalOrigin),
+    /// TIMESYNC reply.
+    Timesync {
+        tc1: i64,
+        ts1: i64,
+    },
+    /// SYSTEM_TIME: wall clock (Unix µs, 0 if unknown) and vehicle time.
+    SystemTime {
+        time_unix_usec: u64,
+        time_boot_ms: u32,
+    },
+    /// NAMED_VALUE_FLOAT (name at most 10 characters).
+    NamedFloat {
+        name: &'static str,
+        value: f32,
+        time_boot_ms: u32,
+    },
+    /// AVAILABLE_MODES entry `index` (1-based) of `count`.
+    AvailableMode {
+        index: u8,
+        count: u8,
+        mode: Mode,
+    },
+    /// CURRENT_MODE.
+    CurrentMode(Mode),
+    /// MESSAGE_INTERVAL: the interval now in force for a message (-1 = off, 0 = default).
+    MessageInterval {
+        message_id: u16,
+        interval_us: i32,
+    },
+}
+
+/// Mean Earth radius for the flat-earth conversion, m.
+pub const EARTH_RADIUS_M: f64 = 6_371_000.0;
+
+/// Flat-earth (local tangent plane) NED offset -> latitude/longitude, degrees. Accurate to
+/// centimetres within a few kilometres of the origin, which is the scale of station keeping.
+pub fn ned_to_geodetic(o: &GlobalOrigin, north_m: f64, east_m: f64) -> (f64, f64) {
+    let lat0 = o.lat_deg.to_radians();
+    let lat = o.lat_deg + (north_m / EARTH_RADIUS_M).to_degrees();
+    let lon = o.lon_deg + (east_m / (EARTH_RADIUS_M * lat0.cos().max(1e-9))).to_degrees();
+    (lat, lon)
+}
+
+/// Inverse of [`ned_to_geodetic`]: latitude/longitude -> (north, east) metres from the origin.
+pub fn geodetic_to_ned(o: &GlobalOrigin, lat_deg: f64, lon_deg: f64) -> (f64, f64) {
+    let lat0 = o.lat_deg.to_radians();
+    let north = (lat_deg - o.lat_deg).to_radians() * EARTH_RADIUS_M;
+    let east = (lon_deg - o.lon_deg).to_radians() * EARTH_RADIUS_M * lat0.cos();
+    (north, east)
 }

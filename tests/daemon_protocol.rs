@@ -340,3 +340,91 @@ fn two_ground_stations_are_served_at_once_and_a_mavlink1_heartbeat_is_understood
         }
     }
 }
+
+#[test]
+fn ground_station_services_timesync_home_intervals_modes_and_performance() {
+    let dir = temp_dir("services");
+    let vport = free_udp_port();
+    let mut gcs = Gcs::new();
+    let _d = start_daemon(&mut gcs, vport, &dir, &[]);
+    let mut v = FakeVehicle::new(vport);
+    let mut t = feed(&mut v, 0, 60);
+    // TIMESYNC: a request (tc1 = 0) is answered with our time and the same ts1.
+    gcs.send(&MavMessage::TIMESYNC(TIMESYNC_DATA {
+        tc1: 0,
+        ts1: 123_456_789,
+        target_system: 1,
+        target_component: 1,
+    }));
+    let ts = gcs.wait_for(T, "TIMESYNC reply", |_, m| match m {
+        MavMessage::TIMESYNC(d) if d.ts1 == 123_456_789 && d.tc1 > 0 => Some(d.tc1),
+        _ => None,
+    });
+    assert!(ts > 0);
+    // HOME_POSITION on MAV_CMD_GET_HOME_POSITION (MAVProxy polls it until answered).
+    assert_eq!(
+        gcs.command(MavCmd::MAV_CMD_GET_HOME_POSITION, [0.0; 7]),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    gcs.wait_for(T, "HOME_POSITION", |_, m| {
+        matches!(m, MavMessage::HOME_POSITION(_)).then_some(())
+    });
+    // The standard modes service: AVAILABLE_MODES lists our five modes.
+    assert_eq!(
+        gcs.command(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [435.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let mut names = Vec::new();
+    while names.len() < 5 {
+        let (n, name) = gcs.wait_for(T, "AVAILABLE_MODES", |_, m| match m {
+            MavMessage::AVAILABLE_MODES(d) => Some((
+                d.number_modes,
+                d.mode_name.to_str().unwrap_or("").to_string(),
+            )),
+            _ => None,
+        });
+        assert_eq!(n, 5);
+        names.push(name);
+    }
+    assert!(
+        names.contains(&"POSHOLD".to_string()) && names.contains(&"GUIDED".to_string()),
+        "{names:?}"
+    );
+    // Performance telemetry: the design's predicted RMS next to the measured one.
+    let pred = gcs.wait_for(T, "NAMED_VALUE_FLOAT RMS_PRED", |_, m| match m {
+        MavMessage::NAMED_VALUE_FLOAT(d) if d.name.to_str().ok() == Some("RMS_PRED") => {
+            Some(d.value)
+        }
+        _ => None,
+    });
+    assert!((pred - 0.0419).abs() < 0.001, "RMS_PRED {pred}");
+    // SET_MESSAGE_INTERVAL(LOCAL_POSITION_NED, -1) stops that stream for this station only.
+    assert_eq!(
+        gcs.command(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [32.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    t = feed(&mut v, t, 5);
+    gcs.drain_for(Duration::from_millis(300));
+    let got = gcs.try_wait_for(Duration::from_millis(800), |_, m| {
+        matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
+    });
+    assert!(
+        got.is_none(),
+        "LOCAL_POSITION_NED still streamed after interval -1"
+    );
+    assert_eq!(
+        gcs.command(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [32.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let _ = feed(&mut v, t, 5);
+    gcs.wait_estimate(T);
+}

@@ -32,6 +32,8 @@ const REFUSAL_TEXT_PERIOD: Duration = Duration::from_secs(5);
 /// MAV_CMD numbers the core answers itself.
 mod cmd {
     pub const DO_SET_MODE: u16 = 176;
+    pub const GET_HOME_POSITION: u16 = 410;
+    pub const SET_MESSAGE_INTERVAL: u16 = 511;
     pub const COMPONENT_ARM_DISARM: u16 = 400;
     pub const REQUEST_MESSAGE: u16 = 512;
     pub const REQUEST_AUTOPILOT_CAPABILITIES: u16 = 520;
@@ -42,7 +44,30 @@ mod msg_id {
     pub const HEARTBEAT: f32 = 0.0;
     pub const SYS_STATUS: f32 = 1.0;
     pub const AUTOPILOT_VERSION: f32 = 148.0;
+    pub const GPS_GLOBAL_ORIGIN: f32 = 49.0;
+    pub const HOME_POSITION: f32 = 242.0;
+    pub const AVAILABLE_MODES: f32 = 435.0;
+    pub const CURRENT_MODE: f32 = 436.0;
 }
+
+/// Messages whose rate a GCS may set (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM): the ones the
+/// tick streams (HEARTBEAT stays at 1 Hz). Rates above the 10 Hz tick are served at 10 Hz.
+pub const STREAMED: &[u32] = &[1, 2, 30, 32, 85, 251, 436];
+
+/// REQUEST_DATA_STREAM stream id -> the streamed messages it covers (ArduPilot's grouping).
+fn stream_messages(stream_id: u8) -> &'static [u32] {
+    match stream_id {
+        0 => &[1, 2, 30, 32, 85, 251],
+        2 => &[1, 2],
+        6 => &[32, 85],
+        10 => &[30],
+        11 | 12 => &[251],
+        _ => &[],
+    }
+}
+
+/// Low-pass time constant of the measured-error RMS shown to the operator, s.
+const RMS_WINDOW_S: f64 = 60.0;
 
 /// Start-up errors of the core.
 #[derive(Debug, thiserror::Error)]
@@ -84,6 +109,8 @@ pub struct Outputs {
     pub command: Option<ThrusterCommand>,
     /// Messages to ground stations.
     pub out: Vec<(Route, GcsOut)>,
+    /// Message-rate requests for the sender: (message id, interval µs; -1 = off, 0 = default).
+    pub intervals: Vec<(u32, i64)>,
 }
 
 /// What a tick produced: the heartbeat for the vehicle link too.
@@ -133,6 +160,19 @@ pub struct Core {
     refused_since_text: u64,
     allocation_faults: u64,
     params_dirty: bool,
+    /// Geodetic anchor of the local frame (SET_GPS_GLOBAL_ORIGIN).
+    origin: Option<crate::types::GlobalOrigin>,
+    /// Home: the pose at the first estimate, then at each arming (as ArduPilot does).
+    home: Option<DVector<f64>>,
+    /// Integral gain of the running discrete design (n x n), for the disturbance estimate.
+    ke: nalgebra::DMatrix<f64>,
+    /// Predicted stationary RMS from the design (position m, heading rad).
+    predicted_rms: (Option<f64>, Option<f64>),
+    /// Exponentially weighted mean squared error to the reference: (position m^2, heading rad^2).
+    measured_ms: (f64, f64),
+    manual_lost_reported: bool,
+    /// STATUSTEXTs raised inside the control step, sent with the step's outputs.
+    pending_texts: Vec<GcsOut>,
 }
 
 impl Core {
@@ -146,6 +186,11 @@ impl Core {
         let n = dofs.len();
         let (ad, bd) = design.discrete_plant();
         let (kx, ke) = design.discrete_gains();
+        let ke_keep = ke.clone();
+        let predicted_rms = (
+            design.predicted.rms_position_m,
+            design.predicted.rms_heading_rad,
+        );
         let filter = KalmanFilter::new(
             KalmanMatrices {
                 ad,
@@ -211,6 +256,13 @@ impl Core {
             refused_since_text: 0,
             allocation_faults: 0,
             params_dirty: false,
+            origin: None,
+            home: None,
+            ke: ke_keep,
+            predicted_rms,
+            measured_ms: (0.0, 0.0),
+            manual_lost_reported: false,
+            pending_texts: Vec::new(),
         })
     }
 
@@ -290,6 +342,9 @@ impl Core {
         let (fused, steps) = match self.filter.step(&meas, &self.tau_applied) {
             Ok(report) => {
                 self.supervisor.odometry_fused(t);
+                if self.home.is_none() {
+                    self.home = Some(self.filter.pose_ned());
+                }
                 (true, report.predicted_steps.max(1))
             }
             Err(e) => {
@@ -303,6 +358,7 @@ impl Core {
         }
         let y = fused.then_some(meas.y);
         let command = self.control(now, o.time_usec, y.as_ref(), steps as f64 * self.dt_s);
+        out.append(&mut self.pending_texts);
         for e in self.supervisor.tick(t) {
             out.push(event_text(&e));
         }
@@ -420,8 +476,23 @@ impl Core {
         let tau = match hold {
             Target::Manual => {
                 let sticks = match self.manual {
-                    Some((at, s)) if now.saturating_duration_since(at) <= MANUAL_TIMEOUT => s,
-                    _ => [0.0; 4],
+                    Some((at, s)) if now.saturating_duration_since(at) <= MANUAL_TIMEOUT => {
+                        self.manual_lost_reported = false;
+                        s
+                    }
+                    _ => {
+                        if !self.manual_lost_reported {
+                            self.manual_lost_reported = true;
+                            tracing::warn!(
+                                "MANUAL: no MANUAL_CONTROL for {MANUAL_TIMEOUT:?}: zero thrust"
+                            );
+                            self.pending_texts.push(GcsOut::StatusText {
+                                severity: Severity::Warning,
+                                text: "MANUAL: sticks lost, zero thrust".to_string(),
+                            });
+                        }
+                        [0.0; 4]
+                    }
                 };
                 let mut tau = DVector::zeros(n);
                 for (i, d) in self.dofs.iter().enumerate() {
@@ -440,6 +511,9 @@ impl Core {
             }
             Target::HoldCurrentPose | Target::Setpoint | Target::Surface { .. } => {
                 let reference: RefState = self.reference.step(dt_s);
+                if let Some(y) = y {
+                    self.record_error(y, &reference.position, dt_s);
+                }
                 let x_hat = self.filter.state_ned();
                 let input = ControlInput {
                     x_hat_ned: &x_hat,
@@ -521,7 +595,11 @@ impl Core {
         match req {
             GcsRequest::Heartbeat { .. } => {}
             GcsRequest::Arm { force } => {
+                let was_armed = self.supervisor.armed();
                 let d = self.supervisor.request_arm(t, force);
+                if !was_armed && self.supervisor.armed() && self.filter.is_initialized() {
+                    self.home = Some(self.filter.pose_ned());
+                }
                 self.decision(&mut o, &d);
                 acker(&mut o, ack.unwrap_or(cmd::COMPONENT_ARM_DISARM), d.result);
             }
@@ -569,18 +647,68 @@ impl Core {
             GcsRequest::Command { id, params, .. } => {
                 // The ACK goes first, then the message asked for (as ArduPilot does).
                 let (result, reply) = match id {
-                    cmd::REQUEST_AUTOPILOT_CAPABILITIES => {
-                        (CommandResult::Accepted, Some(GcsOut::AutopilotVersion))
-                    }
+                    cmd::REQUEST_AUTOPILOT_CAPABILITIES => (
+                        CommandResult::Accepted,
+                        Some(vec![GcsOut::AutopilotVersion]),
+                    ),
                     cmd::REQUEST_MESSAGE => {
                         let which = params[0];
                         let status = self.status(&LinkStats::default());
                         if which == msg_id::AUTOPILOT_VERSION {
-                            (CommandResult::Accepted, Some(GcsOut::AutopilotVersion))
+                            (
+                                CommandResult::Accepted,
+                                Some(vec![GcsOut::AutopilotVersion]),
+                            )
                         } else if which == msg_id::HEARTBEAT {
-                            (CommandResult::Accepted, Some(GcsOut::Heartbeat(status)))
+                            (
+                                CommandResult::Accepted,
+                                Some(vec![GcsOut::Heartbeat(status)]),
+                            )
                         } else if which == msg_id::SYS_STATUS {
-                            (CommandResult::Accepted, Some(GcsOut::SysStatus(status)))
+                            (
+                                CommandResult::Accepted,
+                                Some(vec![GcsOut::SysStatus(status)]),
+                            )
+                        } else if which == msg_id::HOME_POSITION {
+                            match self.home_out() {
+                                Some(h) => (CommandResult::Accepted, Some(vec![h])),
+                                None => (CommandResult::TemporarilyRejected, None),
+                            }
+                        } else if which == msg_id::GPS_GLOBAL_ORIGIN {
+                            match self.origin {
+                                Some(g) => {
+                                    (CommandResult::Accepted, Some(vec![GcsOut::GlobalOrigin(g)]))
+                                }
+                                None => (CommandResult::Failed, None),
+                            }
+                        } else if which == msg_id::AVAILABLE_MODES {
+                            (CommandResult::Accepted, Some(available_modes(params[1])))
+                        } else if which == msg_id::CURRENT_MODE {
+                            (
+                                CommandResult::Accepted,
+                                Some(vec![GcsOut::CurrentMode(self.supervisor.mode())]),
+                            )
+                        } else {
+                            (CommandResult::Unsupported, None)
+                        }
+                    }
+                    cmd::GET_HOME_POSITION => match self.home_out() {
+                        Some(h) => (CommandResult::Accepted, Some(vec![h])),
+                        None => (CommandResult::TemporarilyRejected, None),
+                    },
+                    cmd::SET_MESSAGE_INTERVAL => {
+                        let id = params[0];
+                        let interval = params[1];
+                        let known = id.fract() == 0.0 && STREAMED.contains(&(id as u32));
+                        if known && interval.is_finite() && interval >= -1.0 {
+                            o.intervals.push((id as u32, interval as i64));
+                            (
+                                CommandResult::Accepted,
+                                Some(vec![GcsOut::MessageInterval {
+                                    message_id: id as u16,
+                                    interval_us: interval as i32,
+                                }]),
+                            )
                         } else {
                             (CommandResult::Unsupported, None)
                         }
@@ -591,7 +719,7 @@ impl Core {
                     tracing::debug!("command {id} unsupported");
                 }
                 acker(&mut o, ack.unwrap_or(id), result);
-                if let Some(reply) = reply {
+                for reply in reply.into_iter().flatten() {
                     o.out.push((Route::Sender, reply));
                 }
             }
@@ -601,6 +729,38 @@ impl Core {
                 let s = |v: i16| (f64::from(v) / 1000.0).clamp(-1.0, 1.0);
                 let heave = ((f64::from(z) - 500.0) / 500.0).clamp(-1.0, 1.0);
                 self.manual = Some((now, [s(x), s(y), heave, s(r)]));
+            }
+            GcsRequest::Timesync { ts1, .. } => {
+                // tc1 = our monotonic time in ns (MAVLink timesync protocol).
+                let tc1 = i64::try_from(t.as_nanos()).unwrap_or(i64::MAX);
+                o.out.push((Route::Sender, GcsOut::Timesync { tc1, ts1 }));
+            }
+            GcsRequest::SetGlobalOrigin(origin) => {
+                tracing::info!(
+                    "global origin set: {:.7}, {:.7}, {:.1} m",
+                    origin.lat_deg,
+                    origin.lon_deg,
+                    origin.alt_m
+                );
+                self.origin = Some(origin);
+                o.out.push((Route::All, GcsOut::GlobalOrigin(origin)));
+                if let Some(h) = self.home_out() {
+                    o.out.push((Route::All, h));
+                }
+            }
+            GcsRequest::RequestDataStream {
+                stream_id,
+                rate_hz,
+                start,
+            } => {
+                let interval = if !start || rate_hz == 0 {
+                    -1
+                } else {
+                    1_000_000 / i64::from(rate_hz)
+                };
+                for id in stream_messages(stream_id) {
+                    o.intervals.push((*id, interval));
+                }
             }
             GcsRequest::Rejected(rej) => {
                 let text = rejection_text(&rej);
@@ -703,7 +863,13 @@ impl Core {
     }
 
     /// The 10 Hz housekeeping: failsafe checks, heartbeat at 1 Hz, telemetry.
-    pub fn tick(&mut self, now: Instant, stats: &LinkStats, dropped_datagrams: u64) -> TickOut {
+    pub fn tick(
+        &mut self,
+        now: Instant,
+        unix_time_usec: u64,
+        stats: &LinkStats,
+        dropped_datagrams: u64,
+    ) -> TickOut {
         let t = self.t(now);
         let mut tick = TickOut::default();
         let was_failsafe = self.supervisor.failsafe().is_some();
@@ -726,14 +892,22 @@ impl Core {
                 .errors_comm
                 .saturating_add(dropped_datagrams.min(u64::from(u16::MAX)) as u16);
         }
+        let time_boot_ms = (self.last_time_usec / 1000).min(u64::from(u32::MAX)) as u32;
         if due {
             self.last_heartbeat = Some(now);
             tick.heartbeat = Some(status);
             tick.out.push(GcsOut::Heartbeat(status));
             tick.out.push(GcsOut::SysStatus(status));
+            tick.out.push(GcsOut::SystemTime {
+                time_unix_usec: unix_time_usec,
+                time_boot_ms,
+            });
+            tick.out.push(GcsOut::CurrentMode(self.supervisor.mode()));
+            if self.filter.is_initialized() {
+                self.performance_telemetry(time_boot_ms, &mut tick.out);
+            }
         }
         if self.filter.is_initialized() {
-            let time_boot_ms = (self.last_time_usec / 1000).min(u64::from(u32::MAX)) as u32;
             tick.out.push(GcsOut::Estimate(self.estimate(time_boot_ms)));
             if let Some(tgt) = &self.target {
                 let mut pos = [None; 3];
@@ -755,6 +929,125 @@ impl Core {
             }
         }
         tick
+    }
+
+    /// Operator telemetry (NAMED_VALUE_FLOAT, 1 Hz): the disturbance the integrator cancels
+    /// (DIST_N, DIST_E in N; DIST_YAW in N m), its equivalent current (CUR_SPD m/s, CUR_DIR
+    /// deg toward), and the designed vs measured RMS error (RMS_PRED, RMS_MEAS in m;
+    /// HDG_PRED, HDG_MEAS in rad), so one sees whether the vehicle performs as designed.
+    fn performance_telemetry(&self, time_boot_ms: u32, out: &mut Vec<GcsOut>) {
+        let mut push = |name: &'static str, v: f64| {
+            if v.is_finite() {
+                out.push(GcsOut::NamedFloat {
+                    name,
+                    value: v as f32,
+                    time_boot_ms,
+                });
+            }
+        };
+        if let Some(dist) = self.disturbance_ned() {
+            let get = |want: Dof| self.dofs.iter().position(|d| *d == want).map(|i| dist[i]);
+            let (fn_, fe) = (get(Dof::X).unwrap_or(0.0), get(Dof::Y).unwrap_or(0.0));
+            push("DIST_N", fn_);
+            push("DIST_E", fe);
+            if let Some(m) = get(Dof::Yaw) {
+                push("DIST_YAW", m);
+            }
+            let (speed, dir) = self.equivalent_current(fn_, fe);
+            push("CUR_SPD", speed);
+            push("CUR_DIR", dir);
+        }
+        if let Some(p) = self.predicted_rms.0 {
+            push("RMS_PRED", p);
+        }
+        push("RMS_MEAS", self.measured_ms.0.sqrt());
+        if let Some(h) = self.predicted_rms.1 {
+            push("HDG_PRED", h);
+        }
+        push("HDG_MEAS", self.measured_ms.1.sqrt());
+    }
+
+    /// HOME_POSITION for the GCS, once there is a home.
+    fn home_out(&self) -> Option<GcsOut> {
+        let home = self.home.as_ref()?;
+        let mut p = nalgebra::Vector3::zeros();
+        let mut yaw = 0.0;
+        for (i, d) in self.dofs.iter().enumerate() {
+            match d {
+                Dof::X => p.x = home[i],
+                Dof::Y => p.y = home[i],
+                Dof::Z => p.z = home[i],
+                Dof::Yaw => yaw = home[i],
+                Dof::Roll | Dof::Pitch => {}
+            }
+        }
+        Some(GcsOut::HomePosition {
+            origin: self.origin,
+            position_ned_m: p,
+            yaw_rad: yaw,
+            time_usec: self.last_time_usec,
+        })
+    }
+
+    /// The disturbance the integrator is cancelling, in NED (N, N, [N,] N m), from its
+    /// steady force: tau_int = -Ke e (integral LQG, paper eq. 14) or Ki e (PID), body axes,
+    /// rotated to NED; the disturbance is its opposite. `None` for plain LQG (no integrator).
+    fn disturbance_ned(&self) -> Option<DVector<f64>> {
+        let layout = self.controller.layout();
+        let psi = self.filter.heading_rad();
+        let e_b = layout.ned_to_body(&self.controller.integral_ned(), psi);
+        let tau_int_b = match self.controller.mode() {
+            ControlMode::Ilqg => -(&self.ke * e_b),
+            ControlMode::Pid => {
+                DVector::from_fn(e_b.len(), |i, _| self.config.controller.pid.ki[i] * e_b[i])
+            }
+            ControlMode::Lqg => return None,
+        };
+        Some(-layout.body_to_ned(&tau_int_b, psi))
+    }
+
+    /// The horizontal current that would push with `force` (NED, N) on a vehicle at rest:
+    /// per body axis F = d_l v + d_q |v| v solved for v (paper eq. 1 damping, Fossen 2021
+    /// sec. 6.4), back in NED. Returns (speed m/s, direction it flows toward, deg from north).
+    fn equivalent_current(&self, force_n: f64, force_e: f64) -> (f64, f64) {
+        let psi = self.filter.heading_rad();
+        let (c, s) = (psi.cos(), psi.sin());
+        let f_body = [c * force_n + s * force_e, -s * force_n + c * force_e];
+        let mut v_body = [0.0; 2];
+        for (k, f) in f_body.iter().enumerate() {
+            let dl = self.config.vehicle.damping_linear[k];
+            let dq = self.config.vehicle.damping_quadratic[k];
+            let a = f.abs();
+            let v = if dq > 0.0 {
+                (-dl + (dl * dl + 4.0 * dq * a).sqrt()) / (2.0 * dq)
+            } else if dl > 0.0 {
+                a / dl
+            } else {
+                f64::NAN
+            };
+            v_body[k] = v.copysign(*f);
+        }
+        let vn = c * v_body[0] - s * v_body[1];
+        let ve = s * v_body[0] + c * v_body[1];
+        let dir = ve.atan2(vn).to_degrees().rem_euclid(360.0);
+        (vn.hypot(ve), dir)
+    }
+
+    /// Updates the measured error statistics with one fused sample (reference vs measurement).
+    fn record_error(&mut self, y: &DVector<f64>, reference: &DVector<f64>, dt_s: f64) {
+        let mut pos2 = 0.0;
+        let mut hdg2 = 0.0;
+        for (i, d) in self.dofs.iter().enumerate() {
+            let e = y[i] - reference[i];
+            match d {
+                Dof::X | Dof::Y => pos2 += e * e,
+                Dof::Yaw => hdg2 += crate::control::wrap_pi(e).powi(2),
+                _ => {}
+            }
+        }
+        let a = (dt_s / RMS_WINDOW_S).clamp(0.0, 1.0);
+        self.measured_ms.0 += a * (pos2 - self.measured_ms.0);
+        self.measured_ms.1 += a * (hdg2 - self.measured_ms.1);
     }
 
     fn estimate(&self, time_boot_ms: u32) -> EstimateTelemetry {
@@ -783,6 +1076,19 @@ impl Core {
             rates_body_radps: nalgebra::Vector3::new(0.0, 0.0, r),
         }
     }
+}
+
+/// AVAILABLE_MODES: all modes (`which` = 0) or the one with 1-based index `which`.
+fn available_modes(which: f32) -> Vec<GcsOut> {
+    let modes = crate::types::Mode::ALL;
+    let count = modes.len() as u8;
+    modes
+        .iter()
+        .enumerate()
+        .map(|(i, m)| (i as u8 + 1, *m))
+        .filter(|(i, _)| which == 0.0 || f32::from(*i) == which)
+        .map(|(index, mode)| GcsOut::AvailableMode { index, count, mode })
+        .collect()
 }
 
 fn event_text(e: &Event) -> GcsOut {

@@ -3,6 +3,7 @@
 //! send, no mutex on the control path). Each GCS endpoint has a reader task that only moves
 //! datagrams into a bounded channel; a full channel drops and counts, it never blocks.
 
+use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -12,7 +13,7 @@ use anyhow::Context as _;
 use tokio::sync::mpsc;
 
 use super::Options;
-use super::core::{Core, Route, Sender};
+use super::core::{Core, Route, STREAMED, Sender};
 use super::vehicle::{Vehicle, VehicleInput};
 use crate::config::Config;
 use crate::link::codec::{Decoder, Encoder, FrameError};
@@ -30,6 +31,57 @@ struct Gcs {
     endpoint: Arc<Endpoint>,
     decoder: Decoder,
     encoder: Encoder,
+    /// Per-peer message intervals set by SET_MESSAGE_INTERVAL / REQUEST_DATA_STREAM.
+    schedule: HashMap<SocketAddr, HashMap<u32, Interval>>,
+    last_sent: HashMap<(SocketAddr, u32), Instant>,
+}
+
+/// A peer's choice for one streamed message.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Interval {
+    Off,
+    Every(Duration),
+}
+
+impl Gcs {
+    fn set_interval(&mut self, peer: SocketAddr, message_id: u32, interval_us: i64) {
+        let entry = self.schedule.entry(peer).or_default();
+        match interval_us {
+            -1 => {
+                entry.insert(message_id, Interval::Off);
+            }
+            0 => {
+                entry.remove(&message_id);
+            }
+            us if us > 0 => {
+                entry.insert(
+                    message_id,
+                    Interval::Every(Duration::from_micros(us as u64)),
+                );
+            }
+            _ => {}
+        }
+    }
+
+    /// Whether a streamed message is due for `peer` now (and books it as sent).
+    fn due(&mut self, peer: SocketAddr, message_id: u32, now: Instant) -> bool {
+        if !STREAMED.contains(&message_id) {
+            return true;
+        }
+        match self.schedule.get(&peer).and_then(|m| m.get(&message_id)) {
+            None => true,
+            Some(Interval::Off) => false,
+            Some(Interval::Every(d)) => {
+                let last = self.last_sent.get(&(peer, message_id));
+                if last.is_none_or(|t| now.saturating_duration_since(*t) + TICK / 2 >= *d) {
+                    self.last_sent.insert((peer, message_id), now);
+                    true
+                } else {
+                    false
+                }
+            }
+        }
+    }
 }
 
 /// Runs until SIGINT/SIGTERM.
@@ -67,6 +119,8 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
             endpoint: Arc::new(endpoint),
             decoder: Decoder::new(),
             encoder: Encoder::autopilot(),
+            schedule: HashMap::new(),
+            last_sent: HashMap::new(),
         });
     }
     let mut vehicle = Vehicle::open(&options.vehicle, &config).await?;
@@ -140,6 +194,9 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                         }
                     };
                     let outputs = core.on_gcs(now, sender, request, ack);
+                    for (message_id, interval_us) in &outputs.intervals {
+                        gcs[i].set_interval(from, *message_id, *interval_us);
+                    }
                     if let Some(cmd) = outputs.command {
                         vehicle.send_command(&cmd).await;
                     }
@@ -162,7 +219,10 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 for g in &gcs {
                     stats = add(stats, *g.decoder.stats());
                 }
-                let tick_out = core.tick(now, &stats, dropped.load(Ordering::Relaxed));
+                let unix_usec = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_micros() as u64);
+                let tick_out = core.tick(now, unix_usec, &stats, dropped.load(Ordering::Relaxed));
                 if let Some(cmd) = tick_out.command {
                     vehicle.send_command(&cmd).await;
                 }
@@ -224,11 +284,18 @@ async fn read_gcs(
 }
 
 async fn broadcast(gcs: &mut [Gcs], outs: &[GcsOut]) {
+    let now = Instant::now();
     for g in gcs.iter_mut() {
+        let destinations = g.endpoint.destinations(now);
         for out in outs {
             for o in convert::to_gcs(out) {
+                let id = o.message_id();
                 let bytes = g.encoder.encode_outgoing(&o);
-                g.endpoint.send_all(&bytes).await;
+                for d in &destinations {
+                    if g.due(*d, id, now) {
+                        let _ = g.endpoint.send_to(&bytes, *d).await;
+                    }
+                }
             }
         }
     }

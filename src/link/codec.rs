@@ -465,6 +465,16 @@ pub enum Outgoing {
     },
 }
 
+impl Outgoing {
+    /// The MAVLink message id this becomes.
+    pub fn message_id(&self) -> u32 {
+        match self {
+            Outgoing::Message(m) => m.message_id(),
+            Outgoing::CommandAck { .. } => COMMAND_ACK_ID,
+        }
+    }
+}
+
 impl From<MavMessage> for Outgoing {
     fn from(msg: MavMessage) -> Self {
         Outgoing::Message(msg)

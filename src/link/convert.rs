@@ -4,12 +4,15 @@
 //! at the field that makes it.
 
 use mavlink::dialects::common::{
-    ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA,
-    LOCAL_POSITION_NED_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavParamType,
-    MavProtocolCapability, MavResult, MavSeverity, MavState, MavSysStatusSensor,
-    MavSysStatusSensorExtended, MavType, ODOMETRY_DATA, PARAM_VALUE_DATA,
+    ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, AVAILABLE_MODES_DATA, COMMAND_INT_DATA,
+    COMMAND_LONG_DATA, CURRENT_MODE_DATA, GPS_GLOBAL_ORIGIN_DATA, HEARTBEAT_DATA,
+    HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MESSAGE_INTERVAL_DATA, MavAutopilot, MavCmd,
+    MavFrame, MavMessage, MavModeFlag, MavModeProperty, MavParamType, MavProtocolCapability,
+    MavResult, MavSeverity, MavStandardMode, MavState, MavSysStatusSensor,
+    MavSysStatusSensorExtended, MavType, NAMED_VALUE_FLOAT_DATA, ODOMETRY_DATA, PARAM_VALUE_DATA,
     POSITION_TARGET_LOCAL_NED_DATA, PositionTargetTypemask, SET_ACTUATOR_CONTROL_TARGET_DATA,
-    SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA, SYSTEM_TIME_DATA,
+    TIMESYNC_DATA,
 };
 use mavlink::types::CharArray;
 use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
@@ -17,8 +20,8 @@ use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
 use super::codec::{Frame, Outgoing, RawCommand};
 use super::{OUR_COMPONENT_ID, OUR_SYSTEM_ID};
 use crate::types::{
-    CommandResult, EstimateTelemetry, GcsOut, GcsRequest, Mode, Odometry, ParamRef, Rejection,
-    Setpoint, Severity, SystemStatus, TargetTelemetry, ThrusterCommand, VehicleStatus,
+    CommandResult, EstimateTelemetry, GcsOut, GcsRequest, GlobalOrigin, Mode, Odometry, ParamRef,
+    Rejection, Setpoint, Severity, SystemStatus, TargetTelemetry, ThrusterCommand, VehicleStatus,
 };
 
 /// MAV_CMD_COMPONENT_ARM_DISARM param2 magic that forces arming/disarming.
@@ -90,6 +93,34 @@ pub fn from_gcs(frame: &Frame) -> Option<GcsRequest> {
             }),
         MavMessage::PARAM_REQUEST_LIST(d) => addressed_to_us(d.target_system, d.target_component)
             .then_some(GcsRequest::ParamRequestList),
+        MavMessage::TIMESYNC(d) => {
+            // Only requests (tc1 == 0) are answered; our own replies coming back are not.
+            (d.tc1 == 0 && system_is_us(d.target_system)).then_some(GcsRequest::Timesync {
+                tc1: d.tc1,
+                ts1: d.ts1,
+            })
+        }
+        MavMessage::SET_GPS_GLOBAL_ORIGIN(d) => system_is_us(d.target_system).then(|| {
+            // latitude/longitude in degE7, altitude in mm (MSL).
+            let o = GlobalOrigin {
+                lat_deg: f64::from(d.latitude) * 1e-7,
+                lon_deg: f64::from(d.longitude) * 1e-7,
+                alt_m: f64::from(d.altitude) * 1e-3,
+            };
+            if o.lat_deg.abs() <= 90.0 && o.lon_deg.abs() <= 180.0 {
+                GcsRequest::SetGlobalOrigin(o)
+            } else {
+                GcsRequest::Rejected(Rejection::NonFinite {
+                    field: "latitude/longitude out of range",
+                })
+            }
+        }),
+        MavMessage::REQUEST_DATA_STREAM(d) => addressed_to_us(d.target_system, d.target_component)
+            .then_some(GcsRequest::RequestDataStream {
+                stream_id: d.req_stream_id as u8,
+                rate_hz: d.req_message_rate,
+                start: d.start_stop != 0,
+            }),
         MavMessage::MANUAL_CONTROL(d) => {
             system_is_us(d.target).then_some(GcsRequest::ManualControl {
                 // Axes are normalized to [-1000, 1000]; z is throttle (heave on a submarine).
@@ -721,7 +752,135 @@ pub fn to_gcs(out: &GcsOut) -> Vec<Outgoing> {
             count,
         } => vec![param_value(name, *value, *index, *count).into()],
         GcsOut::AutopilotVersion => vec![autopilot_version().into()],
+        GcsOut::HomePosition {
+            origin,
+            position_ned_m,
+            yaw_rad,
+            time_usec,
+        } => vec![home_position(origin.as_ref(), position_ned_m, *yaw_rad, *time_usec).into()],
+        GcsOut::GlobalOrigin(o) => vec![
+            MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+                latitude: deg_e7(o.lat_deg),
+                longitude: deg_e7(o.lon_deg),
+                altitude: (o.alt_m * 1e3).round() as i32, // mm
+                time_usec: 0,
+            })
+            .into(),
+        ],
+        GcsOut::Timesync { tc1, ts1 } => vec![
+            MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: *tc1,
+                ts1: *ts1,
+                ..Default::default()
+            })
+            .into(),
+        ],
+        GcsOut::SystemTime {
+            time_unix_usec,
+            time_boot_ms,
+        } => vec![
+            MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+                time_unix_usec: *time_unix_usec,
+                time_boot_ms: *time_boot_ms,
+            })
+            .into(),
+        ],
+        GcsOut::NamedFloat {
+            name,
+            value,
+            time_boot_ms,
+        } => vec![
+            MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                time_boot_ms: *time_boot_ms,
+                value: *value,
+                name: truncate_utf8(name, 10).into(),
+            })
+            .into(),
+        ],
+        GcsOut::AvailableMode { index, count, mode } => vec![
+            MavMessage::AVAILABLE_MODES(AVAILABLE_MODES_DATA {
+                custom_mode: mode.custom_mode(),
+                properties: if *mode == Mode::Surface {
+                    MavModeProperty::MAV_MODE_PROPERTY_AUTO_MODE
+                } else {
+                    MavModeProperty::empty()
+                },
+                number_modes: *count,
+                mode_index: *index,
+                standard_mode: standard_mode(*mode),
+                mode_name: mode.name().into(),
+            })
+            .into(),
+        ],
+        GcsOut::CurrentMode(mode) => vec![
+            MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
+                custom_mode: mode.custom_mode(),
+                intended_custom_mode: mode.custom_mode(),
+                standard_mode: standard_mode(*mode),
+            })
+            .into(),
+        ],
+        GcsOut::MessageInterval {
+            message_id,
+            interval_us,
+        } => vec![
+            MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+                interval_us: *interval_us,
+                message_id: *message_id,
+            })
+            .into(),
+        ],
     }
+}
+
+/// Degrees to MAVLink's degE7 integers.
+fn deg_e7(deg: f64) -> i32 {
+    (deg * 1e7)
+        .round()
+        .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+}
+
+/// The MAVLink standard mode closest to ours (standard modes microservice).
+fn standard_mode(mode: Mode) -> MavStandardMode {
+    match mode {
+        Mode::PosHold | Mode::Guided => MavStandardMode::MAV_STANDARD_MODE_POSITION_HOLD,
+        Mode::Auto => MavStandardMode::MAV_STANDARD_MODE_MISSION,
+        Mode::Surface => MavStandardMode::MAV_STANDARD_MODE_SAFE_RECOVERY,
+        Mode::Manual => MavStandardMode::MAV_STANDARD_MODE_NON_STANDARD,
+    }
+}
+
+/// HOME_POSITION: local x, y, z in NED metres; latitude/longitude degE7 and altitude mm when
+/// the global origin is known (flat-earth offset of the local position), else 0.
+fn home_position(
+    origin: Option<&GlobalOrigin>,
+    p: &Vector3<f64>,
+    yaw_rad: f64,
+    time_usec: u64,
+) -> MavMessage {
+    let (lat, lon, alt) = match origin {
+        Some(o) => {
+            let (lat, lon) = crate::types::ned_to_geodetic(o, p.x, p.y);
+            (
+                deg_e7(lat),
+                deg_e7(lon),
+                ((o.alt_m - p.z) * 1e3).round() as i32,
+            )
+        }
+        None => (0, 0, 0),
+    };
+    let q = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_rad);
+    MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+        latitude: lat,
+        longitude: lon,
+        altitude: alt,
+        x: p.x as f32,
+        y: p.y as f32,
+        z: p.z as f32,
+        q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+        time_usec,
+        ..Default::default()
+    })
 }
 
 #[cfg(test)]
