@@ -51,6 +51,7 @@ struct Options {
     warmup: usize,
     block: usize,
     armed: bool,
+    stages: bool,
 }
 
 impl Options {
@@ -60,6 +61,7 @@ impl Options {
             warmup: env_usize("HOLDFAST_LATENCY_WARMUP").unwrap_or(500),
             block: env_usize("HOLDFAST_LATENCY_BLOCK").unwrap_or(1000),
             armed: std::env::var_os("HOLDFAST_LATENCY_DISARMED").is_none(),
+            stages: std::env::var_os("HOLDFAST_LATENCY_NO_STAGES").is_none(),
         };
         let mut args = std::env::args().skip(1);
         while let Some(a) = args.next() {
@@ -73,12 +75,13 @@ impl Options {
                 "--warmup" => o.warmup = num("--warmup"),
                 "--block" => o.block = num("--block"),
                 "--disarmed" => o.armed = false,
+                "--no-stages" => o.stages = false,
                 // cargo bench passes --bench; libtest-style filters are ignored.
                 "--bench" => {}
                 "--help" | "-h" => {
                     println!(
-                        "latency [--samples N] [--warmup N] [--block N] [--disarmed]\n\
-                         env: HOLDFAST_LATENCY_SAMPLES, _WARMUP, _BLOCK, _DISARMED"
+                        "latency [--samples N] [--warmup N] [--block N] [--disarmed] [--no-stages]\n\
+                         env: HOLDFAST_LATENCY_SAMPLES, _WARMUP, _BLOCK, _DISARMED, _NO_STAGES"
                     );
                     std::process::exit(0);
                 }
@@ -450,6 +453,7 @@ struct Summary {
 
 /// Nearest-rank percentiles, in microseconds.
 fn summarize(samples: &mut [Duration]) -> Summary {
+    assert!(!samples.is_empty(), "no samples to summarize");
     samples.sort_unstable();
     let us = |d: Duration| d.as_secs_f64() * 1e6;
     let n = samples.len();
@@ -689,10 +693,105 @@ fn run(opts: &Options) {
         gcs.received.load(Ordering::Relaxed)
     );
     println!("machine after run: {}", machine());
+    if opts.stages {
+        stage_costs(opts.armed);
+    }
 
     match daemon_child.terminate(Duration::from_secs(5)) {
         Some(s) if s.success() => {}
         Some(s) => println!("note: the daemon exited with {s} on SIGTERM"),
         None => println!("note: the daemon did not exit within 5 s of SIGTERM; killed"),
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// In-process stage costs: the daemon's odometry path without the sockets and the runtime, so
+// the figure above can be split into compute and I/O + wake-up.
+
+fn stage_costs(armed: bool) {
+    use holdfast::daemon::core::{Core, Sender};
+    use holdfast::link::codec::{Decoder, Encoder};
+    use holdfast::link::convert::{self, VehicleFrame};
+    use holdfast::types::{GcsRequest, Mode};
+
+    const N: usize = 20_000;
+    let config = holdfast::config::Config::load(None).expect("built-in config");
+    let design = holdfast::plan::design(&config).expect("design");
+    let mut core = Core::new(config, design, &Default::default()).expect("core");
+    let mut decoder = Decoder::new();
+    let mut encoder = Encoder::autopilot();
+    let sock = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    let mut v = Vehicle {
+        daemon: sock.local_addr().expect("addr"),
+        echo: sock.local_addr().expect("addr"),
+        sock,
+        time_usec: 1_000_000,
+        seq: 0,
+        noise: Noise(0x9e37_79b9_7f4a_7c15),
+        buf: Vec::with_capacity(300),
+        rx: Box::new([0u8; 65536]),
+        stale: 0,
+        lost: 0,
+    };
+    let gcs = Sender {
+        system: 255,
+        component: 190,
+    };
+    let (mut dec, mut step, mut enc) = (Vec::new(), Vec::new(), Vec::new());
+    let mut sink = 0usize;
+    for i in 0..(N + 500) {
+        if i == 200 && armed {
+            let now = Instant::now();
+            let _ = core.on_gcs(now, gcs, GcsRequest::Arm { force: false }, Some(400));
+            let _ = core.on_gcs(now, gcs, GcsRequest::SetMode(Mode::PosHold), Some(176));
+        }
+        v.next_odometry();
+        let t0 = Instant::now();
+        let mut odo = None;
+        for frame in decoder.decode(&v.buf).into_iter().flatten() {
+            if let VehicleFrame::Odometry(Ok(o)) = convert::vehicle_frame(&frame) {
+                odo = Some(o);
+            }
+        }
+        let t1 = Instant::now();
+        let o = odo.expect("odometry decodes");
+        let s = core.on_odometry(t1, &o);
+        let t2 = Instant::now();
+        let cmd = s.command.expect("one command per sample");
+        let msg = convert::set_actuator_control_target(&cmd, 1, 197).expect("finite");
+        let bytes = encoder.encode(&msg);
+        let t3 = Instant::now();
+        sink += bytes.len() + s.out.len();
+        if i >= 500 {
+            dec.push(t1 - t0);
+            step.push(t2 - t1);
+            enc.push(t3 - t2);
+        }
+    }
+    std::hint::black_box(sink);
+    let (d, c, e) = (
+        summarize(&mut dec),
+        summarize(&mut step),
+        summarize(&mut enc),
+    );
+    println!();
+    println!(
+        "in-process stage costs, {N} calls each ({}), us: p50 / p99 / mean",
+        if armed { "armed POSHOLD" } else { "disarmed" }
+    );
+    let line = |name: &str, s: &Summary| {
+        println!(
+            "  {name:<58} {:>6.2} / {:>6.2} / {:>6.2}",
+            s.p50, s.p99, s.mean
+        );
+    };
+    line(
+        "decode (link::codec::Decoder::decode + convert::vehicle_frame)",
+        &d,
+    );
+    line("Core::on_odometry (estimator, control, allocation)", &c);
+    line(
+        "encode (convert::set_actuator_control_target + Encoder)",
+        &e,
+    );
 }
