@@ -1,16 +1,20 @@
 //! Odometry -> thruster command latency of the real `holdfast` daemon over loopback UDP,
 //! beside a bare UDP echo measured by the same sender socket in the same run.
 //!
-//! `cargo bench --bench latency [-- --samples N --warmup N --block N --disarmed]`
+//! `cargo bench --bench latency [-- --samples N --warmup N --block N --disarmed --no-stages]`
 //! (or `HOLDFAST_LATENCY_SAMPLES=N`). The bench plays the vehicle (system 1, component 197):
 //! one ODOMETRY out, wait for the SET_ACTUATOR_CONTROL_TARGET carrying the same `time_usec`,
 //! round trip timed with `Instant` from just before `send_to` to just after the matching
 //! `recv_from` returns. The echo baseline is a second process (this binary re-executed with
-//! `HOLDFAST_ECHO=1`): a blocking UDP echo server, sent an ODOMETRY-size datagram. Daemon and
-//! echo are measured in alternating blocks (default 1000 samples each) so machine drift hits
-//! both alike. By default the daemon is armed in POSHOLD through a GCS socket the bench binds
-//! and drains, so the full estimator -> integral LQG -> allocation path runs.
-//! Every wait has a deadline; both children are killed when the bench ends or panics.
+//! `HOLDFAST_ECHO=1`): a blocking UDP echo server, sent an ODOMETRY-size datagram. A third
+//! process (`HOLDFAST_ECHO=tokio`) is a tokio echo shaped like the daemon's loop (current-thread
+//! runtime, one task `select!`ing over the socket and a 10 Hz interval); it splits the daemon's
+//! overhead into runtime + epoll and the daemon's own work. All three are measured in
+//! alternating blocks (default 1000 samples each) so machine drift hits them alike. By default
+//! the daemon is armed in POSHOLD through a GCS socket the bench binds and drains, so the full
+//! estimator -> integral LQG -> allocation path runs. At the end the same path is timed
+//! in-process (decode, `Core::on_odometry`, encode) without sockets or runtime.
+//! Every wait has a deadline; all children are killed when the bench ends or panics.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::path::PathBuf;
@@ -35,9 +39,10 @@ const MAX_LOST: usize = 50;
 const ECHO_IDLE_EXIT: Duration = Duration::from_secs(30);
 
 fn main() {
-    if std::env::var_os(ECHO_ENV).is_some() {
-        echo_server();
-        return;
+    match std::env::var(ECHO_ENV).as_deref() {
+        Ok("tokio") => return tokio_echo_server(),
+        Ok(_) => return echo_server(),
+        Err(_) => {}
     }
     let opts = Options::parse();
     run(&opts);
@@ -116,6 +121,45 @@ fn echo_server() {
     while let Ok((n, from)) = sock.recv_from(&mut buf) {
         let _ = sock.send_to(&buf[..n], from);
     }
+}
+
+/// The daemon's I/O shape without its work: a current-thread runtime, one task `select!`ing
+/// (biased) over a tokio UdpSocket and a 10 Hz interval, echoing each datagram. The gap between
+/// this and the plain echo is what the runtime and epoll cost; the gap between the daemon and
+/// this is the daemon's own work.
+fn tokio_echo_server() {
+    let port: u16 = std::env::var(ECHO_PORT_ENV)
+        .ok()
+        .and_then(|p| p.parse().ok())
+        .expect("HOLDFAST_ECHO_PORT");
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    rt.block_on(async move {
+        let sock = tokio::net::UdpSocket::bind(("127.0.0.1", port))
+            .await
+            .expect("tokio echo: bind");
+        let mut tick = tokio::time::interval(Duration::from_millis(100));
+        let mut last = Instant::now();
+        let mut buf = vec![0u8; 2048];
+        loop {
+            tokio::select! {
+                biased;
+                r = sock.recv_from(&mut buf) => {
+                    if let Ok((n, from)) = r {
+                        let _ = sock.send_to(&buf[..n], from).await;
+                        last = Instant::now();
+                    }
+                }
+                _ = tick.tick() => {
+                    if last.elapsed() > ECHO_IDLE_EXIT {
+                        return;
+                    }
+                }
+            }
+        }
+    });
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -323,6 +367,7 @@ struct Vehicle {
     sock: UdpSocket,
     daemon: SocketAddr,
     echo: SocketAddr,
+    tokio_echo: SocketAddr,
     time_usec: u64,
     seq: u8,
     noise: Noise,
@@ -337,6 +382,7 @@ struct Vehicle {
 enum Target {
     Daemon,
     Echo,
+    TokioEcho,
 }
 
 impl Vehicle {
@@ -390,6 +436,7 @@ impl Vehicle {
         let to = match target {
             Target::Daemon => self.daemon,
             Target::Echo => self.echo,
+            Target::TokioEcho => self.tokio_echo,
         };
         let deadline = Instant::now() + REPLY_DEADLINE;
         let t0 = Instant::now();
@@ -413,7 +460,7 @@ impl Vehicle {
             // Matching happens after the clock is read, so it is not part of the figure.
             let got = &self.rx[..n];
             match target {
-                Target::Echo if from == self.echo && got == self.buf.as_slice() => {
+                Target::Echo | Target::TokioEcho if from == to && got == self.buf.as_slice() => {
                     return Some(t1 - t0);
                 }
                 Target::Daemon if from == self.daemon => match command_time(got) {
@@ -554,6 +601,12 @@ fn run(opts: &Options) {
         .env(ECHO_ENV, "1")
         .env(ECHO_PORT_ENV, echo_port.to_string());
     let mut echo_child = ChildGuard::spawn("echo server", echo_cmd);
+    let tokio_echo_port = free_udp_port();
+    let mut tokio_cmd = Command::new(std::env::current_exe().expect("current exe"));
+    tokio_cmd
+        .env(ECHO_ENV, "tokio")
+        .env(ECHO_PORT_ENV, tokio_echo_port.to_string());
+    let mut tokio_child = ChildGuard::spawn("tokio echo server", tokio_cmd);
 
     // Daemon.
     let dir = TempDir(std::env::temp_dir().join(format!(
@@ -581,6 +634,7 @@ fn run(opts: &Options) {
         sock,
         daemon: SocketAddr::from(([127, 0, 0, 1], vehicle_port)),
         echo: SocketAddr::from(([127, 0, 0, 1], echo_port)),
+        tokio_echo: SocketAddr::from(([127, 0, 0, 1], tokio_echo_port)),
         time_usec: 1_000_000,
         seq: 0,
         noise: Noise(0x9e37_79b9_7f4a_7c15),
@@ -590,11 +644,18 @@ fn run(opts: &Options) {
         lost: 0,
     };
 
-    // The echo server is up once it answers (deadline 10 s).
+    // The echo servers are up once they answer (deadline 10 s).
     let deadline = Instant::now() + Duration::from_secs(10);
     while v.round_trip(Target::Echo).is_none() {
         echo_child.check_alive();
         assert!(Instant::now() < deadline, "echo server never answered");
+    }
+    while v.round_trip(Target::TokioEcho).is_none() {
+        tokio_child.check_alive();
+        assert!(
+            Instant::now() < deadline,
+            "tokio echo server never answered"
+        );
     }
     v.lost = 0;
 
@@ -603,6 +664,7 @@ fn run(opts: &Options) {
     for _ in 0..half.max(50) {
         v.round_trip(Target::Daemon);
         v.round_trip(Target::Echo);
+        v.round_trip(Target::TokioEcho);
     }
     let mode = if opts.armed {
         let arm = gcs.command(daemon_gcs, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0);
@@ -618,6 +680,7 @@ fn run(opts: &Options) {
     for _ in 0..opts.warmup.saturating_sub(half) {
         v.round_trip(Target::Daemon);
         v.round_trip(Target::Echo);
+        v.round_trip(Target::TokioEcho);
     }
     daemon_child.check_alive();
     let warm_lost = v.lost;
@@ -626,23 +689,29 @@ fn run(opts: &Options) {
 
     println!(
         "daemon: {mode}; samples {} per side after {} warm-up, alternating blocks of {} \
-         (echo block, then daemon block)",
+         (echo, tokio echo, daemon)",
         opts.samples, opts.warmup, opts.block
     );
 
     let mut daemon = Vec::with_capacity(opts.samples);
     let mut echo = Vec::with_capacity(opts.samples);
-    let (mut daemon_wall, mut echo_wall) = (Duration::ZERO, Duration::ZERO);
+    let mut techo = Vec::with_capacity(opts.samples);
+    let (mut daemon_wall, mut echo_wall, mut techo_wall) =
+        (Duration::ZERO, Duration::ZERO, Duration::ZERO);
     let mut done = 0;
     let cpu0 = (
         ProcCpu::read(daemon_child.pid()),
         ProcCpu::read(echo_child.pid()),
+        ProcCpu::read(tokio_child.pid()),
     );
     while done < opts.samples {
         let n = opts.block.min(opts.samples - done);
         let t = Instant::now();
         echo.extend((0..n).filter_map(|_| v.round_trip(Target::Echo)));
         echo_wall += t.elapsed();
+        let t = Instant::now();
+        techo.extend((0..n).filter_map(|_| v.round_trip(Target::TokioEcho)));
+        techo_wall += t.elapsed();
         let t = Instant::now();
         daemon.extend((0..n).filter_map(|_| v.round_trip(Target::Daemon)));
         daemon_wall += t.elapsed();
@@ -652,15 +721,18 @@ fn run(opts: &Options) {
     let (lost, stale) = (v.lost, v.stale);
     let daemon_cpu = ProcCpu::read(daemon_child.pid()).since(cpu0.0);
     let echo_cpu = ProcCpu::read(echo_child.pid()).since(cpu0.1);
+    let techo_cpu = ProcCpu::read(tokio_child.pid()).since(cpu0.2);
 
     let d = summarize(&mut daemon);
     let e = summarize(&mut echo);
+    let te = summarize(&mut techo);
     println!();
     println!(
         "{:<8} {:>7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>10}",
         "rtt [us]", "n", "p50", "p90", "p99", "p99.9", "max", "mean", "samples/s"
     );
     row("echo", &e, e.n as f64 / echo_wall.as_secs_f64());
+    row("tokio", &te, te.n as f64 / techo_wall.as_secs_f64());
     row("daemon", &d, d.n as f64 / daemon_wall.as_secs_f64());
     let r50 = d.p50 / e.p50;
     let r99 = d.p99 / e.p99;
@@ -680,11 +752,22 @@ fn run(opts: &Options) {
         d.p99 - e.p99
     );
     println!(
-        "process CPU per sample (schedstat, incl. kernel): daemon {:.2} us, echo {:.2} us; \
-         involuntary context switches: daemon {}, echo {}",
-        daemon_cpu.run_ns as f64 / 1e3 / d.n.max(1) as f64,
-        echo_cpu.run_ns as f64 / 1e3 / e.n.max(1) as f64,
+        "of which tokio runtime + epoll (tokio echo - echo): p50 +{:.1} us, p99 +{:.1} us; \
+         the daemon's own work (daemon - tokio echo): p50 +{:.1} us, p99 +{:.1} us",
+        te.p50 - e.p50,
+        te.p99 - e.p99,
+        d.p50 - te.p50,
+        d.p99 - te.p99
+    );
+    let per = |c: ProcCpu, n: usize| c.run_ns as f64 / 1e3 / n.max(1) as f64;
+    println!(
+        "process CPU per sample (schedstat, incl. kernel): daemon {:.2} us, tokio echo {:.2} us, \
+         echo {:.2} us; involuntary context switches: daemon {}, tokio echo {}, echo {}",
+        per(daemon_cpu, d.n),
+        per(techo_cpu, te.n),
+        per(echo_cpu, e.n),
         daemon_cpu.preempted,
+        techo_cpu.preempted,
         echo_cpu.preempted
     );
     println!(
@@ -724,6 +807,7 @@ fn stage_costs(armed: bool) {
     let mut v = Vehicle {
         daemon: sock.local_addr().expect("addr"),
         echo: sock.local_addr().expect("addr"),
+        tokio_echo: sock.local_addr().expect("addr"),
         sock,
         time_usec: 1_000_000,
         seq: 0,
