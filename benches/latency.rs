@@ -746,6 +746,12 @@ fn run(opts: &Options) {
         "p99 daemon/echo = {r99:.2}x (target <= 2x:   {})",
         verdict(r99 <= 2.0)
     );
+    if e.p90 > 2.0 * e.p50 || te.p90 > 2.0 * te.p50 {
+        println!(
+            "WARNING: a baseline is noisy (p90 > 2x p50: the machine is loaded); \
+             the ratios above are not reliable in this run"
+        );
+    }
     println!(
         "daemon overhead over echo: p50 +{:.1} us, p99 +{:.1} us",
         d.p50 - e.p50,
