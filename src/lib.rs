@@ -12,6 +12,7 @@
 //! | [`config`] | the TOML schema (re-exported from `holdfast-config`), validated once |
 //! | [`model`] | nominal linear model (eq. 3-4) of the controlled DOFs from M and D |
 //! | [`design`] | CARE/DARE, LQR/LQE (continuous and discrete), ZOH, Van Loan, Lyapunov, predicted RMS |
+//! | [`params`] | the one table of runtime parameters (name, unit, range, effect, config path) behind the TOML defaults and MAVLink PARAM_* |
 //! | [`plan`] | config -> the full controller design (the object behind `holdfast design`) |
 //! | [`report`] | the human-readable and JSON renderings of a design |
 //! | [`estimator`] | the running discrete Kalman filter: predict, update, innovation gate |
@@ -35,6 +36,7 @@ pub mod design;
 pub mod estimator;
 pub mod link;
 pub mod model;
+pub mod params;
 pub mod plan;
 pub mod report;
 pub mod state;
