@@ -909,3 +909,518 @@ impl ParamTable {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use proptest::prelude::*;
+
+    use super::*;
+    use crate::plan;
+
+    fn paper() -> Config {
+        Config::builtin_default().expect("built-in default")
+    }
+
+    fn heavy() -> Config {
+        Config::from_file(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/bluerov2-heavy.toml"))
+            .expect("bluerov2-heavy.toml")
+    }
+
+    fn names(t: &ParamTable) -> Vec<String> {
+        t.entries().map(|e| e.name).collect()
+    }
+
+    fn value(t: &ParamTable, name: &str) -> f64 {
+        t.value_f64(t.index_of(name).expect(name)).unwrap()
+    }
+
+    #[test]
+    fn names_are_short_ascii_upper_and_unique() {
+        for cfg in [paper(), heavy()] {
+            let t = ParamTable::new(&cfg);
+            let mut seen = std::collections::BTreeSet::new();
+            for s in t.specs() {
+                assert!(s.name.len() <= MAX_NAME_LEN, "{} too long", s.name);
+                assert!(
+                    s.name
+                        .bytes()
+                        .all(|b| b.is_ascii_uppercase() || b.is_ascii_digit() || b == b'_'),
+                    "{}",
+                    s.name
+                );
+                assert!(seen.insert(s.name.clone()), "{} twice", s.name);
+                assert!(s.description.len() <= 60, "{}", s.description);
+            }
+        }
+    }
+
+    #[test]
+    fn paper_auv_has_the_expected_table() {
+        let t = ParamTable::new(&paper());
+        let n = names(&t);
+        for want in [
+            "Q_POS_X",
+            "Q_POS_Y",
+            "Q_POS_YAW",
+            "Q_VEL_YAW",
+            "Q_INT_X",
+            "R_X",
+            "R_YAW",
+            "TAU_MAX_YAW",
+            "PID_KP_X",
+            "PID_KI_Y",
+            "PID_KD_YAW",
+            "EST_W_X",
+            "EST_V_YAW",
+            "EST_GATE",
+            "REF_ENABLE",
+            "REF_OMEGA",
+            "REF_ZETA",
+            "REF_VMAX",
+            "REF_AMAX",
+            "REF_YAW_RATE",
+            "REF_YAW_ACC",
+            "FS_ODOM_TMO",
+            "THR1_FWD_N",
+            "THR1_REV_N",
+            "CTRL_MODE",
+            "SYSID_THISMAV",
+        ] {
+            assert!(n.iter().any(|x| x == want), "{want} missing from {n:?}");
+        }
+        assert!(!n.iter().any(|x| x.ends_with("_Z")), "{n:?}");
+        let thr = paper().vehicle.thrusters.len();
+        assert_eq!(t.len(), 10 * 3 + 9 + 2 * thr + 2);
+        assert_eq!(value(&t, "CTRL_MODE"), 2.0);
+        assert_eq!(value(&t, "SYSID_THISMAV"), 1.0);
+        let r = t.spec(t.index_of("R_YAW").unwrap()).unwrap();
+        assert_eq!(r.unit, "1/(N m)^2");
+        assert_eq!(r.config_path.as_deref(), Some("controller.r[2]"));
+        assert_eq!(r.effect, Effect::Redesign);
+        let thr1 = t.spec(t.index_of("THR1_REV_N").unwrap()).unwrap();
+        assert_eq!(
+            thr1.config_path.as_deref(),
+            Some("vehicle.thrusters[0].max_reverse_n")
+        );
+        assert_eq!(thr1.effect, Effect::Reallocate);
+    }
+
+    #[test]
+    fn bluerov2_heavy_has_depth_entries_and_eight_thrusters() {
+        let cfg = heavy();
+        assert_eq!(cfg.vehicle.thrusters.len(), 8);
+        let t = ParamTable::new(&cfg);
+        let n = names(&t);
+        for p in [
+            "Q_POS_", "Q_VEL_", "Q_INT_", "R_", "TAU_MAX_", "PID_KP_", "PID_KI_", "PID_KD_",
+            "EST_W_", "EST_V_",
+        ] {
+            assert!(n.contains(&format!("{p}Z")), "{p}Z missing");
+        }
+        for i in 1..=8 {
+            for end in ["FWD", "REV"] {
+                let name = format!("THR{i}_{end}_N");
+                assert_eq!(value(&t, &name), 30.4, "{name}");
+            }
+        }
+        assert!(t.index_of("THR9_FWD_N").is_none());
+        assert_eq!(t.len(), 10 * 4 + 9 + 16 + 2);
+    }
+
+    #[test]
+    fn index_and_count_are_stable() {
+        for cfg in [paper(), heavy()] {
+            let a = ParamTable::new(&cfg);
+            let b = ParamTable::new(&cfg.clone());
+            assert_eq!(a.specs(), b.specs());
+            for (i, e) in a.entries().enumerate() {
+                assert_eq!(usize::from(e.index), i);
+                assert_eq!(usize::from(e.count), a.len());
+                assert_eq!(a.index_of(&e.name), Some(e.index));
+                assert_eq!(b.get(e.index), Some(e.clone()));
+            }
+            assert!(a.get(a.count()).is_none());
+            // A change of value moves no index.
+            let mut c = a.clone();
+            c.set("R_X", 1e-4).unwrap();
+            assert_eq!(names(&a), names(&c));
+        }
+    }
+
+    #[test]
+    fn defaults_equal_the_config() {
+        let cfg = heavy();
+        let t = ParamTable::new(&cfg);
+        let k = &cfg.controller;
+        let per = |p: &str, v: &[f64]| {
+            for (i, d) in k.dofs.iter().enumerate() {
+                let name = format!("{p}{}", dof_suffix(*d));
+                assert_eq!(value(&t, &name), v[i], "{name}");
+                let s = t.spec(t.index_of(&name).unwrap()).unwrap();
+                assert_eq!(s.default, v[i], "{name}");
+            }
+        };
+        per("Q_POS_", &k.q_position);
+        per("Q_VEL_", &k.q_velocity);
+        per("Q_INT_", &k.q_integral);
+        per("R_", &k.r);
+        per("TAU_MAX_", &k.tau_max);
+        per("PID_KP_", &k.pid.kp);
+        per("PID_KI_", &k.pid.ki);
+        per("PID_KD_", &k.pid.kd);
+        per("EST_W_", &cfg.estimator.process_noise_std);
+        per("EST_V_", &cfg.estimator.measurement_noise_std);
+        let r = &k.reference;
+        for (name, v) in [
+            ("EST_GATE", cfg.estimator.innovation_gate_sigma),
+            ("REF_ENABLE", if r.enabled { 1.0 } else { 0.0 }),
+            ("REF_OMEGA", r.omega_rad_s),
+            ("REF_ZETA", r.zeta),
+            ("REF_VMAX", r.max_speed_mps),
+            ("REF_AMAX", r.max_accel_mps2),
+            ("REF_YAW_RATE", r.max_yaw_rate_radps),
+            ("REF_YAW_ACC", r.max_yaw_accel_radps2),
+            ("FS_ODOM_TMO", cfg.failsafe.odometry_timeout_s),
+            ("CTRL_MODE", f64::from(k.mode.param_value())),
+        ] {
+            assert_eq!(value(&t, name), v, "{name}");
+        }
+        for s in t.specs() {
+            assert!(s.range.contains(s.default), "{} = {}", s.name, s.default);
+        }
+        assert!(t.overrides().is_empty());
+    }
+
+    #[test]
+    fn set_get_round_trip() {
+        let mut t = ParamTable::new(&paper());
+        let out = t.set("Q_POS_X", 2.5).unwrap();
+        assert_eq!((out.old, out.new, out.effect), (1.0, 2.5, Effect::Redesign));
+        assert!(out.changed());
+        assert_eq!(t.get_by_name("Q_POS_X").unwrap().value, 2.5);
+        assert_eq!(t.config().controller.q_position[0], 2.5);
+        // The shortest decimal of the f32 is stored, not its binary expansion.
+        t.set("Q_INT_Y", 0.02).unwrap();
+        assert_eq!(t.config().controller.q_integral[1], 0.02);
+        // Writing back what was read keeps the config's exact f64 (no spurious override).
+        let r_yaw = t.get_by_name("R_YAW").unwrap().value;
+        let out = t.set("R_YAW", r_yaw).unwrap();
+        assert!(!out.changed());
+        assert_eq!(t.config().controller.r[2], paper().controller.r[2]);
+        // Integer and live parameters.
+        let out = t.set("CTRL_MODE", 0.0).unwrap();
+        assert_eq!((out.old, out.new, out.effect), (2.0, 0.0, Effect::Live));
+        assert_eq!(t.config().controller.mode, ControlMode::Pid);
+        t.set("REF_ENABLE", 0.0).unwrap();
+        assert!(!t.config().controller.reference.enabled);
+        let out = t.set("THR1_FWD_N", 123.0).unwrap();
+        assert_eq!(out.effect, Effect::Reallocate);
+        assert_eq!(t.config().vehicle.thrusters[0].max_forward_n, 123.0);
+        // Trailing NULs of a MAVLink param_id are ignored.
+        assert_eq!(t.index_of("R_X\0\0\0"), t.index_of("R_X"));
+        // A range bound given as f32 means exactly the bound.
+        t.set("THR1_REV_N", 1e-6).unwrap();
+        assert_eq!(t.config().vehicle.thrusters[0].max_reverse_n, 1e-6);
+        t.reset_to_defaults();
+        assert!(t.overrides().is_empty());
+    }
+
+    #[test]
+    fn every_refusal_is_typed_short_and_changes_nothing() {
+        let mut t = ParamTable::new(&heavy());
+        let before = t.clone();
+        let cases: Vec<(&str, f32, ParamError)> = vec![
+            (
+                "NO_SUCH_PARAM",
+                1.0,
+                ParamError::Unknown {
+                    name: "NO_SUCH_PARAM".into(),
+                },
+            ),
+            (
+                "Q_POS_X",
+                f32::NAN,
+                ParamError::NotFinite {
+                    name: "Q_POS_X".into(),
+                },
+            ),
+            (
+                "Q_POS_YAW",
+                f32::INFINITY,
+                ParamError::NotFinite {
+                    name: "Q_POS_YAW".into(),
+                },
+            ),
+            (
+                "Q_POS_YAW",
+                -1.0,
+                ParamError::OutOfRange {
+                    name: "Q_POS_YAW".into(),
+                    range: Range::closed(0.0, 1e12),
+                },
+            ),
+            (
+                "THR8_FWD_N",
+                2e7,
+                ParamError::OutOfRange {
+                    name: "THR8_FWD_N".into(),
+                    range: THRUST_RANGE,
+                },
+            ),
+            (
+                "TAU_MAX_YAW",
+                0.0,
+                ParamError::OutOfRange {
+                    name: "TAU_MAX_YAW".into(),
+                    range: Range::positive(),
+                },
+            ),
+            (
+                "CTRL_MODE",
+                3.0,
+                ParamError::OutOfRange {
+                    name: "CTRL_MODE".into(),
+                    range: Range::integer(0.0, 2.0),
+                },
+            ),
+            (
+                "R_YAW",
+                0.0,
+                ParamError::Singular {
+                    name: "R_YAW".into(),
+                    matrix: "R",
+                },
+            ),
+            (
+                "R_X",
+                -1e-5,
+                ParamError::Singular {
+                    name: "R_X".into(),
+                    matrix: "R",
+                },
+            ),
+            (
+                "EST_V_Z",
+                0.0,
+                ParamError::Singular {
+                    name: "EST_V_Z".into(),
+                    matrix: "V",
+                },
+            ),
+            (
+                "SYSID_THISMAV",
+                2.0,
+                ParamError::ReadOnly {
+                    name: "SYSID_THISMAV".into(),
+                },
+            ),
+            (
+                "CTRL_MODE",
+                1.5,
+                ParamError::NotInteger {
+                    name: "CTRL_MODE".into(),
+                },
+            ),
+            (
+                "REF_ENABLE",
+                0.5,
+                ParamError::NotInteger {
+                    name: "REF_ENABLE".into(),
+                },
+            ),
+        ];
+        for (name, v, want) in cases {
+            let got = t.set(name, v).unwrap_err();
+            assert_eq!(got, want, "{name} = {v}");
+            let text = got.to_string();
+            assert!(text.len() <= MAX_REASON_LEN, "{text:?} is {}", text.len());
+            assert!(text.is_ascii(), "{text:?}");
+            assert!(text.contains(name), "{text:?}");
+            assert_eq!(got.status_text(), text);
+            assert_eq!(got.name(), name);
+            assert_eq!(t.overrides(), before.overrides());
+            assert_eq!(names(&t), names(&before));
+        }
+        // The exact texts a GCS sees.
+        let text = |n: &str, v: f32| ParamTable::new(&heavy()).set(n, v).unwrap_err().to_string();
+        assert_eq!(text("R_X", 0.0), "R_X <= 0 would make R singular");
+        assert_eq!(text("Q_POS_X", -1.0), "Q_POS_X must be in [0, 1e12]");
+        assert_eq!(text("THR1_FWD_N", 0.0), "THR1_FWD_N must be in [1e-6, 1e7]");
+        assert_eq!(text("REF_VMAX", 0.0), "REF_VMAX must be in (0, inf)");
+        assert_eq!(
+            text("FS_ODOM_TMO", 61.0),
+            "FS_ODOM_TMO must be in [0.01, 60]"
+        );
+        assert_eq!(text("CTRL_MODE", 7.0), "CTRL_MODE must be in [0, 2]");
+        assert_eq!(text("CTRL_MODE", 0.5), "CTRL_MODE must be a whole number");
+        assert_eq!(text("EST_GATE", f32::NAN), "EST_GATE: NaN/Inf refused");
+        assert_eq!(text("SYSID_THISMAV", 7.0), "SYSID_THISMAV is read-only");
+        assert_eq!(text("FOO", 1.0), "unknown parameter FOO");
+        let long = "A_VERY_LONG_UNKNOWN_PARAMETER_NAME_INDEED_YES";
+        assert!(text(long, 1.0).len() <= MAX_REASON_LEN);
+        // Writing a read-only parameter's own value is a no-op, not a refusal.
+        let out = t.set("SYSID_THISMAV", 1.0).unwrap();
+        assert!(!out.changed());
+        assert_eq!(out.effect, Effect::ReadOnly);
+    }
+
+    #[test]
+    fn validator_refusal_carries_its_reason_and_changes_nothing() {
+        let mut t = ParamTable::new(&paper());
+        let e = t
+            .try_set_with("Q_POS_X", 3.0, |_| {
+                Err("design failed: the Riccati iteration did not converge in 500 steps".into())
+            })
+            .unwrap_err();
+        assert!(matches!(e, ParamError::Rejected { .. }));
+        assert_eq!(e.name(), "Q_POS_X");
+        assert_eq!(e.status_text().len(), MAX_REASON_LEN);
+        assert!(e.status_text().starts_with("Q_POS_X: design failed"));
+        assert_eq!(value(&t, "Q_POS_X"), 1.0);
+        // The validator sees the config with the change applied.
+        let out = t
+            .try_set_with("Q_POS_X", 3.0, |c| {
+                assert_eq!(c.controller.q_position[0], 3.0);
+                Ok(())
+            })
+            .unwrap();
+        assert_eq!(out.new, 3.0);
+        assert_eq!(value(&t, "Q_POS_X"), 3.0);
+        // Checks before the validator: the validator is not called for a bad value.
+        let e = t
+            .try_set_with("R_X", 0.0, |_| panic!("called for a refused value"))
+            .unwrap_err();
+        assert!(matches!(e, ParamError::Singular { .. }));
+        // A stale proposal commits only its own value.
+        let p = t.propose("R_X", 2e-5).unwrap();
+        t.set("Q_VEL_X", 4.0).unwrap();
+        t.commit(p);
+        assert_eq!(value(&t, "R_X"), 2e-5);
+        assert_eq!(value(&t, "Q_VEL_X"), 4.0);
+    }
+
+    #[test]
+    fn apply_reproduces_the_design_and_r_lowers_the_gain() {
+        let cfg = paper();
+        let base = plan::design(&cfg).unwrap();
+        let t = ParamTable::new(&cfg);
+        let mut applied = cfg.clone();
+        t.apply(&mut applied);
+        assert_eq!(plan::design(&applied).unwrap(), base);
+        assert_eq!(plan::design(t.config()).unwrap(), base);
+
+        let mut t = ParamTable::new(&cfg);
+        let r0 = t.config().controller.r[0];
+        let out = t
+            .try_set_with("R_X", (r0 * 10.0) as f32, |c| {
+                plan::design(c).map(|_| ()).map_err(|e| e.to_string())
+            })
+            .unwrap();
+        assert_eq!(out.effect, Effect::Redesign);
+        let mut applied = cfg.clone();
+        t.apply(&mut applied);
+        let d = plan::design(&applied).unwrap();
+        let (k0, k1) = (base.discrete.k[(0, 0)], d.discrete.k[(0, 0)]);
+        assert!(k0 > 0.0 && k1 > 0.0 && k1 < k0, "K(0,0): {k0} -> {k1}");
+        // The other DOFs' weights are untouched.
+        assert_eq!(applied.controller.r[1], cfg.controller.r[1]);
+    }
+
+    #[test]
+    fn overrides_round_trip() {
+        let cfg = heavy();
+        let mut t = ParamTable::new(&cfg);
+        t.set("R_Z", 3e-4).unwrap();
+        t.set("CTRL_MODE", 1.0).unwrap();
+        t.set("THR5_REV_N", 20.0).unwrap();
+        t.set("REF_VMAX", 0.3).unwrap(); // equal to the default: no override
+        let saved = t.overrides();
+        let keys: Vec<_> = saved.keys().map(String::as_str).collect();
+        assert_eq!(keys, ["CTRL_MODE", "R_Z", "THR5_REV_N"]);
+        assert_eq!(saved["R_Z"], 3e-4);
+
+        let mut restored = ParamTable::new(&cfg);
+        restored.load_overrides(&saved).unwrap();
+        assert_eq!(restored.overrides(), saved);
+        let a: Vec<_> = t.entries().collect();
+        let b: Vec<_> = restored.entries().collect();
+        assert_eq!(a, b);
+        assert_eq!(restored.config().controller.mode, ControlMode::Lqg);
+
+        // A bad saved entry names the parameter and changes nothing.
+        let mut fresh = ParamTable::new(&paper());
+        let mut bad = BTreeMap::new();
+        bad.insert("CTRL_MODE".to_string(), 0.0);
+        bad.insert("Q_POS_Z".to_string(), 1.0);
+        let e = fresh.load_overrides(&bad).unwrap_err();
+        assert_eq!(
+            e,
+            ParamError::Unknown {
+                name: "Q_POS_Z".into()
+            }
+        );
+        assert!(fresh.overrides().is_empty());
+        let mut bad = BTreeMap::new();
+        bad.insert("R_X".to_string(), -1.0);
+        let e = fresh.load_overrides(&bad).unwrap_err();
+        assert_eq!(e.name(), "R_X");
+        assert!(matches!(e, ParamError::Singular { .. }));
+        let mut bad = BTreeMap::new();
+        bad.insert("SYSID_THISMAV".to_string(), 3.0);
+        assert!(matches!(
+            fresh.load_overrides(&bad),
+            Err(ParamError::ReadOnly { .. })
+        ));
+        assert!(fresh.overrides().is_empty());
+    }
+
+    #[test]
+    fn overrides_survive_the_state_file() {
+        let dir =
+            std::env::temp_dir().join(format!("holdfast-params-state-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let s = crate::state::StateDir::open(&dir).unwrap();
+        let mut t = ParamTable::new(&paper());
+        t.set("Q_INT_X", 0.02).unwrap();
+        t.set("R_YAW", 3.3e-5).unwrap();
+        s.save_params(&t.overrides()).unwrap();
+        let mut back = ParamTable::new(&paper());
+        back.load_overrides(&s.load_params().unwrap()).unwrap();
+        assert_eq!(back.overrides(), t.overrides());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// Random PARAM_SET sequences (any f32, including NaN, Inf, subnormals, huge) never
+        /// leave a value outside its range or non-finite, and a refusal changes nothing.
+        #[test]
+        fn random_sets_stay_in_range(
+            ops in prop::collection::vec((0usize..80, prop::num::f32::ANY, any::<bool>()), 1..60)
+        ) {
+            let mut t = ParamTable::new(&heavy());
+            for (i, v, snap) in ops {
+                let idx = (i % t.len()) as u16;
+                let name = t.spec(idx).unwrap().name.clone();
+                // Half the time pick a small integer so CTRL_MODE/REF_ENABLE get accepted.
+                let v = if snap { (v.abs() % 3.0).floor() } else { v };
+                let before = t.overrides();
+                match t.set(&name, v) {
+                    Ok(out) => prop_assert_eq!(out.new, t.get(idx).unwrap().value),
+                    Err(e) => {
+                        prop_assert!(e.status_text().len() <= MAX_REASON_LEN);
+                        prop_assert_eq!(t.overrides(), before);
+                    }
+                }
+                for s in t.specs() {
+                    let x = t.value_f64(t.index_of(&s.name).unwrap()).unwrap();
+                    prop_assert!(s.range.contains(x), "{} = {}", s.name, x);
+                    prop_assert!((x as f32).is_finite(), "{} = {}", s.name, x);
+                }
+            }
+        }
+    }
+}
