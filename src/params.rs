@@ -374,9 +374,10 @@ fn dof_suffix(d: Dof) -> &'static str {
     }
 }
 
-/// (linear unit, angular unit) pairs for per-DOF groups.
+/// One per-DOF group of the table: `<prefix><DOF>` for each controlled DOF.
 struct PerDof {
     prefix: &'static str,
+    /// (linear DOF unit, angular DOF unit).
     units: (&'static str, &'static str),
     range: Range,
     key: &'static str,
@@ -385,14 +386,16 @@ struct PerDof {
     target: fn(usize) -> Target,
 }
 
-const W_POSITIVE: Range = Range::positive();
-const W_WEIGHT: Range = Range::closed(0.0, 1e12);
+/// `> 0` (holdfast-config `each_positive`).
+const POSITIVE: Range = Range::positive();
+/// Weights and PID gains: [0, 1e12] (holdfast-config `validate_controller`).
+const WEIGHT: Range = Range::closed(0.0, 1e12);
 
 const PER_DOF: [PerDof; 10] = [
     PerDof {
         prefix: "Q_POS_",
         units: ("1/m^2", "1/rad^2"),
-        range: W_WEIGHT,
+        range: WEIGHT,
         key: "controller.q_position",
         what: "Q weight on the pose error",
         effect: Effect::Redesign,
@@ -401,7 +404,7 @@ const PER_DOF: [PerDof; 10] = [
     PerDof {
         prefix: "Q_VEL_",
         units: ("s^2/m^2", "s^2/rad^2"),
-        range: W_WEIGHT,
+        range: WEIGHT,
         key: "controller.q_velocity",
         what: "Q weight on the velocity",
         effect: Effect::Redesign,
@@ -410,7 +413,7 @@ const PER_DOF: [PerDof; 10] = [
     PerDof {
         prefix: "Q_INT_",
         units: ("1/(m s)^2", "1/(rad s)^2"),
-        range: W_WEIGHT,
+        range: WEIGHT,
         key: "controller.q_integral",
         what: "Qe weight on the error integral",
         effect: Effect::Redesign,
@@ -419,7 +422,7 @@ const PER_DOF: [PerDof; 10] = [
     PerDof {
         prefix: "R_",
         units: ("1/N^2", "1/(N m)^2"),
-        range: W_POSITIVE,
+        range: POSITIVE,
         key: "controller.r",
         what: "R weight on the force",
         effect: Effect::Redesign,
@@ -428,7 +431,7 @@ const PER_DOF: [PerDof; 10] = [
     PerDof {
         prefix: "TAU_MAX_",
         units: ("N", "N m"),
-        range: W_POSITIVE,
+        range: POSITIVE,
         key: "controller.tau_max",
         what: "force the controller may demand",
         effect: Effect::Live,
@@ -437,7 +440,7 @@ const PER_DOF: [PerDof; 10] = [
     PerDof {
         prefix: "PID_KP_",
         units: ("N/m", "N m/rad"),
-        range: W_WEIGHT,
+        range: WEIGHT,
         key: "controller.pid.kp",
         what: "PID proportional gain",
         effect: Effect::Live,
@@ -446,7 +449,7 @@ const PER_DOF: [PerDof; 10] = [
     PerDof {
         prefix: "PID_KI_",
         units: ("N/(m s)", "N m/(rad s)"),
-        range: W_WEIGHT,
+        range: WEIGHT,
         key: "controller.pid.ki",
         what: "PID integral gain",
         effect: Effect::Live,
@@ -455,7 +458,7 @@ const PER_DOF: [PerDof; 10] = [
     PerDof {
         prefix: "PID_KD_",
         units: ("N s/m", "N m s/rad"),
-        range: W_WEIGHT,
+        range: WEIGHT,
         key: "controller.pid.kd",
         what: "PID derivative gain",
         effect: Effect::Live,
@@ -464,7 +467,7 @@ const PER_DOF: [PerDof; 10] = [
     PerDof {
         prefix: "EST_W_",
         units: ("N", "N m"),
-        range: W_POSITIVE,
+        range: POSITIVE,
         key: "estimator.process_noise_std",
         what: "disturbance force std per step",
         effect: Effect::Redesign,
@@ -473,7 +476,7 @@ const PER_DOF: [PerDof; 10] = [
     PerDof {
         prefix: "EST_V_",
         units: ("m", "rad"),
-        range: W_POSITIVE,
+        range: POSITIVE,
         key: "estimator.measurement_noise_std",
         what: "measurement noise std",
         effect: Effect::Redesign,
@@ -481,120 +484,120 @@ const PER_DOF: [PerDof; 10] = [
     },
 ];
 
-/// (name, unit, range, config key, description, effect, target) of the single entries.
-type Single = (
-    &'static str,
-    &'static str,
-    Range,
-    Option<&'static str>,
-    &'static str,
-    Effect,
-    Target,
-);
+/// One entry that is not per DOF or per thruster.
+struct Single {
+    name: &'static str,
+    unit: &'static str,
+    range: Range,
+    key: Option<&'static str>,
+    what: &'static str,
+    effect: Effect,
+    target: Target,
+}
 
 const SINGLES_EST_REF_FS: [Single; 9] = [
-    (
-        "EST_GATE",
-        "sigma",
-        Range::closed(1.0, 1e6),
-        Some("estimator.innovation_gate_sigma"),
-        "innovation gate, standard deviations",
-        Effect::Live,
-        Target::EstGate,
-    ),
-    (
-        "REF_ENABLE",
-        "",
-        Range::integer(0.0, 1.0),
-        Some("controller.reference.enabled"),
-        "reference model on (1) or off (0)",
-        Effect::Live,
-        Target::RefEnable,
-    ),
-    (
-        "REF_OMEGA",
-        "rad/s",
-        Range::closed(1e-3, 100.0),
-        Some("controller.reference.omega_rad_s"),
-        "reference model natural frequency",
-        Effect::Live,
-        Target::RefOmega,
-    ),
-    (
-        "REF_ZETA",
-        "",
-        Range::closed(0.1, 10.0),
-        Some("controller.reference.zeta"),
-        "reference model damping ratio",
-        Effect::Live,
-        Target::RefZeta,
-    ),
-    (
-        "REF_VMAX",
-        "m/s",
-        Range::positive(),
-        Some("controller.reference.max_speed_mps"),
-        "reference speed limit",
-        Effect::Live,
-        Target::RefVmax,
-    ),
-    (
-        "REF_AMAX",
-        "m/s^2",
-        Range::positive(),
-        Some("controller.reference.max_accel_mps2"),
-        "reference acceleration limit",
-        Effect::Live,
-        Target::RefAmax,
-    ),
-    (
-        "REF_YAW_RATE",
-        "rad/s",
-        Range::positive(),
-        Some("controller.reference.max_yaw_rate_radps"),
-        "reference yaw rate limit",
-        Effect::Live,
-        Target::RefYawRate,
-    ),
-    (
-        "REF_YAW_ACC",
-        "rad/s^2",
-        Range::positive(),
-        Some("controller.reference.max_yaw_accel_radps2"),
-        "reference yaw acceleration limit",
-        Effect::Live,
-        Target::RefYawAcc,
-    ),
-    (
-        "FS_ODOM_TMO",
-        "s",
-        Range::closed(0.01, 60.0),
-        Some("failsafe.odometry_timeout_s"),
-        "odometry age that enters SURFACE",
-        Effect::Live,
-        Target::FsOdomTmo,
-    ),
+    Single {
+        name: "EST_GATE",
+        unit: "sigma",
+        range: Range::closed(1.0, 1e6),
+        key: Some("estimator.innovation_gate_sigma"),
+        what: "innovation gate, standard deviations",
+        effect: Effect::Live,
+        target: Target::EstGate,
+    },
+    Single {
+        name: "REF_ENABLE",
+        unit: "",
+        range: Range::integer(0.0, 1.0),
+        key: Some("controller.reference.enabled"),
+        what: "reference model on (1) or off (0)",
+        effect: Effect::Live,
+        target: Target::RefEnable,
+    },
+    Single {
+        name: "REF_OMEGA",
+        unit: "rad/s",
+        range: Range::closed(1e-3, 100.0),
+        key: Some("controller.reference.omega_rad_s"),
+        what: "reference model natural frequency",
+        effect: Effect::Live,
+        target: Target::RefOmega,
+    },
+    Single {
+        name: "REF_ZETA",
+        unit: "",
+        range: Range::closed(0.1, 10.0),
+        key: Some("controller.reference.zeta"),
+        what: "reference model damping ratio",
+        effect: Effect::Live,
+        target: Target::RefZeta,
+    },
+    Single {
+        name: "REF_VMAX",
+        unit: "m/s",
+        range: Range::positive(),
+        key: Some("controller.reference.max_speed_mps"),
+        what: "reference speed limit",
+        effect: Effect::Live,
+        target: Target::RefVmax,
+    },
+    Single {
+        name: "REF_AMAX",
+        unit: "m/s^2",
+        range: Range::positive(),
+        key: Some("controller.reference.max_accel_mps2"),
+        what: "reference acceleration limit",
+        effect: Effect::Live,
+        target: Target::RefAmax,
+    },
+    Single {
+        name: "REF_YAW_RATE",
+        unit: "rad/s",
+        range: Range::positive(),
+        key: Some("controller.reference.max_yaw_rate_radps"),
+        what: "reference yaw rate limit",
+        effect: Effect::Live,
+        target: Target::RefYawRate,
+    },
+    Single {
+        name: "REF_YAW_ACC",
+        unit: "rad/s^2",
+        range: Range::positive(),
+        key: Some("controller.reference.max_yaw_accel_radps2"),
+        what: "reference yaw acceleration limit",
+        effect: Effect::Live,
+        target: Target::RefYawAcc,
+    },
+    Single {
+        name: "FS_ODOM_TMO",
+        unit: "s",
+        range: Range::closed(0.01, 60.0),
+        key: Some("failsafe.odometry_timeout_s"),
+        what: "odometry age that enters SURFACE",
+        effect: Effect::Live,
+        target: Target::FsOdomTmo,
+    },
 ];
 
 const SINGLES_LAST: [Single; 2] = [
-    (
-        "CTRL_MODE",
-        "",
-        Range::integer(0.0, 2.0),
-        Some("controller.mode"),
-        "control law: 0 PID, 1 LQG, 2 integral LQG",
-        Effect::Live,
-        Target::CtrlMode,
-    ),
-    (
-        "SYSID_THISMAV",
-        "",
-        Range::integer(1.0, 255.0),
-        None,
-        "MAVLink system id (fixed at 1)",
-        Effect::ReadOnly,
-        Target::SysId,
-    ),
+    Single {
+        name: "CTRL_MODE",
+        unit: "",
+        range: Range::integer(0.0, 2.0),
+        key: Some("controller.mode"),
+        what: "control law: 0 PID, 1 LQG, 2 integral LQG",
+        effect: Effect::Live,
+        target: Target::CtrlMode,
+    },
+    Single {
+        name: "SYSID_THISMAV",
+        unit: "",
+        range: Range::integer(1.0, 255.0),
+        key: None,
+        what: "MAVLink system id (fixed at 1)",
+        effect: Effect::ReadOnly,
+        target: Target::SysId,
+    },
 ];
 
 /// Thrust limit range (holdfast-config: vehicle.thrusters[i].max_*_n).
@@ -631,13 +634,13 @@ impl ParamTable {
         };
         let single = |s: &Single| {
             row(
-                s.0.to_string(),
-                s.1,
-                s.2,
-                s.3.map(str::to_string),
-                s.4.to_string(),
-                s.5,
-                s.6,
+                s.name.to_string(),
+                s.unit,
+                s.range,
+                s.key.map(str::to_string),
+                s.what.to_string(),
+                s.effect,
+                s.target,
             )
         };
         for g in &PER_DOF {
