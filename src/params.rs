@@ -24,9 +24,9 @@ use std::fmt;
 
 use crate::config::{Config, ControlMode, Dof};
 
-/// Longest parameter name MAVLink carries (param_id is char[16], no NUL needed at 16).
+/// Longest parameter name MAVLink carries (`param_id` is `char[16]`, no NUL needed at 16).
 pub const MAX_NAME_LEN: usize = 16;
-/// Longest STATUSTEXT text (char[50]).
+/// Longest STATUSTEXT text (`char[50]`).
 pub const MAX_REASON_LEN: usize = 50;
 /// The daemon's MAVLink system id (interface.md: system 1).
 pub const SYSTEM_ID: u8 = 1;
@@ -606,7 +606,7 @@ const THRUST_RANGE: Range = Range::closed(1e-6, 1e7);
 impl ParamTable {
     /// The table of `config`, its values the config's. Order: the per-DOF groups Q_POS,
     /// Q_VEL, Q_INT, R, TAU_MAX, PID_KP, PID_KI, PID_KD, EST_W, EST_V (each in `dofs`
-    /// order), EST_GATE, REF_*, FS_ODOM_TMO, THR<i>_FWD_N/THR<i>_REV_N per thruster,
+    /// order), EST_GATE, REF_*, FS_ODOM_TMO, `THR<i>_FWD_N`/`THR<i>_REV_N` per thruster,
     /// CTRL_MODE, SYSID_THISMAV.
     pub fn new(config: &Config) -> ParamTable {
         let mut specs = Vec::new();
