@@ -217,6 +217,22 @@ impl KalmanFilter {
         })
     }
 
+    /// Changes the innovation gate (parameter `EST_GATE`); non-positive or non-finite is ignored.
+    pub fn set_gate_sigma(&mut self, gate_sigma: f64) {
+        if gate_sigma.is_finite() && gate_sigma > 0.0 {
+            self.gate_sigma = gate_sigma;
+        }
+    }
+
+    /// Swaps in the matrices of a new design (noise levels changed), keeping the estimate and
+    /// its covariance, so the filter carries on without a jump.
+    pub fn replace_matrices(&mut self, m: KalmanMatrices) -> Result<(), EstimatorError> {
+        let fresh = KalmanFilter::new(m, self.layout.dofs(), self.gate_sigma)?;
+        self.max_gap_steps = fresh.max_gap_steps;
+        self.m = fresh.m;
+        Ok(())
+    }
+
     /// Gaps longer than `max_gap_s` restart the filter from the sample (default 10 s).
     pub fn set_max_gap_s(&mut self, max_gap_s: f64) {
         if max_gap_s.is_finite() && max_gap_s > 0.0 {

@@ -223,6 +223,13 @@ impl Supervisor {
         }
     }
 
+    /// Changes the odometry timeout (parameter `FS_ODOM_TMO`); other state is kept.
+    pub fn set_failsafe(&mut self, failsafe: &Failsafe) {
+        if let Ok(d) = Duration::try_from_secs_f64(failsafe.odometry_timeout_s) {
+            self.odometry_timeout = d;
+        }
+    }
+
     pub fn armed(&self) -> bool {
         self.armed
     }

@@ -342,6 +342,7 @@ fn two_ground_stations_are_served_at_once_and_a_mavlink1_heartbeat_is_understood
 }
 
 #[test]
+#[allow(deprecated)] // MAV_CMD_GET_HOME_POSITION: superseded, but MAVProxy still polls it
 fn ground_station_services_timesync_home_intervals_modes_and_performance() {
     let dir = temp_dir("services");
     let vport = free_udp_port();

@@ -238,6 +238,15 @@ impl Controller {
         }
     }
 
+    /// Takes over from `previous` (the same law with other gains or limits, e.g. after a
+    /// parameter change or a re-design): the first step re-initialises the integrator so the
+    /// output continues from `previous`'s last output (bumpless, as for a mode switch).
+    pub fn adopt(&mut self, previous: &Controller) {
+        self.mode = previous.mode;
+        self.last_tau = previous.last_tau.clone();
+        self.pending_switch = true;
+    }
+
     /// Zero the integrators and the last output (e.g. on arming, after zero thrust).
     pub fn reset(&mut self) {
         let n = self.layout.n();

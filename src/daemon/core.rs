@@ -13,9 +13,10 @@ use crate::config::{Config, ControlMode, Dof};
 use crate::control::{
     ControlError, ControlGains, ControlInput, Controller, RefState, ReferenceModel,
 };
-use crate::design::Design;
+use crate::design::{Design, DesignError};
 use crate::estimator::{EstimatorError, KalmanFilter, KalmanMatrices, Measurement};
 use crate::link::LinkStats;
+use crate::params::{Effect, ParamTable, Proposal};
 use crate::supervisor::{Decision, Event, Supervisor, Target};
 use crate::types::{
     CommandResult, EstimateTelemetry, GcsOut, GcsRequest, Odometry, ParamRef, Rejection, Setpoint,
@@ -72,18 +73,16 @@ const RMS_WINDOW_S: f64 = 60.0;
 /// Start-up errors of the core.
 #[derive(Debug, thiserror::Error)]
 pub enum CoreError {
+    #[error("the controller design failed: {0}")]
+    Design(#[from] crate::design::DesignError),
     #[error("estimator: {0}")]
     Estimator(#[from] EstimatorError),
     #[error("controller: {0}")]
     Control(#[from] ControlError),
     #[error("allocation: {0}")]
     Allocation(#[from] AllocationError),
-    #[error("saved parameter {name} = {value}: {reason}")]
-    SavedParam {
-        name: String,
-        value: f64,
-        reason: String,
-    },
+    #[error("saved parameter {name}: {reason}")]
+    SavedParam { name: String, reason: String },
 }
 
 /// Who sent a GCS request (its MAVLink system and component), for the COMMAND_ACK target.
@@ -111,6 +110,9 @@ pub struct Outputs {
     pub out: Vec<(Route, GcsOut)>,
     /// Message-rate requests for the sender: (message id, interval µs; -1 = off, 0 = default).
     pub intervals: Vec<(u32, i64)>,
+    /// A weight change to design off the control path: run `plan::design(p.config())` and
+    /// hand the result to [`Core::finish_redesign`].
+    pub redesign: Option<Proposal>,
 }
 
 /// What a tick produced: the heartbeat for the vehicle link too.
@@ -127,9 +129,6 @@ pub struct Step {
     pub command: Option<ThrusterCommand>,
     pub out: Vec<GcsOut>,
 }
-
-/// The runtime parameters (the full parameter protocol extends this table).
-const PARAMS: &[&str] = &["CTRL_MODE"];
 
 /// The autopilot core.
 pub struct Core {
@@ -166,6 +165,13 @@ pub struct Core {
     home: Option<DVector<f64>>,
     /// Integral gain of the running discrete design (n x n), for the disturbance estimate.
     ke: nalgebra::DMatrix<f64>,
+    /// Gains of the running design.
+    gains: ControlGains,
+    /// The runtime parameters; `params.config()` is the configuration in force.
+    params: ParamTable,
+    /// A re-design is running off the control path; later weight changes wait in the queue.
+    redesign_in_flight: bool,
+    redesign_queue: std::collections::VecDeque<(String, f32)>,
     /// Predicted stationary RMS from the design (position m, heading rad).
     predicted_rms: (Option<f64>, Option<f64>),
     /// Exponentially weighted mean squared error to the reference: (position m^2, heading rad^2).
@@ -175,65 +181,66 @@ pub struct Core {
     pending_texts: Vec<GcsOut>,
 }
 
+/// The filter's matrices from a design (the plant part of the discrete design).
+fn kalman_matrices(design: &Design) -> KalmanMatrices {
+    let (ad, bd) = design.discrete_plant();
+    KalmanMatrices {
+        ad,
+        bd,
+        c: design.plant.c.clone(),
+        wd: design.discrete.wd.clone(),
+        vd: design.discrete.vd.clone(),
+        p0: design.extra.s_pred.clone(),
+        dt_s: design.dt_s,
+    }
+}
+
+/// The control gains of a design: discrete integral LQG and plain LQG.
+fn control_gains(design: &Design) -> ControlGains {
+    let (kx, ke) = design.discrete_gains();
+    ControlGains {
+        kx,
+        ke,
+        k0: design.extra.k_plain_discrete.clone(),
+    }
+}
+
 impl Core {
-    /// Builds the core from a validated config, its design and the parameters saved earlier.
-    pub fn new(
-        config: Config,
-        design: Design,
-        saved: &BTreeMap<String, f64>,
-    ) -> Result<Core, CoreError> {
+    /// Builds the core from a validated config and the parameter values saved earlier (they
+    /// override the file's; a saved value that is unknown or invalid is an error naming it),
+    /// and runs the controller design for the result.
+    pub fn new(config: Config, saved: &BTreeMap<String, f64>) -> Result<Core, CoreError> {
+        let mut params = ParamTable::new(&config);
+        params
+            .load_overrides(saved)
+            .map_err(|e| CoreError::SavedParam {
+                name: e.name().to_string(),
+                reason: e.to_string(),
+            })?;
+        let config = params.config().clone();
+        let design = crate::plan::design(&config)?;
         let dofs = config.controller.dofs.clone();
         let n = dofs.len();
-        let (ad, bd) = design.discrete_plant();
-        let (kx, ke) = design.discrete_gains();
-        let ke_keep = ke.clone();
-        let predicted_rms = (
-            design.predicted.rms_position_m,
-            design.predicted.rms_heading_rad,
-        );
         let filter = KalmanFilter::new(
-            KalmanMatrices {
-                ad,
-                bd,
-                c: design.plant.c.clone(),
-                wd: design.discrete.wd.clone(),
-                vd: design.discrete.vd.clone(),
-                p0: design.extra.s_pred.clone(),
-                dt_s: design.dt_s,
-            },
+            kalman_matrices(&design),
             &dofs,
             config.estimator.innovation_gate_sigma,
         )?;
-        let mut controller = Controller::new(
-            &config.controller,
-            ControlGains {
-                kx,
-                ke,
-                k0: design.extra.k_plain_discrete.clone(),
-            },
-        )?;
-        for (name, value) in saved {
-            match name.as_str() {
-                "CTRL_MODE" => {
-                    let mode =
-                        ControlMode::from_param(*value).ok_or_else(|| CoreError::SavedParam {
-                            name: name.clone(),
-                            value: *value,
-                            reason: "must be 0 (PID), 1 (LQG) or 2 (integral LQG)".to_string(),
-                        })?;
-                    controller.set_mode(mode);
-                }
-                other => {
-                    tracing::warn!("saved parameter {other} is not known to this version; ignored");
-                }
-            }
-        }
+        let gains = control_gains(&design);
+        let controller = Controller::new(&config.controller, gains.clone())?;
         let reference = ReferenceModel::new(&config.controller.reference, &dofs)?;
         let allocator = Allocator::new(&config.vehicle, &dofs)?;
         let supervisor = Supervisor::new(&config.failsafe, dofs.contains(&Dof::Z));
         let thruster_count = config.vehicle.thrusters.len();
         Ok(Core {
             dt_s: design.dt_s,
+            predicted_rms: (
+                design.predicted.rms_position_m,
+                design.predicted.rms_heading_rad,
+            ),
+            ke: gains.ke.clone(),
+            gains,
+            params,
             config,
             dofs,
             epoch_instant: Instant::now(),
@@ -258,11 +265,11 @@ impl Core {
             params_dirty: false,
             origin: None,
             home: None,
-            ke: ke_keep,
-            predicted_rms,
             measured_ms: (0.0, 0.0),
             manual_lost_reported: false,
             pending_texts: Vec::new(),
+            redesign_in_flight: false,
+            redesign_queue: std::collections::VecDeque::new(),
         })
     }
 
@@ -285,17 +292,15 @@ impl Core {
         }
     }
 
-    /// Parameters to persist, once after each change.
+    /// Parameters to persist (the values that differ from the configuration), once after
+    /// each change.
     pub fn take_dirty_params(&mut self) -> Option<BTreeMap<String, f64>> {
-        if !std::mem::take(&mut self.params_dirty) {
-            return None;
-        }
-        let mut m = BTreeMap::new();
-        m.insert(
-            "CTRL_MODE".to_string(),
-            f64::from(self.controller.mode().param_value()),
-        );
-        Some(m)
+        std::mem::take(&mut self.params_dirty).then(|| self.params.overrides())
+    }
+
+    /// The parameter table (read-only view).
+    pub fn params(&self) -> &ParamTable {
+        &self.params
     }
 
     fn status(&self, stats: &LinkStats) -> VehicleStatus {
@@ -631,17 +636,17 @@ impl Core {
             }
             GcsRequest::ParamSet { name, value } => self.param_set(&mut o, &name, value),
             GcsRequest::ParamRequestRead(r) => {
-                let idx = match r {
-                    ParamRef::Index(i) => Some(usize::from(i)),
-                    ParamRef::Name(n) => PARAMS.iter().position(|p| *p == n),
+                let entry = match r {
+                    ParamRef::Index(i) => self.params.get(i),
+                    ParamRef::Name(n) => self.params.get_by_name(&n),
                 };
-                if let Some(i) = idx.filter(|i| *i < PARAMS.len()) {
-                    o.out.push((Route::Sender, self.param_value(i)));
+                if let Some(e) = entry {
+                    o.out.push((Route::Sender, param_out(&e)));
                 }
             }
             GcsRequest::ParamRequestList => {
-                for i in 0..PARAMS.len() {
-                    o.out.push((Route::Sender, self.param_value(i)));
+                for e in self.params.entries() {
+                    o.out.push((Route::Sender, param_out(&e)));
                 }
             }
             GcsRequest::Command { id, params, .. } => {
@@ -803,63 +808,173 @@ impl Core {
         }
     }
 
-    fn param_value(&self, index: usize) -> GcsOut {
-        let value = match PARAMS[index] {
-            "CTRL_MODE" => f32::from(self.controller.mode().param_value()),
-            _ => f32::NAN,
+    fn text(o: &mut Outputs, severity: Severity, text: String) {
+        o.out
+            .push((Route::All, GcsOut::StatusText { severity, text }));
+    }
+
+    /// PARAM_SET: every one is answered by a PARAM_VALUE with the value in force (the old
+    /// one when refused, with a STATUSTEXT saying why). Weight and noise changes are
+    /// re-designed off the control path first ([`Outputs::redesign`]).
+    fn param_set(&mut self, o: &mut Outputs, name: &str, value: f32) {
+        let Some(index) = self.params.index_of(name) else {
+            Self::text(
+                o,
+                Severity::Warning,
+                format!("PARAM_SET: unknown parameter {name}"),
+            );
+            return;
         };
-        GcsOut::ParamValue {
-            name: PARAMS[index].to_string(),
-            value,
-            index: index as u16,
-            count: PARAMS.len() as u16,
+        let effect = self.params.spec(index).map(|s| s.effect);
+        let proposal = match self.params.propose(name, value) {
+            Ok(p) => p,
+            Err(e) => {
+                tracing::info!("PARAM_SET refused: {e}");
+                Self::text(o, Severity::Warning, e.status_text());
+                self.push_param(o, index);
+                return;
+            }
+        };
+        match effect {
+            Some(Effect::Redesign) => {
+                if self.redesign_in_flight {
+                    self.redesign_queue.push_back((name.to_string(), value));
+                } else {
+                    self.redesign_in_flight = true;
+                    o.redesign = Some(proposal);
+                }
+            }
+            _ => {
+                let before = self.params.clone();
+                let outcome = self.params.commit(proposal);
+                if let Err(reason) = self.apply_live() {
+                    // Put everything back as it was: the change is refused.
+                    self.params = before;
+                    let _ = self.apply_live();
+                    Self::text(o, Severity::Warning, format!("{name} refused: {reason}"));
+                } else if outcome.changed() {
+                    tracing::info!("{name} {} -> {}", outcome.old, outcome.new);
+                    self.params_dirty = true;
+                    if name == "CTRL_MODE" {
+                        let m = self.controller.mode();
+                        Self::text(
+                            o,
+                            Severity::Info,
+                            format!("CTRL_MODE {} ({})", m.param_value(), m.name()),
+                        );
+                    }
+                }
+                self.push_param(o, index);
+            }
         }
     }
 
-    fn param_set(&mut self, o: &mut Outputs, name: &str, value: f32) {
-        let Some(index) = PARAMS.iter().position(|p| *p == name) else {
-            o.out.push((
-                Route::Sender,
-                GcsOut::StatusText {
-                    severity: Severity::Warning,
-                    text: format!("PARAM_SET: unknown parameter {name}"),
-                },
-            ));
-            return;
-        };
-        match ControlMode::from_param(f64::from(value)) {
-            Some(mode) => {
-                if mode != self.controller.mode() {
-                    tracing::info!(
-                        "CTRL_MODE {} -> {}",
-                        self.controller.mode().name(),
-                        mode.name()
-                    );
-                    self.controller.set_mode(mode);
-                    self.params_dirty = true;
-                    o.out.push((
-                        Route::All,
-                        GcsOut::StatusText {
-                            severity: Severity::Info,
-                            text: format!("CTRL_MODE {} ({})", mode.param_value(), mode.name()),
-                        },
-                    ));
+    fn push_param(&self, o: &mut Outputs, index: u16) {
+        if let Some(e) = self.params.get(index) {
+            o.out.push((Route::All, param_out(&e)));
+        }
+    }
+
+    /// Applies the parameter table's configuration to the running parts without a jump:
+    /// the law is rebuilt with the same gains and takes over bumplessly, the reference model
+    /// continues from its state, the allocator is rebuilt, gate and failsafe set.
+    fn apply_live(&mut self) -> Result<(), String> {
+        let cfg = self.params.config().clone();
+        let dofs = &self.dofs;
+        let mut controller =
+            Controller::new(&cfg.controller, self.gains.clone()).map_err(|e| e.to_string())?;
+        let mut reference =
+            ReferenceModel::new(&cfg.controller.reference, dofs).map_err(|e| e.to_string())?;
+        let allocator = Allocator::new(&cfg.vehicle, dofs).map_err(|e| e.to_string())?;
+        let state = self.reference.state();
+        let target = self.reference.target();
+        if self.reference_live {
+            reference
+                .reset(&state.position, &state.velocity)
+                .map_err(|e| e.to_string())?;
+            reference.set_target(&target).map_err(|e| e.to_string())?;
+        }
+        controller.adopt(&self.controller);
+        controller.set_mode(cfg.controller.mode);
+        self.controller = controller;
+        self.reference = reference;
+        self.allocator = allocator;
+        self.filter
+            .set_gate_sigma(cfg.estimator.innovation_gate_sigma);
+        self.supervisor.set_failsafe(&cfg.failsafe);
+        self.config = cfg;
+        Ok(())
+    }
+
+    /// The end of a re-design started by a weight change: swaps the new gains and filter in
+    /// bumplessly and reports the new predicted RMS, or refuses the change (the old value
+    /// stays and a STATUSTEXT says why). Starts the next queued change, if any.
+    pub fn finish_redesign(&mut self, p: Proposal, result: Result<Design, DesignError>) -> Outputs {
+        let mut o = Outputs::default();
+        self.redesign_in_flight = false;
+        let before = self.params.clone();
+        let outcome = self.params.commit(p);
+        let name = outcome.name.clone();
+        match result {
+            Ok(design) => {
+                let old_rms = self.predicted_rms.0;
+                let gains = control_gains(&design);
+                let swap = (|| -> Result<(), String> {
+                    self.filter
+                        .replace_matrices(kalman_matrices(&design))
+                        .map_err(|e| e.to_string())?;
+                    self.gains = gains.clone();
+                    self.apply_live()
+                })();
+                match swap {
+                    Ok(()) => {
+                        self.ke = gains.ke;
+                        self.predicted_rms = (
+                            design.predicted.rms_position_m,
+                            design.predicted.rms_heading_rad,
+                        );
+                        self.params_dirty |= outcome.changed();
+                        let fmt = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4}"));
+                        let text = format!(
+                            "{name} set: RMS pos {} -> {} m",
+                            fmt(old_rms),
+                            fmt(self.predicted_rms.0)
+                        );
+                        tracing::info!("{text}");
+                        Self::text(&mut o, Severity::Info, text);
+                    }
+                    Err(reason) => {
+                        self.params = before;
+                        let _ = self.apply_live();
+                        Self::text(
+                            &mut o,
+                            Severity::Warning,
+                            format!("{name} refused: {reason}"),
+                        );
+                    }
                 }
             }
-            None => o.out.push((
-                Route::All,
-                GcsOut::StatusText {
-                    severity: Severity::Warning,
-                    text: if value.is_finite() {
-                        format!("CTRL_MODE {value} refused: use 0 PID, 1 LQG, 2 ILQG")
-                    } else {
-                        "CTRL_MODE refused: value is not finite".to_string()
-                    },
-                },
-            )),
+            Err(e) => {
+                self.params = before;
+                tracing::warn!("{name} refused: the design failed: {e}");
+                let mut text = format!("{name} refused: design failed: {e}");
+                text.truncate(text.char_indices().nth(50).map_or(text.len(), |(i, _)| i));
+                Self::text(&mut o, Severity::Warning, text);
+            }
         }
-        // Answered with the value now in force (the old one if refused).
-        o.out.push((Route::All, self.param_value(index)));
+        if let Some(index) = self.params.index_of(&name) {
+            self.push_param(&mut o, index);
+        }
+        while let Some((next, value)) = self.redesign_queue.pop_front() {
+            let mut more = Outputs::default();
+            self.param_set(&mut more, &next, value);
+            o.out.append(&mut more.out);
+            if more.redesign.is_some() {
+                o.redesign = more.redesign;
+                break;
+            }
+        }
+        o
     }
 
     /// The 10 Hz housekeeping: failsafe checks, heartbeat at 1 Hz, telemetry.
@@ -1089,6 +1204,15 @@ fn available_modes(which: f32) -> Vec<GcsOut> {
         .filter(|(i, _)| which == 0.0 || f32::from(*i) == which)
         .map(|(index, mode)| GcsOut::AvailableMode { index, count, mode })
         .collect()
+}
+
+fn param_out(e: &crate::params::ParamEntry) -> GcsOut {
+    GcsOut::ParamValue {
+        name: e.name.clone(),
+        value: e.value,
+        index: e.index,
+        count: e.count,
+    }
 }
 
 fn event_text(e: &Event) -> GcsOut {

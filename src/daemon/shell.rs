@@ -9,11 +9,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::Context as _;
 use tokio::sync::mpsc;
 
 use super::Options;
-use super::core::{Core, Route, STREAMED, Sender};
+use super::core::{Core, CoreError, Outputs, Route, STREAMED, Sender};
 use super::vehicle::{Vehicle, VehicleInput};
 use crate::config::Config;
 use crate::link::codec::{Decoder, Encoder, FrameError};
@@ -93,15 +92,19 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
             key.display()
         );
     }
-    let design = crate::plan::design(&config)
-        .map_err(|e| anyhow::anyhow!("{}: the controller design failed: {e}", config.source))?;
     let state_path = options
         .state_dir
         .clone()
         .unwrap_or_else(StateDir::default_path);
     let state = StateDir::open(&state_path)?;
     let saved = state.load_params()?;
-    let mut core = Core::new(config.clone(), design, &saved).context("start-up")?;
+    let mut core = Core::new(config.clone(), &saved).map_err(|e| match e {
+        CoreError::SavedParam { .. } => anyhow::anyhow!(
+            "{}: {e} (fix or delete the file to start from the configuration)",
+            state.path().join(crate::state::PARAMS_FILE).display()
+        ),
+        e => anyhow::anyhow!("{}: {e}", config.source),
+    })?;
 
     let mut gcs = Vec::new();
     for url in &options.gcs {
@@ -145,6 +148,13 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         tokio::spawn(read_gcs(i, g.endpoint.clone(), tx.clone(), dropped.clone()));
     }
     drop(tx);
+
+    // Re-designs after a weight change run on a blocking thread, off the control path; the
+    // result comes back here and is swapped in by the core.
+    let (redesign_tx, mut redesign_rx) = mpsc::channel::<(
+        crate::params::Proposal,
+        Result<crate::design::Design, crate::design::DesignError>,
+    )>(8);
 
     let mut tick = tokio::time::interval(TICK);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -197,16 +207,17 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                     for (message_id, interval_us) in &outputs.intervals {
                         gcs[i].set_interval(from, *message_id, *interval_us);
                     }
-                    if let Some(cmd) = outputs.command {
-                        vehicle.send_command(&cmd).await;
-                    }
-                    for (route, out) in outputs.out {
-                        match route {
-                            Route::Sender => send_to(&mut gcs[i], from, &out).await,
-                            Route::All => broadcast(&mut gcs, std::slice::from_ref(&out)).await,
-                        }
-                    }
+                    deliver(outputs, &mut gcs, Some((i, from)), &mut vehicle, &redesign_tx).await;
                 }
+                if let Some(params) = core.take_dirty_params()
+                    && let Err(e) = state.save_params(&params)
+                {
+                    tracing::error!("{e}");
+                }
+            }
+            Some((proposal, result)) = redesign_rx.recv() => {
+                let outputs = core.finish_redesign(proposal, result);
+                deliver(outputs, &mut gcs, None, &mut vehicle, &redesign_tx).await;
                 if let Some(params) = core.take_dirty_params()
                     && let Err(e) = state.save_params(&params)
                 {
@@ -241,6 +252,36 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
     }
     tracing::info!("stopped: zero thrust sent, state flushed");
     Ok(())
+}
+
+/// Sends what the core produced: the thruster command, replies to the asking peer (or to
+/// all when there is none), broadcasts, and starts a re-design on a blocking thread.
+async fn deliver(
+    outputs: Outputs,
+    gcs: &mut [Gcs],
+    asker: Option<(usize, SocketAddr)>,
+    vehicle: &mut Vehicle,
+    redesign_tx: &mpsc::Sender<(
+        crate::params::Proposal,
+        Result<crate::design::Design, crate::design::DesignError>,
+    )>,
+) {
+    if let Some(cmd) = outputs.command {
+        vehicle.send_command(&cmd).await;
+    }
+    for (route, out) in outputs.out {
+        match (route, asker) {
+            (Route::Sender, Some((i, from))) => send_to(&mut gcs[i], from, &out).await,
+            _ => broadcast(gcs, std::slice::from_ref(&out)).await,
+        }
+    }
+    if let Some(proposal) = outputs.redesign {
+        let tx = redesign_tx.clone();
+        tokio::task::spawn_blocking(move || {
+            let result = crate::plan::design(proposal.config());
+            let _ = tx.blocking_send((proposal, result));
+        });
+    }
 }
 
 fn add(a: LinkStats, b: LinkStats) -> LinkStats {
