@@ -18,6 +18,7 @@
 //! | [`control`] | integral LQG law, plain LQG and PID baselines, anti-windup, reference model |
 //! | [`allocation`] | generalized force -> normalized thruster commands, saturation flags |
 //! | [`supervisor`] | arming, modes and failsafes: a pure state machine |
+//! | [`mission`] | mission store, mission protocol (upload/download/clear/set current) and AUTO executor: a pure state machine |
 //! | [`state`] | atomic persistence in `--state-dir` |
 //! | [`types`] | domain types shared by the link and the core (SI units, NED/body frames; no MAVLink) |
 //! | [`link`] | UDP endpoints, peer table, MAVLink codec; `link::convert` is the only place MAVLink types meet domain types |
@@ -34,6 +35,7 @@ pub mod daemon;
 pub mod design;
 pub mod estimator;
 pub mod link;
+pub mod mission;
 pub mod model;
 pub mod plan;
 pub mod report;
