@@ -588,6 +588,132 @@ impl Encoder {
     }
 }
 
+// ------------------------------------------------------------------------------------------
+// MISSION_ITEM_INT read from raw bytes
+
+/// MISSION_ITEM_INT message id.
+pub const MISSION_ITEM_INT_ID: u32 = 73;
+const MISSION_ITEM_INT_CRC_EXTRA: u8 = 38;
+/// Wire length of MISSION_ITEM_INT with its `mission_type` extension.
+const MISSION_ITEM_INT_LEN: usize = 38;
+
+/// A MISSION_ITEM_INT read straight from its payload bytes, for items the dialect cannot
+/// decode (a MAV_CMD, MAV_FRAME or MAV_MISSION_TYPE value outside `common` makes the whole
+/// frame an [`FrameError::InvalidEnum`]); the mission protocol still owes the uploader a
+/// MISSION_ACK (UNSUPPORTED / UNSUPPORTED_FRAME) for that `seq`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RawMissionItem {
+    pub params: [f32; 4],
+    /// degE7 for global frames, metres × 1e4 for local ones.
+    pub x: i32,
+    pub y: i32,
+    pub z: f32,
+    pub seq: u16,
+    pub command: u16,
+    pub target_system: u8,
+    pub target_component: u8,
+    pub frame: u8,
+    pub current: u8,
+    pub autocontinue: u8,
+    /// MAV_MISSION_TYPE (0 when the MAVLink 2 extension was truncated or absent).
+    pub mission_type: u8,
+}
+
+/// Reads MISSION_ITEM_INT fields from the wire layout (fields sorted by size: param1..4, x, y,
+/// z, seq, command, target_system, target_component, frame, current, autocontinue, then the
+/// mission_type extension; trailing-zero truncation undone by zero-padding).
+pub fn raw_mission_item(message_id: u32, payload: &[u8]) -> Option<RawMissionItem> {
+    if message_id != MISSION_ITEM_INT_ID {
+        return None;
+    }
+    let mut p = [0u8; MISSION_ITEM_INT_LEN];
+    let n = payload.len().min(p.len());
+    p[..n].copy_from_slice(&payload[..n]);
+    let f32_at = |i: usize| f32::from_le_bytes([p[i], p[i + 1], p[i + 2], p[i + 3]]);
+    let i32_at = |i: usize| i32::from_le_bytes([p[i], p[i + 1], p[i + 2], p[i + 3]]);
+    Some(RawMissionItem {
+        params: [f32_at(0), f32_at(4), f32_at(8), f32_at(12)],
+        x: i32_at(16),
+        y: i32_at(20),
+        z: f32_at(24),
+        seq: u16::from_le_bytes([p[28], p[29]]),
+        command: u16::from_le_bytes([p[30], p[31]]),
+        target_system: p[32],
+        target_component: p[33],
+        frame: p[34],
+        current: p[35],
+        autocontinue: p[36],
+        mission_type: p[37],
+    })
+}
+
+/// The `seq` of a MISSION_ITEM_INT payload (what the daemon needs to answer an undecodable
+/// item), `None` for another message id.
+pub fn raw_mission_item_seq(message_id: u32, payload: &[u8]) -> Option<u16> {
+    raw_mission_item(message_id, payload).map(|r| r.seq)
+}
+
+/// Every MISSION_ITEM_INT frame with a valid CRC in `datagram`, with its header, read from the
+/// raw bytes. [`decode_datagram`] reports an undecodable item only as `InvalidEnum` (without
+/// the payload); the daemon calls this on the same datagram and matches the header
+/// (system, component, sequence). Signatures are not checked here: act only on frames the
+/// decoder already accepted (an `InvalidEnum` is reported only after the signature check).
+pub fn raw_mission_items(datagram: &[u8]) -> Vec<(FrameHeader, RawMissionItem)> {
+    let mut out = Vec::new();
+    let mut pos = 0;
+    while pos < datagram.len() {
+        let rest = &datagram[pos..];
+        let (header_len, version) = match rest[0] {
+            STX_V2 => (V2_HEADER_LEN, Version::V2),
+            STX_V1 => (V1_HEADER_LEN, Version::V1),
+            _ => {
+                pos += 1;
+                continue;
+            }
+        };
+        if rest.len() < header_len {
+            break;
+        }
+        let payload_len = usize::from(rest[1]);
+        let signed = version == Version::V2 && rest[2] & IFLAG_SIGNED != 0;
+        let total = header_len + payload_len + CRC_LEN + if signed { SIGNATURE_LEN } else { 0 };
+        if rest.len() < total {
+            pos += 1;
+            continue;
+        }
+        let header = match version {
+            Version::V2 => FrameHeader {
+                version,
+                sequence: rest[4],
+                system_id: rest[5],
+                component_id: rest[6],
+                message_id: u32::from_le_bytes([rest[7], rest[8], rest[9], 0]),
+            },
+            Version::V1 => FrameHeader {
+                version,
+                sequence: rest[2],
+                system_id: rest[3],
+                component_id: rest[4],
+                message_id: u32::from(rest[5]),
+            },
+        };
+        let crc_at = header_len + payload_len;
+        let crc_ok = calculate_crc(&rest[1..crc_at], MISSION_ITEM_INT_CRC_EXTRA)
+            == u16::from_le_bytes([rest[crc_at], rest[crc_at + 1]]);
+        if header.message_id == MISSION_ITEM_INT_ID && crc_ok {
+            if let Some(item) = raw_mission_item(header.message_id, &rest[header_len..crc_at]) {
+                out.push((header, item));
+            }
+            pos += total;
+        } else if header.message_id != MISSION_ITEM_INT_ID {
+            pos += total; // another message: step over it
+        } else {
+            pos += 1; // a corrupt item: resynchronise on the next marker
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1149,5 +1275,93 @@ mod tests {
                 }
             }
         }
+    }
+
+    fn mission_item_payload(seq: u16, command: u16, frame: u8) -> [u8; 38] {
+        let mut p = [0u8; 38];
+        p[0..4].copy_from_slice(&5.0f32.to_le_bytes()); // param1
+        p[12..16].copy_from_slice(&f32::NAN.to_le_bytes()); // param4
+        p[16..20].copy_from_slice(&123_456i32.to_le_bytes()); // x
+        p[20..24].copy_from_slice(&(-7i32).to_le_bytes()); // y
+        p[24..28].copy_from_slice(&2.5f32.to_le_bytes()); // z
+        p[28..30].copy_from_slice(&seq.to_le_bytes());
+        p[30..32].copy_from_slice(&command.to_le_bytes());
+        p[32] = 1; // target_system
+        p[33] = 0; // target_component (broadcast)
+        p[34] = frame;
+        p[36] = 1; // autocontinue
+        p
+    }
+
+    #[test]
+    fn undecodable_mission_item_is_still_read_raw() {
+        use crate::link::convert::mission_from_raw_item;
+        use crate::mission::{ItemRejection, MissionInput, MissionType};
+        // An ArduPilot-only command (NAV_SCRIPT_TIME 42702) and a frame number past the enum.
+        let mut gcs = Encoder::new(255, 190);
+        let mut datagram = gcs.encode(&MavMessage::HEARTBEAT(Default::default()));
+        datagram.extend(gcs.frame(73, 38, &mission_item_payload(3, 42702, 1)));
+        datagram.extend(gcs.frame(73, 38, &mission_item_payload(4, 16, 40)));
+        let (out, _) = decode(&datagram);
+        assert!(out[0].is_ok());
+        for r in &out[1..] {
+            assert!(
+                matches!(r, Err(FrameError::InvalidEnum { command: None, .. })),
+                "{r:?}"
+            );
+        }
+        let raw = raw_mission_items(&datagram);
+        assert_eq!(raw.len(), 2);
+        let (h, item) = raw[0];
+        assert_eq!((h.system_id, h.component_id, h.sequence), (255, 190, 1));
+        assert_eq!(
+            (item.seq, item.command, item.frame, item.x, item.y),
+            (3, 42702, 1, 123_456, -7)
+        );
+        assert_eq!((item.params[0], item.z, item.autocontinue), (5.0, 2.5, 1));
+        assert!(item.params[3].is_nan());
+        assert_eq!(
+            raw_mission_item_seq(73, &mission_item_payload(9, 16, 1)),
+            Some(9)
+        );
+        assert_eq!(raw_mission_item_seq(76, &[0; 33]), None);
+        let input = mission_from_raw_item(&item, h.system_id, h.component_id, 7).unwrap();
+        let MissionInput::Item {
+            from,
+            seq,
+            mission_type,
+            item,
+        } = input
+        else {
+            panic!("{input:?}")
+        };
+        assert_eq!(
+            (from.system, from.component, from.link, seq),
+            (255, 190, 7, 3)
+        );
+        assert_eq!(mission_type, MissionType::Mission);
+        assert_eq!(
+            item,
+            Err(ItemRejection::UnsupportedCommand { command: 42702 })
+        );
+        let input = mission_from_raw_item(&raw[1].1, 255, 190, 7).unwrap();
+        assert!(matches!(
+            input,
+            MissionInput::Item {
+                item: Err(ItemRejection::UnsupportedFrame { frame: 40 }),
+                ..
+            }
+        ));
+        // Corrupt bytes and truncation never panic and yield nothing.
+        let mut bad = gcs.frame(73, 38, &mission_item_payload(3, 42702, 1));
+        let n = bad.len();
+        bad[n - 1] ^= 0xFF;
+        assert!(raw_mission_items(&bad).is_empty());
+        for cut in 0..n {
+            let _ = raw_mission_items(&bad[..cut]);
+        }
+        // MAVLink 2 trailing-zero truncation: a short payload reads zeros.
+        let short = raw_mission_item(73, &[0u8; 5]).unwrap();
+        assert_eq!((short.seq, short.mission_type), (0, 0));
     }
 }
