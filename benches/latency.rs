@@ -805,8 +805,7 @@ fn stage_costs(armed: bool) {
 
     const N: usize = 20_000;
     let config = holdfast::config::Config::load(None).expect("built-in config");
-    let design = holdfast::plan::design(&config).expect("design");
-    let mut core = Core::new(config, design, &Default::default()).expect("core");
+    let mut core = Core::new(config, &Default::default()).expect("core");
     let mut decoder = Decoder::new();
     let mut encoder = Encoder::autopilot();
     let sock = UdpSocket::bind("127.0.0.1:0").expect("bind");
