@@ -114,7 +114,7 @@ pub struct Peer {
 }
 
 /// What an item does.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum MissionCommand {
     /// NAV_WAYPOINT. `acceptance_radius_m` 0 = [`DEFAULT_ACCEPTANCE_RADIUS_M`] (kept as sent, so
     /// a download returns what was uploaded). `yaw_rad` `None` = keep the heading.
@@ -131,7 +131,7 @@ pub enum MissionCommand {
 }
 
 /// Altitude reference of a global item.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum AltitudeRef {
     /// MAV_FRAME_GLOBAL(_INT): metres above mean sea level (up positive).
     Amsl,
@@ -140,7 +140,7 @@ pub enum AltitudeRef {
 }
 
 /// Where an item is; global items are kept as sent and converted to NED when executed.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum ItemFrame {
     /// MAV_FRAME_LOCAL_NED: [north, east, down] in metres from the local origin.
     LocalNed { position_ned_m: [f64; 3] },
@@ -153,7 +153,7 @@ pub enum ItemFrame {
 }
 
 /// One stored mission item.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MissionItem {
     pub seq: u16,
     pub command: MissionCommand,
@@ -180,7 +180,7 @@ pub enum ItemRejection {
 /// (≈ 8 cm at d = 1 km, ≈ 8 m at 10 km, at 45° latitude) and ignores the `d²/(2R)` drop of
 /// the surface: meant for areas of a few km, items beyond [`MAX_ORIGIN_DISTANCE_M`] are refused;
 /// not for |lat| > 85°.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LocalOrigin {
     pub lat_deg: f64,
     pub lon_deg: f64,

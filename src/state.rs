@@ -26,6 +26,16 @@ pub struct StateDir {
 
 /// File holding the parameter values that differ from the configuration.
 pub const PARAMS_FILE: &str = "params.toml";
+/// File holding the uploaded mission and the local origin.
+pub const MISSION_FILE: &str = "mission.json";
+
+/// What persists of the mission service: the items as uploaded and the global origin.
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SavedMission {
+    pub origin: Option<crate::mission::LocalOrigin>,
+    pub items: Vec<crate::mission::MissionItem>,
+}
 
 impl StateDir {
     /// Opens (creating if needed) the directory.
@@ -107,6 +117,39 @@ impl StateDir {
     }
 }
 
+impl StateDir {
+    /// The mission saved earlier (`None` when there is no file yet).
+    pub fn load_mission(&self) -> Result<Option<SavedMission>, StateError> {
+        let path = self.dir.join(MISSION_FILE);
+        let text = match fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => {
+                return Err(StateError::Io {
+                    path,
+                    reason: format!("cannot read: {e}"),
+                });
+            }
+        };
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| StateError::Corrupt {
+                path,
+                reason: e.to_string(),
+            })
+    }
+
+    /// Replaces the saved mission atomically.
+    pub fn save_mission(&self, mission: &SavedMission) -> Result<(), StateError> {
+        let path = self.dir.join(MISSION_FILE);
+        let text = serde_json::to_string_pretty(mission).map_err(|e| StateError::Io {
+            path: path.clone(),
+            reason: format!("cannot encode: {e}"),
+        })?;
+        write_atomic(&path, text.as_bytes())
+    }
+}
+
 /// Writes `bytes` to `path` so that a crash leaves either the old or the new content.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StateError> {
     let io = |reason: String| StateError::Io {
@@ -160,6 +203,39 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names, vec![std::ffi::OsString::from(PARAMS_FILE)]);
+        let _ = fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn mission_round_trip_and_corrupt_file_refused() {
+        use crate::mission::{ItemFrame, LocalOrigin, MissionCommand, MissionItem};
+        let d = tmpdir("mission");
+        let s = StateDir::open(&d).unwrap();
+        assert_eq!(s.load_mission().unwrap(), None);
+        let m = SavedMission {
+            origin: Some(LocalOrigin {
+                lat_deg: 47.3977,
+                lon_deg: 8.5456,
+                alt_m: 400.0,
+            }),
+            items: vec![MissionItem {
+                seq: 0,
+                command: MissionCommand::Waypoint {
+                    hold_s: 5.0,
+                    acceptance_radius_m: 0.5,
+                    yaw_rad: None,
+                },
+                frame: ItemFrame::LocalNed {
+                    position_ned_m: [1.0, -2.0, 0.0],
+                },
+                autocontinue: true,
+            }],
+        };
+        s.save_mission(&m).unwrap();
+        assert_eq!(s.load_mission().unwrap(), Some(m));
+        fs::write(d.join(MISSION_FILE), "{\"items\": [").unwrap();
+        let e = s.load_mission().unwrap_err().to_string();
+        assert!(e.contains(MISSION_FILE) && e.contains("corrupt"), "{e}");
         let _ = fs::remove_dir_all(&d);
     }
 

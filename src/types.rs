@@ -177,13 +177,9 @@ pub enum GcsRequest {
     Rejected(Rejection),
 }
 
-/// A geodetic anchor of the local NED frame (WGS-84 degrees, metres above MSL).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GlobalOrigin {
-    pub lat_deg: f64,
-    pub lon_deg: f64,
-    pub alt_m: f64,
-}
+/// The geodetic anchor of the local NED frame (WGS-84 degrees, metres above MSL), with its
+/// flat-earth conversions.
+pub type GlobalOrigin = crate::mission::LocalOrigin;
 
 /// STATUSTEXT severity, most severe first (the numeric order of the protocol).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -318,24 +314,10 @@ pub enum GcsOut {
         message_id: u16,
         interval_us: i32,
     },
-}
-
-/// Mean Earth radius for the flat-earth conversion, m.
-pub const EARTH_RADIUS_M: f64 = 6_371_000.0;
-
-/// Flat-earth (local tangent plane) NED offset -> latitude/longitude, degrees. Accurate to
-/// centimetres within a few kilometres of the origin, which is the scale of station keeping.
-pub fn ned_to_geodetic(o: &GlobalOrigin, north_m: f64, east_m: f64) -> (f64, f64) {
-    let lat0 = o.lat_deg.to_radians();
-    let lat = o.lat_deg + (north_m / EARTH_RADIUS_M).to_degrees();
-    let lon = o.lon_deg + (east_m / (EARTH_RADIUS_M * lat0.cos().max(1e-9))).to_degrees();
-    (lat, lon)
-}
-
-/// Inverse of [`ned_to_geodetic`]: latitude/longitude -> (north, east) metres from the origin.
-pub fn geodetic_to_ned(o: &GlobalOrigin, lat_deg: f64, lon_deg: f64) -> (f64, f64) {
-    let lat0 = o.lat_deg.to_radians();
-    let north = (lat_deg - o.lat_deg).to_radians() * EARTH_RADIUS_M;
-    let east = (lon_deg - o.lon_deg).to_radians() * EARTH_RADIUS_M * lat0.cos();
-    (north, east)
+    /// A broadcast mission-protocol message (MISSION_CURRENT).
+    Mission(crate::mission::MissionOutput),
+    /// MISSION_ITEM_REACHED.
+    MissionReached {
+        seq: u16,
+    },
 }

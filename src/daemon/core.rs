@@ -16,7 +16,9 @@ use crate::control::{
 use crate::design::{Design, DesignError};
 use crate::estimator::{EstimatorError, KalmanFilter, KalmanMatrices, Measurement};
 use crate::link::LinkStats;
+use crate::mission::{ExecEvent, Mission, MissionConfig, MissionInput, MissionOutput, Pose};
 use crate::params::{Effect, ParamTable, Proposal};
+use crate::state::SavedMission;
 use crate::supervisor::{Decision, Event, Supervisor, Target};
 use crate::types::{
     CommandResult, EstimateTelemetry, GcsOut, GcsRequest, Odometry, ParamRef, Rejection, Setpoint,
@@ -34,6 +36,7 @@ const REFUSAL_TEXT_PERIOD: Duration = Duration::from_secs(5);
 mod cmd {
     pub const DO_SET_MODE: u16 = 176;
     pub const GET_HOME_POSITION: u16 = 410;
+    pub const DO_SET_MISSION_CURRENT: u16 = 224;
     pub const SET_MESSAGE_INTERVAL: u16 = 511;
     pub const COMPONENT_ARM_DISARM: u16 = 400;
     pub const REQUEST_MESSAGE: u16 = 512;
@@ -113,6 +116,8 @@ pub struct Outputs {
     /// A weight change to design off the control path: run `plan::design(p.config())` and
     /// hand the result to [`Core::finish_redesign`].
     pub redesign: Option<Proposal>,
+    /// Mission-protocol replies addressed to one peer (`Peer::link` says which).
+    pub mission: Vec<MissionOutput>,
 }
 
 /// What a tick produced: the heartbeat for the vehicle link too.
@@ -121,6 +126,8 @@ pub struct TickOut {
     pub heartbeat: Option<VehicleStatus>,
     pub command: Option<ThrusterCommand>,
     pub out: Vec<GcsOut>,
+    /// Mission-protocol retries addressed to one peer.
+    pub mission: Vec<MissionOutput>,
 }
 
 /// One step's result for the vehicle and telemetry.
@@ -172,6 +179,11 @@ pub struct Core {
     /// A re-design is running off the control path; later weight changes wait in the queue.
     redesign_in_flight: bool,
     redesign_queue: std::collections::VecDeque<(String, f32)>,
+    /// Mission store, protocol and executor.
+    mission: Mission,
+    /// AUTO is executing the mission (started on entry).
+    mission_running: bool,
+    mission_dirty: bool,
     /// Predicted stationary RMS from the design (position m, heading rad).
     predicted_rms: (Option<f64>, Option<f64>),
     /// Exponentially weighted mean squared error to the reference: (position m^2, heading rad^2).
@@ -230,7 +242,8 @@ impl Core {
         let controller = Controller::new(&config.controller, gains.clone())?;
         let reference = ReferenceModel::new(&config.controller.reference, &dofs)?;
         let allocator = Allocator::new(&config.vehicle, &dofs)?;
-        let supervisor = Supervisor::new(&config.failsafe, dofs.contains(&Dof::Z));
+        let depth_controlled = dofs.contains(&Dof::Z);
+        let supervisor = Supervisor::new(&config.failsafe, depth_controlled);
         let thruster_count = config.vehicle.thrusters.len();
         Ok(Core {
             dt_s: design.dt_s,
@@ -270,7 +283,149 @@ impl Core {
             pending_texts: Vec::new(),
             redesign_in_flight: false,
             redesign_queue: std::collections::VecDeque::new(),
+            mission: Mission::new(MissionConfig {
+                depth_controlled,
+                ..Default::default()
+            }),
+            mission_running: false,
+            mission_dirty: false,
         })
+    }
+
+    /// Restores the mission and origin saved in `--state-dir`.
+    pub fn restore_mission(&mut self, saved: SavedMission) {
+        self.origin = saved.origin;
+        let cfg = MissionConfig {
+            depth_controlled: self.dofs.contains(&Dof::Z),
+            ..Default::default()
+        };
+        self.mission = Mission::with_items(cfg, saved.items);
+        self.mission.set_origin(saved.origin);
+    }
+
+    /// The mission and origin to persist, once after each change.
+    pub fn take_dirty_mission(&mut self) -> Option<SavedMission> {
+        std::mem::take(&mut self.mission_dirty).then(|| SavedMission {
+            origin: self.origin,
+            items: self.mission.items().to_vec(),
+        })
+    }
+
+    /// A mission-protocol message from a ground station.
+    pub fn on_mission(&mut self, now: Instant, input: MissionInput) -> Outputs {
+        let t = self.t(now);
+        let outs = self.mission.handle(t, input);
+        let mut o = Outputs::default();
+        self.mission_outputs(outs, &mut o.mission, &mut o.out);
+        o
+    }
+
+    /// Sorts mission outputs: peer replies, broadcasts, persistence, notices.
+    fn mission_outputs(
+        &mut self,
+        outs: Vec<MissionOutput>,
+        replies: &mut Vec<MissionOutput>,
+        out: &mut Vec<(Route, GcsOut)>,
+    ) {
+        for m in outs {
+            match m {
+                MissionOutput::Stored(items) => {
+                    tracing::info!("mission stored: {} items", items.len());
+                    self.mission_dirty = true;
+                    self.mission_running = false;
+                }
+                MissionOutput::Notice(text) => {
+                    tracing::info!("mission: {text}");
+                    out.push((
+                        Route::All,
+                        GcsOut::StatusText {
+                            severity: Severity::Warning,
+                            text,
+                        },
+                    ));
+                }
+                MissionOutput::SendCurrent { .. } => out.push((Route::All, GcsOut::Mission(m))),
+                other => replies.push(other),
+            }
+        }
+    }
+
+    /// AUTO: the executor picks the target; arrivals and completion are reported, and the end
+    /// of the mission (or an item that cannot be executed) switches to POSHOLD.
+    fn run_mission(&mut self, now: Instant, time_usec: u64) {
+        let t = self.t(now);
+        let mut events = Vec::new();
+        if !self.mission_running {
+            self.mission_running = true;
+            events.extend(self.mission.start());
+        }
+        let pose_v = self.filter.pose_ned();
+        let mut pose = Pose {
+            position_ned_m: [0.0; 3],
+            yaw_rad: 0.0,
+        };
+        for (i, d) in self.dofs.iter().enumerate() {
+            match d {
+                Dof::X => pose.position_ned_m[0] = pose_v[i],
+                Dof::Y => pose.position_ned_m[1] = pose_v[i],
+                Dof::Z => pose.position_ned_m[2] = pose_v[i],
+                Dof::Yaw => pose.yaw_rad = pose_v[i],
+                Dof::Roll | Dof::Pitch => {}
+            }
+        }
+        // Vehicle time, so holds run in simulated time in lockstep.
+        let step = self.mission.step(Duration::from_micros(time_usec), pose);
+        events.extend(step.events);
+        if let Some(tp) = step.target {
+            let mut tgt = pose_v.clone();
+            for (i, d) in self.dofs.iter().enumerate() {
+                match d {
+                    Dof::X => tgt[i] = tp.position_ned_m[0],
+                    Dof::Y => tgt[i] = tp.position_ned_m[1],
+                    Dof::Z => tgt[i] = tp.position_ned_m[2],
+                    Dof::Yaw => tgt[i] = tp.yaw_rad,
+                    Dof::Roll | Dof::Pitch => {}
+                }
+            }
+            if self.target.as_ref() != Some(&tgt) {
+                let _ = self.reference.set_target(&tgt);
+                self.target = Some(tgt);
+            }
+        }
+        for e in events {
+            match e {
+                ExecEvent::Reached { seq } => {
+                    tracing::info!("mission item {seq} reached");
+                    self.pending_texts.push(GcsOut::MissionReached { seq });
+                }
+                ExecEvent::Current { .. } => {
+                    self.pending_texts
+                        .push(GcsOut::Mission(self.mission.current_status()));
+                }
+                ExecEvent::Finished | ExecEvent::NoOrigin { .. } => {
+                    let why = match e {
+                        ExecEvent::NoOrigin { seq } => {
+                            format!("Mission item {seq}: no global origin")
+                        }
+                        _ => "Mission complete".to_string(),
+                    };
+                    tracing::info!("{why}: POSHOLD");
+                    self.pending_texts.push(GcsOut::StatusText {
+                        severity: Severity::Info,
+                        text: format!("{why}: POSHOLD"),
+                    });
+                    self.pending_texts
+                        .push(GcsOut::Mission(self.mission.current_status()));
+                    let d = self
+                        .supervisor
+                        .request_mode(t, crate::types::Mode::PosHold.custom_mode());
+                    for ev in &d.events {
+                        self.pending_texts.push(event_text(ev));
+                    }
+                    self.mission_running = false;
+                }
+            }
+        }
     }
 
     /// Monotonic time for the supervisor.
@@ -477,6 +632,11 @@ impl Core {
             return self.finish(time_usec, &zero);
         }
         self.apply_hold_request();
+        if self.supervisor.mode() == crate::types::Mode::Auto && !self.mission.items().is_empty() {
+            self.run_mission(now, time_usec);
+        } else {
+            self.mission_running = false;
+        }
         let hold = self.supervisor.hold_request().target;
         let tau = match hold {
             Target::Manual => {
@@ -697,6 +857,17 @@ impl Core {
                             (CommandResult::Unsupported, None)
                         }
                     }
+                    cmd::DO_SET_MISSION_CURRENT => {
+                        match crate::link::convert::set_mission_current_seq(id, &params)
+                            .map(|seq| self.mission.set_current(seq))
+                        {
+                            Some(Ok(())) => (
+                                CommandResult::Accepted,
+                                Some(vec![GcsOut::Mission(self.mission.current_status())]),
+                            ),
+                            _ => (CommandResult::Denied, None),
+                        }
+                    }
                     cmd::GET_HOME_POSITION => match self.home_out() {
                         Some(h) => (CommandResult::Accepted, Some(vec![h])),
                         None => (CommandResult::TemporarilyRejected, None),
@@ -748,6 +919,8 @@ impl Core {
                     origin.alt_m
                 );
                 self.origin = Some(origin);
+                self.mission.set_origin(Some(origin));
+                self.mission_dirty = true;
                 o.out.push((Route::All, GcsOut::GlobalOrigin(origin)));
                 if let Some(h) = self.home_out() {
                     o.out.push((Route::All, h));
@@ -987,6 +1160,10 @@ impl Core {
     ) -> TickOut {
         let t = self.t(now);
         let mut tick = TickOut::default();
+        let mission_outs = self.mission.handle(t, MissionInput::Tick);
+        let mut routed = Vec::new();
+        self.mission_outputs(mission_outs, &mut tick.mission, &mut routed);
+        tick.out.extend(routed.into_iter().map(|(_, o)| o));
         let was_failsafe = self.supervisor.failsafe().is_some();
         for e in self.supervisor.tick(t) {
             if let Event::FailsafeEntered { .. } = e {
@@ -1018,6 +1195,8 @@ impl Core {
                 time_boot_ms,
             });
             tick.out.push(GcsOut::CurrentMode(self.supervisor.mode()));
+            tick.out
+                .push(GcsOut::Mission(self.mission.current_status()));
             if self.filter.is_initialized() {
                 self.performance_telemetry(time_boot_ms, &mut tick.out);
             }

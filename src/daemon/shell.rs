@@ -106,6 +106,12 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         e => anyhow::anyhow!("{}: {e}", config.source),
     })?;
 
+    if let Some(saved_mission) = state.load_mission()? {
+        tracing::info!("mission restored: {} items", saved_mission.items.len());
+        core.restore_mission(saved_mission);
+    }
+    let mut links = Links::default();
+
     let mut gcs = Vec::new();
     for url in &options.gcs {
         let parsed = EndpointUrl::parse(url).map_err(|e| anyhow::anyhow!("--gcs {url}: {e}"))?;
@@ -183,6 +189,11 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                     let (sender, request, ack) = match r {
                         Ok(frame) => {
                             let sender = Sender { system: frame.system_id, component: frame.component_id };
+                            if let Some(input) = convert::mission_from_gcs(&frame, links.id(i, from)) {
+                                let outputs = core.on_mission(now, input);
+                                deliver(outputs, &mut gcs, Some((i, from)), &links, &mut vehicle, &redesign_tx).await;
+                                continue;
+                            }
                             match convert::from_gcs(&frame) {
                                 Some(req) => {
                                     let ack = convert::ack_for(&frame, &req);
@@ -198,6 +209,22 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                                 None => continue,
                             }
                         }
+                        Err(FrameError::InvalidEnum { header, command: None, .. })
+                            if header.message_id == crate::link::codec::MISSION_ITEM_INT_ID =>
+                        {
+                            // An item whose command or frame the dialect cannot name: still
+                            // answered (UNSUPPORTED) so the upload does not hang.
+                            let link = links.id(i, from);
+                            for (h, raw) in crate::link::codec::raw_mission_items(&bytes) {
+                                if h == header
+                                    && let Some(input) = convert::mission_from_raw_item(&raw, h.system_id, h.component_id, link)
+                                {
+                                    let outputs = core.on_mission(now, input);
+                                    deliver(outputs, &mut gcs, Some((i, from)), &links, &mut vehicle, &redesign_tx).await;
+                                }
+                            }
+                            continue;
+                        }
                         Err(e) => {
                             tracing::debug!("GCS {from}: dropped: {e}");
                             continue;
@@ -207,22 +234,14 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                     for (message_id, interval_us) in &outputs.intervals {
                         gcs[i].set_interval(from, *message_id, *interval_us);
                     }
-                    deliver(outputs, &mut gcs, Some((i, from)), &mut vehicle, &redesign_tx).await;
+                    deliver(outputs, &mut gcs, Some((i, from)), &links, &mut vehicle, &redesign_tx).await;
                 }
-                if let Some(params) = core.take_dirty_params()
-                    && let Err(e) = state.save_params(&params)
-                {
-                    tracing::error!("{e}");
-                }
+                persist(&mut core, &state);
             }
             Some((proposal, result)) = redesign_rx.recv() => {
                 let outputs = core.finish_redesign(proposal, result);
-                deliver(outputs, &mut gcs, None, &mut vehicle, &redesign_tx).await;
-                if let Some(params) = core.take_dirty_params()
-                    && let Err(e) = state.save_params(&params)
-                {
-                    tracing::error!("{e}");
-                }
+                deliver(outputs, &mut gcs, None, &links, &mut vehicle, &redesign_tx).await;
+                persist(&mut core, &state);
             }
             _ = tick.tick() => {
                 let now = Instant::now();
@@ -241,6 +260,9 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                     vehicle.send_heartbeat(&status).await;
                 }
                 broadcast(&mut gcs, &tick_out.out).await;
+                for m in &tick_out.mission {
+                    send_mission(&mut gcs, &links, m).await;
+                }
             }
         }
     }
@@ -249,6 +271,9 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
     vehicle.send_command(&stop).await;
     if let Some(params) = core.take_dirty_params() {
         state.save_params(&params)?;
+    }
+    if let Some(mission) = core.take_dirty_mission() {
+        state.save_mission(&mission)?;
     }
     tracing::info!("stopped: zero thrust sent, state flushed");
     Ok(())
@@ -260,6 +285,7 @@ async fn deliver(
     outputs: Outputs,
     gcs: &mut [Gcs],
     asker: Option<(usize, SocketAddr)>,
+    links: &Links,
     vehicle: &mut Vehicle,
     redesign_tx: &mpsc::Sender<(
         crate::params::Proposal,
@@ -275,12 +301,79 @@ async fn deliver(
             _ => broadcast(gcs, std::slice::from_ref(&out)).await,
         }
     }
+    for m in &outputs.mission {
+        send_mission(gcs, links, m).await;
+    }
     if let Some(proposal) = outputs.redesign {
         let tx = redesign_tx.clone();
         tokio::task::spawn_blocking(move || {
             let result = crate::plan::design(proposal.config());
             let _ = tx.blocking_send((proposal, result));
         });
+    }
+}
+
+/// Writes what changed to `--state-dir` (atomically); a failure is logged, never fatal.
+fn persist(core: &mut Core, state: &StateDir) {
+    if let Some(params) = core.take_dirty_params()
+        && let Err(e) = state.save_params(&params)
+    {
+        tracing::error!("{e}");
+    }
+    if let Some(mission) = core.take_dirty_mission()
+        && let Err(e) = state.save_mission(&mission)
+    {
+        tracing::error!("{e}");
+    }
+}
+
+/// Opaque ids for (endpoint, peer address), so mission replies find their way back even when
+/// two clients share a MAVLink system/component. Bounded: past the limit the table restarts.
+#[derive(Default)]
+struct Links {
+    by_peer: HashMap<(usize, SocketAddr), u32>,
+    peers: Vec<(usize, SocketAddr)>,
+}
+
+/// Most distinct GCS peers remembered for mission replies.
+const MAX_LINKS: usize = 256;
+
+impl Links {
+    fn id(&mut self, endpoint: usize, addr: SocketAddr) -> u32 {
+        if let Some(id) = self.by_peer.get(&(endpoint, addr)) {
+            return *id;
+        }
+        if self.peers.len() >= MAX_LINKS {
+            self.by_peer.clear();
+            self.peers.clear();
+        }
+        let id = self.peers.len() as u32;
+        self.peers.push((endpoint, addr));
+        self.by_peer.insert((endpoint, addr), id);
+        id
+    }
+
+    fn peer(&self, id: u32) -> Option<(usize, SocketAddr)> {
+        self.peers.get(id as usize).copied()
+    }
+}
+
+/// A mission-protocol reply to the peer it names.
+async fn send_mission(gcs: &mut [Gcs], links: &Links, m: &crate::mission::MissionOutput) {
+    use crate::mission::MissionOutput as M;
+    let to = match m {
+        M::SendCount { to, .. }
+        | M::SendRequest { to, .. }
+        | M::SendItem { to, .. }
+        | M::SendAck { to, .. } => *to,
+        _ => return,
+    };
+    let Some((i, addr)) = links.peer(to.link) else {
+        return;
+    };
+    if let (Some(g), Some(msg)) = (gcs.get_mut(i), convert::mission_to_gcs(m)) {
+        let bytes = g.encoder.encode(&msg);
+        let _ = g.endpoint.send_to(&bytes, addr).await;
     }
 }
 

@@ -707,7 +707,7 @@ pub fn vehicle_frame(frame: &Frame) -> VehicleFrame {
     }
 }
 
-/// AUTOPILOT_VERSION: MAVLink 2 (QGC falls back to v1 without it), COMMAND_INT,
+/// AUTOPILOT_VERSION: MAVLink 2 (QGC falls back to v1 without it), COMMAND_INT, MISSION_INT,
 /// SET_POSITION_TARGET_LOCAL_NED, PARAM_ENCODE_C_CAST (all parameters are REAL32).
 pub fn autopilot_version() -> MavMessage {
     let v = |s: &str| s.parse::<u32>().unwrap_or(0);
@@ -719,6 +719,7 @@ pub fn autopilot_version() -> MavMessage {
     MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
         capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
             | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MISSION_INT
             | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
             | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
         flight_sw_version: version,
@@ -820,6 +821,8 @@ pub fn to_gcs(out: &GcsOut) -> Vec<Outgoing> {
             })
             .into(),
         ],
+        GcsOut::Mission(m) => mission_to_gcs(m).map(Outgoing::from).into_iter().collect(),
+        GcsOut::MissionReached { seq } => vec![mission_item_reached(*seq).into()],
         GcsOut::MessageInterval {
             message_id,
             interval_us,
@@ -860,12 +863,8 @@ fn home_position(
 ) -> MavMessage {
     let (lat, lon, alt) = match origin {
         Some(o) => {
-            let (lat, lon) = crate::types::ned_to_geodetic(o, p.x, p.y);
-            (
-                deg_e7(lat),
-                deg_e7(lon),
-                ((o.alt_m - p.z) * 1e3).round() as i32,
-            )
+            let (lat, lon, alt) = o.to_global([p.x, p.y, p.z], crate::mission::AltitudeRef::Amsl);
+            (deg_e7(lat), deg_e7(lon), (alt * 1e3).round() as i32)
         }
         None => (0, 0, 0),
     };
