@@ -1,0 +1,462 @@
+//! Interop: the real daemon and the real `holdfast-sitl` on loopback, driven by real
+//! third-party MAVLink clients (pymavlink, MAVProxy headless, MAVSDK's gRPC client with its
+//! `mavsdk_server`, and a pymavlink replay of QGroundControl's connect sequence), installed
+//! by the harness into `target/interop-venv` (see `common/venv.rs`; never skipped).
+//!
+//! Each client is a script in `tests/interop/` that prints one `CHECK OK|FAIL name | detail`
+//! line per behaviour it checks; a test fails if the script reports any FAIL, exits non-zero
+//! or overruns its deadline, and the panic message lists the failed checks. Every process
+//! (the daemon, the SITL, the script and whatever it starts: MAVProxy, mavsdk_server) runs
+//! in a process group of its own that is killed when the test ends.
+
+mod common;
+#[path = "common/venv.rs"]
+mod venv;
+
+use std::fs::File;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{free_udp_port, holdfast_bin, sitl_bin, temp_dir};
+
+/// A child in its own process group; on drop the whole group gets SIGKILL (so grandchildren
+/// such as MAVProxy or mavsdk_server go too) and the child is reaped.
+struct Group {
+    child: Option<std::process::Child>,
+    name: String,
+    log: PathBuf,
+}
+
+impl Group {
+    fn spawn(name: &str, mut cmd: Command, log: PathBuf) -> Group {
+        let out = File::create(&log).unwrap_or_else(|e| panic!("{}: {e}", log.display()));
+        let err = out.try_clone().expect("clone log handle");
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .process_group(0)
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        Group {
+            child: Some(child),
+            name: name.to_string(),
+            log,
+        }
+    }
+
+    fn kill_group(&self, signal: &str) {
+        if let Some(c) = &self.child {
+            let _ = Command::new("kill")
+                .arg(format!("-{signal}"))
+                .arg("--")
+                .arg(format!("-{}", c.id()))
+                .stderr(Stdio::null())
+                .status();
+        }
+    }
+
+    /// Waits for the child to exit by itself; None after `timeout`.
+    fn wait(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        let child = self.child.as_mut().expect("child present");
+        loop {
+            if let Some(s) = child.try_wait().expect("try_wait") {
+                return Some(s);
+            }
+            if Instant::now() > deadline {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// SIGTERM to the child (the daemon must flush its state and exit 0), then wait.
+    fn terminate(&mut self, timeout: Duration) -> ExitStatus {
+        if let Some(c) = &self.child {
+            let _ = Command::new("kill")
+                .arg("-TERM")
+                .arg(c.id().to_string())
+                .status();
+        }
+        let name = self.name.clone();
+        let status = self
+            .wait(timeout)
+            .unwrap_or_else(|| panic!("{name} did not exit within {timeout:?} of SIGTERM"));
+        self.kill_group("KILL");
+        status
+    }
+
+    fn output(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        self.kill_group("KILL");
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// The daemon (vehicle link on udpin, GCS link udpout to the client's port) and the SITL.
+struct Stack {
+    dir: PathBuf,
+    vehicle_port: u16,
+    client_port: u16,
+    daemon: Option<Group>,
+    sitl: Option<Group>,
+    started: Instant,
+}
+
+impl Stack {
+    /// `sitl_speed`: `holdfast-sitl --speed` (lockstep, paced), or None for no vehicle.
+    fn start(tag: &str, sitl_speed: Option<&str>) -> Stack {
+        let mut s = Stack {
+            dir: temp_dir(&format!("interop-{tag}")),
+            vehicle_port: free_udp_port(),
+            client_port: free_udp_port(),
+            daemon: None,
+            sitl: None,
+            started: Instant::now(),
+        };
+        s.start_daemon("holdfast");
+        if let Some(speed) = sitl_speed {
+            let mut cmd = Command::new(sitl_bin());
+            cmd.arg("--autopilot")
+                .arg(format!("udpout:127.0.0.1:{}", s.vehicle_port))
+                .arg("--speed")
+                .arg(speed)
+                .arg("--seed")
+                .arg("5")
+                .env("RUST_LOG", "warn");
+            s.sitl = Some(Group::spawn(
+                "holdfast-sitl",
+                cmd,
+                s.dir.join("holdfast-sitl.log"),
+            ));
+        }
+        s
+    }
+
+    fn start_daemon(&mut self, name: &str) {
+        let mut cmd = Command::new(holdfast_bin());
+        cmd.arg("run")
+            .arg("--vehicle")
+            .arg(format!("udpin:127.0.0.1:{}", self.vehicle_port))
+            .arg("--gcs")
+            .arg(format!("udpout:127.0.0.1:{}", self.client_port))
+            .arg("--state-dir")
+            .arg(self.dir.join("state"))
+            .env("RUST_LOG", "info");
+        let log = self.dir.join(format!("{name}.log"));
+        self.daemon = Some(Group::spawn(name, cmd, log));
+    }
+
+    /// SIGTERM the daemon (must exit 0 having flushed its state) and start a new one on the
+    /// same ports and state directory.
+    fn restart_daemon(&mut self) {
+        let mut d = self.daemon.take().expect("daemon running");
+        let status = d.terminate(Duration::from_secs(10));
+        assert!(
+            status.success(),
+            "daemon exit on SIGTERM: {status}\n{}",
+            d.output()
+        );
+        drop(d);
+        self.start_daemon("holdfast-restarted");
+    }
+
+    /// Runs `tests/interop/<script>` with the venv's python; returns its report.
+    fn client(&self, script: &str, args: &[String], timeout: Duration) -> Report {
+        let venv = venv::venv();
+        let scripts = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/interop");
+        let home = self.dir.join("home");
+        std::fs::create_dir_all(&home).expect("client home");
+        let mut cmd = Command::new(&venv.python);
+        cmd.arg(scripts.join(script))
+            .args(args)
+            .current_dir(&self.dir)
+            .env("MAVLINK20", "1")
+            .env("PYTHONUNBUFFERED", "1")
+            .env("PYTHONDONTWRITEBYTECODE", "1")
+            .env("HOME", &home)
+            .env("MAVSDK_SERVER", &venv.mavsdk_server);
+        let log = self.dir.join(format!("{script}.{}.log", args.len()));
+        let t0 = Instant::now();
+        let mut g = Group::spawn(script, cmd, log);
+        let status = g.wait(timeout);
+        let elapsed = t0.elapsed();
+        g.kill_group("KILL");
+        let output = g.output();
+        Report::parse(script, status, elapsed, timeout, output)
+    }
+
+    fn logs(&self) -> String {
+        let mut s = String::new();
+        for g in [&self.daemon, &self.sitl].into_iter().flatten() {
+            let text = g.output();
+            let lines: Vec<&str> = text.lines().collect();
+            s.push_str(&format!(
+                "--- {} (last 30 lines) ---\n{}\n",
+                g.name,
+                lines[lines.len().saturating_sub(30)..].join("\n")
+            ));
+        }
+        s
+    }
+}
+
+/// What a client script reported.
+struct Report {
+    script: String,
+    /// None: killed at the deadline.
+    status: Option<ExitStatus>,
+    elapsed: Duration,
+    timeout: Duration,
+    output: String,
+    /// (passed, name, detail), in order.
+    checks: Vec<(bool, String, String)>,
+}
+
+impl Report {
+    fn parse(
+        script: &str,
+        status: Option<ExitStatus>,
+        elapsed: Duration,
+        timeout: Duration,
+        output: String,
+    ) -> Report {
+        let checks = output
+            .lines()
+            .filter_map(|l| {
+                let rest = l.strip_prefix("CHECK ")?;
+                let (ok, rest) = if let Some(r) = rest.strip_prefix("OK ") {
+                    (true, r)
+                } else {
+                    (false, rest.strip_prefix("FAIL ")?)
+                };
+                let (name, detail) = rest.split_once(" | ").unwrap_or((rest, ""));
+                Some((ok, name.trim().to_string(), detail.trim().to_string()))
+            })
+            .collect();
+        Report {
+            script: script.to_string(),
+            status,
+            elapsed,
+            timeout,
+            output,
+            checks,
+        }
+    }
+
+    /// `INFO key=value` lines.
+    fn info(&self, key: &str) -> Option<String> {
+        let prefix = format!("INFO {key}=");
+        self.output
+            .lines()
+            .find_map(|l| l.strip_prefix(&prefix).map(|v| v.trim().to_string()))
+    }
+
+    /// Panics unless the script finished in time, exited 0, and every check passed; `expect`
+    /// lists checks that must be among those reported (so a script that dies early fails).
+    fn assert_all_passed(&self, stack: &Stack, expect: &[&str]) {
+        let say = |t: String| {
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr().lock(), "{t}");
+        };
+        say(format!(
+            "interop {}: {} checks, {} failed, {:.1} s (stack up {:.1} s)",
+            self.script,
+            self.checks.len(),
+            self.checks.iter().filter(|c| !c.0).count(),
+            self.elapsed.as_secs_f64(),
+            stack.started.elapsed().as_secs_f64()
+        ));
+        let mut problems: Vec<String> = self
+            .checks
+            .iter()
+            .filter(|c| !c.0)
+            .map(|(_, n, d)| format!("FAIL {n}: {d}"))
+            .collect();
+        for e in expect {
+            if !self.checks.iter().any(|c| c.1 == *e) {
+                problems.push(format!("MISSING check {e} (script ended before it)"));
+            }
+        }
+        match self.status {
+            None => problems.push(format!("script overran its {:?} deadline", self.timeout)),
+            Some(s) if !s.success() => problems.push(format!("script exit {s}")),
+            _ => {}
+        }
+        if !problems.is_empty() {
+            panic!(
+                "{}: {} problem(s):\n  {}\n--- client output ---\n{}\n{}",
+                self.script,
+                problems.len(),
+                problems.join("\n  "),
+                self.output,
+                stack.logs()
+            );
+        }
+    }
+}
+
+fn url(stack: &Stack) -> String {
+    format!("udpin:127.0.0.1:{}", stack.client_port)
+}
+
+#[test]
+fn pymavlink_basic() {
+    let mut stack = Stack::start("pymavlink-basic", Some("1"));
+    let first = stack.client(
+        "pymavlink_basic.py",
+        &[
+            "--url".into(),
+            url(&stack),
+            "--phase".into(),
+            "first".into(),
+        ],
+        Duration::from_secs(60),
+    );
+    first.assert_all_passed(
+        &stack,
+        &[
+            "heartbeat",
+            "flightmode name",
+            "set_mode GUIDED",
+            "set_mode POSHOLD",
+            "arm",
+            "param list",
+            "param set CTRL_MODE 1",
+            "param read CTRL_MODE",
+        ],
+    );
+    let count = first.info("param_count").expect("INFO param_count line");
+    stack.restart_daemon();
+    let again = stack.client(
+        "pymavlink_basic.py",
+        &[
+            "--url".into(),
+            url(&stack),
+            "--phase".into(),
+            "restarted".into(),
+            "--expect-count".into(),
+            count,
+        ],
+        Duration::from_secs(40),
+    );
+    again.assert_all_passed(
+        &stack,
+        &[
+            "heartbeat",
+            "disarmed after restart",
+            "param list",
+            "CTRL_MODE persisted",
+        ],
+    );
+}
+
+#[test]
+fn pymavlink_mission() {
+    let stack = Stack::start("pymavlink-mission", Some("5"));
+    let r = stack.client(
+        "pymavlink_mission.py",
+        &["--url".into(), url(&stack)],
+        Duration::from_secs(120),
+    );
+    r.assert_all_passed(
+        &stack,
+        &[
+            "heartbeat",
+            "mission clear",
+            "mission upload",
+            "mission download identical",
+            "arm",
+            "set_mode AUTO",
+            "MISSION_CURRENT",
+            "MISSION_ITEM_REACHED each item",
+            "POSHOLD at end",
+        ],
+    );
+}
+
+#[test]
+fn mavproxy_headless() {
+    let stack = Stack::start("mavproxy", Some("1"));
+    let r = stack.client(
+        "mavproxy_headless.py",
+        &["--master".into(), url(&stack)],
+        Duration::from_secs(120),
+    );
+    r.assert_all_passed(
+        &stack,
+        &[
+            "connected",
+            "params received",
+            "param show CTRL*",
+            "param set CTRL_MODE 1",
+            "wp load accepted",
+            "wp list read back",
+            "mode GUIDED",
+            "arm throttle",
+            "daemon holds the mission in metres*1e4",
+            "daemon state after MAVProxy",
+        ],
+    );
+}
+
+#[test]
+fn mavsdk_grpc() {
+    let stack = Stack::start("mavsdk", Some("1"));
+    let grpc = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("free tcp port")
+        .port();
+    let r = stack.client(
+        "mavsdk_grpc_client.py",
+        &[
+            "--url".into(),
+            format!("udpin://127.0.0.1:{}", stack.client_port),
+            "--grpc-port".into(),
+            grpc.to_string(),
+        ],
+        Duration::from_secs(150),
+    );
+    r.assert_all_passed(
+        &stack,
+        &[
+            "connection_state",
+            "param.get_param_float CTRL_MODE",
+            "param.set_param_float CTRL_MODE 1",
+            "param.get_all_params",
+            "mission_raw.upload_mission",
+            "mission_raw.download_mission identical",
+        ],
+    );
+}
+
+#[test]
+fn qgc_like_connect() {
+    let stack = Stack::start("qgc", Some("1"));
+    let r = stack.client(
+        "qgc_like_connect.py",
+        &["--url".into(), url(&stack)],
+        Duration::from_secs(90),
+    );
+    r.assert_all_passed(
+        &stack,
+        &[
+            "preload mission",
+            "vehicle HEARTBEAT from compid 1",
+            "1 AUTOPILOT_VERSION",
+            "4 PARAM_REQUEST_LIST",
+            "5 download mission_type=0",
+        ],
+    );
+}
