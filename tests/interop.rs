@@ -117,6 +117,9 @@ struct Stack {
 impl Stack {
     /// `sitl_speed`: `holdfast-sitl --speed` (lockstep, paced), or None for no vehicle.
     fn start(tag: &str, sitl_speed: Option<&str>) -> Stack {
+        // The clients first: a first run builds the venv (~25 s), which must not eat into the
+        // time the daemon and the vehicle run before a client connects.
+        venv::venv();
         let mut s = Stack {
             dir: temp_dir(&format!("interop-{tag}")),
             vehicle_port: free_udp_port(),
