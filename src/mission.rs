@@ -33,10 +33,11 @@
 //!   clear) are answered MISSION_ACK(UNSUPPORTED) with the same mission_type, never mistaken for
 //!   missions; ALL is accepted only by CLEAR_ALL (which clears the mission, the only thing we
 //!   have). Items and requests whose mission_type is not MISSION are ignored.
-//! - **One transaction at a time.** While an upload or a download with one peer is in progress,
-//!   a MISSION_COUNT, MISSION_REQUEST_LIST or MISSION_CLEAR_ALL from a *different* peer is
-//!   refused with MISSION_ACK(DENIED) (that GCS retries later; a stalled transaction expires
-//!   after its timeouts). The same peer may restart or cancel (a MISSION_ACK with an error
+//! - **One upload at a time.** While an upload from one peer is in progress, a MISSION_COUNT,
+//!   MISSION_REQUEST_LIST or MISSION_CLEAR_ALL from a *different* peer is refused with
+//!   MISSION_ACK(DENIED) (that GCS retries later; a stalled upload expires after its
+//!   timeouts). A download locks nobody out: it is read-only and its vehicle side is passive,
+//!   so a new transaction replaces it. The same peer may restart or cancel (a MISSION_ACK with an error
 //!   from the uploading peer cancels its upload).
 //!
 //! # Executor (AUTO)
@@ -557,14 +558,21 @@ impl Mission {
         }
     }
 
-    /// True (and a DENIED ack is pushed) if `from` may not start a transaction now.
+    /// True (and a DENIED ack is pushed) if `from` may not start a transaction now: only
+    /// another peer's upload blocks. A download is read-only and the vehicle side of it is
+    /// passive (a client that never sends the final MISSION_ACK, as MAVProxy's `wp list`
+    /// may not, must not lock others out), so a new transaction simply replaces it.
     fn refuse_other_peer(
         &self,
         from: Peer,
         mission_type: MissionType,
         out: &mut Vec<MissionOutput>,
     ) -> bool {
-        match self.txn_peer() {
+        let uploader = match &self.txn {
+            Transaction::Upload { peer, .. } => Some(*peer),
+            _ => None,
+        };
+        match uploader {
             Some(p) if p != from => {
                 out.push(MissionOutput::SendAck {
                     to: from,
@@ -1515,7 +1523,34 @@ mod tests {
     }
 
     #[test]
-    fn a_second_peer_is_denied_during_a_transaction() {
+    fn an_unfinished_download_does_not_lock_out_another_peer() {
+        let mut m = mission();
+        m.handle(s(0.0), count(GCS, 1));
+        m.handle(s(0.1), item_in(GCS, wp(0, 1.0, 1.0)));
+        // GCS downloads and never sends the final MISSION_ACK.
+        let out = m.handle(
+            s(1.0),
+            MissionInput::RequestList {
+                from: GCS,
+                mission_type: M,
+            },
+        );
+        assert!(matches!(out[0], MissionOutput::SendCount { count: 1, .. }));
+        let out = m.handle(
+            s(1.1),
+            MissionInput::RequestList {
+                from: OTHER,
+                mission_type: M,
+            },
+        );
+        assert!(
+            matches!(out[0], MissionOutput::SendCount { to, count: 1, .. } if to == OTHER),
+            "{out:?}"
+        );
+    }
+
+    #[test]
+    fn a_second_peer_is_denied_during_an_upload() {
         let mut m = mission();
         m.handle(s(0.0), count(GCS, 2));
         let denied = |out: Vec<MissionOutput>, t: MissionType| {
