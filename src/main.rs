@@ -51,6 +51,10 @@ struct RunArgs {
     /// or ~/.local/state/holdfast.
     #[arg(long, value_name = "DIR")]
     state_dir: Option<PathBuf>,
+    /// Write every MAVLink frame in and out (all links) to FILE as a telemetry log
+    /// (.tlog, readable by pymavlink's mavlogdump.py and MAVExplorer).
+    #[arg(long, value_name = "FILE")]
+    tlog: Option<PathBuf>,
     /// MAVLink 2 signing key file (64 hex characters). Signing is not available in this
     /// version yet: with this flag the daemon refuses to start rather than run unsigned.
     #[arg(long, value_name = "FILE")]
@@ -127,6 +131,7 @@ fn run(args: RunArgs) -> ExitCode {
         vehicle: args.vehicle,
         state_dir: args.state_dir,
         signing_key: args.signing_key,
+        tlog: args.tlog,
     };
     match holdfast::daemon::run(config, options) {
         Ok(()) => ExitCode::SUCCESS,

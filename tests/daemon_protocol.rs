@@ -429,3 +429,57 @@ fn ground_station_services_timesync_home_intervals_modes_and_performance() {
     let _ = feed(&mut v, t, 5);
     gcs.wait_estimate(T);
 }
+
+#[test]
+fn a_weight_change_is_redesigned_live_and_a_bad_one_refused_with_the_old_value() {
+    let dir = temp_dir("redesign");
+    let vport = free_udp_port();
+    let mut gcs = Gcs::new();
+    let _d = start_daemon(&mut gcs, vport, &dir, &[]);
+    let mut v = FakeVehicle::new(vport);
+    let t = feed(&mut v, 0, 50);
+    assert_eq!(gcs.arm(), MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(gcs.set_mode(16), MavResult::MAV_RESULT_ACCEPTED);
+    let t = feed(&mut v, t, 50);
+    // Ten times the thrust penalty: a new design, a larger predicted RMS, reported.
+    let got = gcs.param_set("R_X", 1.0e-4);
+    assert!((got - 1.0e-4).abs() < 1e-9, "R_X echoed: {got}");
+    gcs.drain_for(Duration::from_millis(300));
+    let text = gcs
+        .statustexts
+        .iter()
+        .find(|s| s.starts_with("R_X set: RMS pos"))
+        .cloned()
+        .unwrap_or_else(|| panic!("no re-design report: {:?}", gcs.statustexts));
+    let nums: Vec<f64> = text
+        .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    assert!(
+        nums.len() >= 2 && nums[1] > nums[0],
+        "RMS must grow with R: {text}"
+    );
+    // The loop runs on without a jump: commands stay finite and inside the box.
+    let _ = feed(&mut v, t, 20);
+    // Out of range: refused, the value in force comes back with the reason.
+    assert!((gcs.param_set("R_X", -1.0) - 1.0e-4).abs() < 1e-9);
+    gcs.drain_for(Duration::from_millis(200));
+    assert!(
+        gcs.statustexts
+            .iter()
+            .any(|s| s.contains("R_X") && s.contains("singular")),
+        "{:?}",
+        gcs.statustexts
+    );
+    // Every parameter is listed with a stable count and REAL32.
+    gcs.send(&MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+        target_system: 1,
+        target_component: 1,
+    }));
+    let first = gcs.wait_for(T, "PARAM_VALUE", |_, m| match m {
+        MavMessage::PARAM_VALUE(p) => Some(p.clone()),
+        _ => None,
+    });
+    assert!(first.param_count >= 40, "count {}", first.param_count);
+    assert_eq!(first.param_type, MavParamType::MAV_PARAM_TYPE_REAL32);
+}

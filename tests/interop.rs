@@ -463,3 +463,54 @@ fn qgc_like_connect() {
         ],
     );
 }
+
+#[test]
+fn tlog_is_read_by_mavlogdump() {
+    // The daemon logs every frame in and out; pymavlink's own reader must parse the file.
+    let v = venv::venv();
+    let dir = temp_dir("tlog");
+    let tlog = dir.join("flight.tlog");
+    let gcs_port = free_udp_port();
+    let mut cmd = Command::new(holdfast_bin());
+    cmd.arg("run")
+        .arg("--gcs")
+        .arg(format!("udpout:127.0.0.1:{gcs_port}"))
+        .arg("--state-dir")
+        .arg(dir.join("state"))
+        .arg("--tlog")
+        .arg(&tlog)
+        .env("RUST_LOG", "warn");
+    let mut daemon = Group::spawn("holdfast", cmd, dir.join("daemon.log"));
+    std::thread::sleep(Duration::from_millis(2500));
+    let status = daemon.terminate(Duration::from_secs(10));
+    assert!(status.success(), "SIGTERM must exit 0: {status}");
+    let out = Command::new(&v.python)
+        .arg(v.dir.join("bin/mavlogdump.py"))
+        .args(["--types", "HEARTBEAT,LOCAL_POSITION_NED"])
+        .arg(&tlog)
+        .output()
+        .expect("run mavlogdump.py");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "mavlogdump failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let heartbeats = text.lines().filter(|l| l.contains("HEARTBEAT")).count();
+    let positions = text
+        .lines()
+        .filter(|l| l.contains("LOCAL_POSITION_NED"))
+        .count();
+    assert!(
+        heartbeats >= 2,
+        "want >= 2 HEARTBEATs in the tlog, got {heartbeats}:\n{text}"
+    );
+    assert!(
+        positions >= 10,
+        "want >= 10 LOCAL_POSITION_NED, got {positions}"
+    );
+    assert!(
+        text.contains("MAV_TYPE_SUBMARINE") || text.contains("type : 12"),
+        "{text}"
+    );
+}

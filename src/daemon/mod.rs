@@ -23,6 +23,8 @@ pub struct Options {
     pub state_dir: Option<PathBuf>,
     /// `--signing-key`.
     pub signing_key: Option<PathBuf>,
+    /// `--tlog`: telemetry log of every frame in and out.
+    pub tlog: Option<PathBuf>,
 }
 
 /// Runs the daemon until SIGINT/SIGTERM. Errors are start-up errors (bad URL, port in use,

@@ -111,13 +111,22 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         core.restore_mission(saved_mission);
     }
     let mut links = Links::default();
+    let tlog = match &options.tlog {
+        Some(path) => Some(Arc::new(crate::link::tlog::Tlog::create(path).map_err(
+            |e| anyhow::anyhow!("--tlog {}: cannot create: {e}", path.display()),
+        )?)),
+        None => None,
+    };
 
     let mut gcs = Vec::new();
     for url in &options.gcs {
         let parsed = EndpointUrl::parse(url).map_err(|e| anyhow::anyhow!("--gcs {url}: {e}"))?;
-        let endpoint = Endpoint::bind(&parsed)
+        let mut endpoint = Endpoint::bind(&parsed)
             .await
             .map_err(|e| anyhow::anyhow!("--gcs {url}: cannot bind: {e}"))?;
+        if let Some(t) = &tlog {
+            endpoint.set_tap(t.clone());
+        }
         tracing::info!(
             "GCS endpoint {url} (local {})",
             endpoint
@@ -132,7 +141,7 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
             last_sent: HashMap::new(),
         });
     }
-    let mut vehicle = Vehicle::open(&options.vehicle, &config).await?;
+    let mut vehicle = Vehicle::open(&options.vehicle, &config, tlog.clone()).await?;
     tracing::info!(
         "holdfast {} up: vehicle {}, controller {} at {} Hz over {:?}, state in {}",
         env!("CARGO_PKG_VERSION"),
@@ -263,6 +272,9 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 for m in &tick_out.mission {
                     send_mission(&mut gcs, &links, m).await;
                 }
+                if let Some(t) = &tlog {
+                    t.flush();
+                }
             }
         }
     }
@@ -274,6 +286,10 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
     }
     if let Some(mission) = core.take_dirty_mission() {
         state.save_mission(&mission)?;
+    }
+    if let Some(t) = &tlog {
+        t.flush();
+        tracing::info!("telemetry log {}", t.path());
     }
     tracing::info!("stopped: zero thrust sent, state flushed");
     Ok(())

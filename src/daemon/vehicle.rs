@@ -37,15 +37,22 @@ pub enum Vehicle {
 
 impl Vehicle {
     /// Builds the backend for `--vehicle URL|sim`.
-    pub async fn open(spec: &str, config: &Config) -> anyhow::Result<Vehicle> {
+    pub async fn open(
+        spec: &str,
+        config: &Config,
+        tlog: Option<std::sync::Arc<crate::link::tlog::Tlog>>,
+    ) -> anyhow::Result<Vehicle> {
         if spec == "sim" {
             Ok(Vehicle::Sim(SimVehicle::start(config)?))
         } else {
             let url =
                 EndpointUrl::parse(spec).map_err(|e| anyhow::anyhow!("--vehicle {spec}: {e}"))?;
-            let endpoint = Endpoint::bind(&url)
+            let mut endpoint = Endpoint::bind(&url)
                 .await
                 .map_err(|e| anyhow::anyhow!("--vehicle {spec}: cannot bind: {e}"))?;
+            if let Some(t) = tlog {
+                endpoint.set_tap(t);
+            }
             Ok(Vehicle::Mavlink(Box::new(MavlinkVehicle::new(endpoint))))
         }
     }

@@ -189,6 +189,8 @@ pub struct Endpoint {
     target: Option<SocketAddr>,
     peers: Mutex<PeerTable>,
     send_errors: AtomicU64,
+    /// `--tlog`: every datagram in and out is recorded.
+    tap: Option<std::sync::Arc<super::tlog::Tlog>>,
 }
 
 impl Endpoint {
@@ -231,7 +233,13 @@ impl Endpoint {
             target,
             peers: Mutex::new(PeerTable::new(max_peers, peer_expiry)),
             send_errors: AtomicU64::new(0),
+            tap: None,
         })
+    }
+
+    /// Records every datagram in and out of this endpoint in a telemetry log.
+    pub fn set_tap(&mut self, tlog: std::sync::Arc<super::tlog::Tlog>) {
+        self.tap = Some(tlog);
     }
 
     pub fn url(&self) -> &EndpointUrl {
@@ -247,6 +255,9 @@ impl Endpoint {
     pub async fn recv(&self, buf: &mut [u8]) -> io::Result<(usize, SocketAddr)> {
         let (n, from) = self.socket.recv_from(buf).await?;
         self.table().touch(from, Instant::now());
+        if let Some(t) = &self.tap {
+            t.record(&buf[..n]);
+        }
         Ok((n, from))
     }
 
@@ -264,6 +275,9 @@ impl Endpoint {
 
     /// Sends to one address; a failure is counted and returned.
     pub async fn send_to(&self, bytes: &[u8], addr: SocketAddr) -> io::Result<usize> {
+        if let Some(t) = &self.tap {
+            t.record(bytes);
+        }
         let r = self.socket.send_to(bytes, addr).await;
         if r.is_err() {
             self.send_errors.fetch_add(1, Ordering::Relaxed);
