@@ -148,6 +148,7 @@ enum Target {
     RefYawRate,
     RefYawAcc,
     FsOdomTmo,
+    FsManTmo,
     ThrFwd(usize),
     ThrRev(usize),
     CtrlMode,
@@ -181,6 +182,7 @@ impl Target {
             Target::RefYawRate => r.max_yaw_rate_radps,
             Target::RefYawAcc => r.max_yaw_accel_radps2,
             Target::FsOdomTmo => c.failsafe.odometry_timeout_s,
+            Target::FsManTmo => c.failsafe.manual_timeout_s,
             Target::ThrFwd(i) => th.get(i)?.max_forward_n,
             Target::ThrRev(i) => th.get(i)?.max_reverse_n,
             Target::CtrlMode => f64::from(k.mode.param_value()),
@@ -219,6 +221,7 @@ impl Target {
             Target::RefYawRate => put(Some(&mut k.reference.max_yaw_rate_radps), v),
             Target::RefYawAcc => put(Some(&mut k.reference.max_yaw_accel_radps2), v),
             Target::FsOdomTmo => put(Some(&mut c.failsafe.odometry_timeout_s), v),
+            Target::FsManTmo => put(Some(&mut c.failsafe.manual_timeout_s), v),
             Target::ThrFwd(i) => put(th.get_mut(i).map(|t| &mut t.max_forward_n), v),
             Target::ThrRev(i) => put(th.get_mut(i).map(|t| &mut t.max_reverse_n), v),
             Target::CtrlMode => match ControlMode::from_param(v) {
@@ -495,7 +498,7 @@ struct Single {
     target: Target,
 }
 
-const SINGLES_EST_REF_FS: [Single; 9] = [
+const SINGLES_EST_REF_FS: [Single; 10] = [
     Single {
         name: "EST_GATE",
         unit: "sigma",
@@ -576,6 +579,15 @@ const SINGLES_EST_REF_FS: [Single; 9] = [
         what: "odometry age that enters SURFACE",
         effect: Effect::Live,
         target: Target::FsOdomTmo,
+    },
+    Single {
+        name: "FS_MAN_TMO",
+        unit: "s",
+        range: Range::closed(0.05, 60.0),
+        key: Some("failsafe.manual_timeout_s"),
+        what: "MANUAL_CONTROL age that zeroes thrust",
+        effect: Effect::Live,
+        target: Target::FsManTmo,
     },
 ];
 
@@ -986,6 +998,7 @@ mod tests {
             "REF_YAW_RATE",
             "REF_YAW_ACC",
             "FS_ODOM_TMO",
+            "FS_MAN_TMO",
             "THR1_FWD_N",
             "THR1_REV_N",
             "CTRL_MODE",
@@ -995,7 +1008,7 @@ mod tests {
         }
         assert!(!n.iter().any(|x| x.ends_with("_Z")), "{n:?}");
         let thr = paper().vehicle.thrusters.len();
-        assert_eq!(t.len(), 10 * 3 + 9 + 2 * thr + 2);
+        assert_eq!(t.len(), 10 * 3 + 10 + 2 * thr + 2);
         assert_eq!(value(&t, "CTRL_MODE"), 2.0);
         assert_eq!(value(&t, "SYSID_THISMAV"), 1.0);
         let r = t.spec(t.index_of("R_YAW").unwrap()).unwrap();
@@ -1029,7 +1042,7 @@ mod tests {
             }
         }
         assert!(t.index_of("THR9_FWD_N").is_none());
-        assert_eq!(t.len(), 10 * 4 + 9 + 16 + 2);
+        assert_eq!(t.len(), 10 * 4 + 10 + 16 + 2);
     }
 
     #[test]

@@ -474,6 +474,7 @@ mod tests {
         Supervisor::new(
             &Failsafe {
                 odometry_timeout_s: 1.0,
+                manual_timeout_s: 0.5,
             },
             false,
         )
@@ -720,6 +721,7 @@ mod tests {
         let mut deep = Supervisor::new(
             &Failsafe {
                 odometry_timeout_s: 1.0,
+                manual_timeout_s: 0.5,
             },
             true,
         );
@@ -891,6 +893,7 @@ mod tests {
         let bad = Supervisor::new(
             &Failsafe {
                 odometry_timeout_s: f64::NAN,
+                manual_timeout_s: 0.5,
             },
             false,
         );

@@ -483,3 +483,55 @@ fn a_weight_change_is_redesigned_live_and_a_bad_one_refused_with_the_old_value()
     assert!(first.param_count >= 40, "count {}", first.param_count);
     assert_eq!(first.param_type, MavParamType::MAV_PARAM_TYPE_REAL32);
 }
+
+#[test]
+fn manual_sticks_drive_the_thrusters_and_their_loss_stops_them() {
+    let dir = temp_dir("manual");
+    let vport = free_udp_port();
+    let mut gcs = Gcs::new();
+    let _d = start_daemon(&mut gcs, vport, &dir, &[]);
+    let mut v = FakeVehicle::new(vport);
+    let mut t = feed(&mut v, 0, 20);
+    assert_eq!(gcs.arm(), MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(gcs.set_mode(19), MavResult::MAV_RESULT_ACCEPTED, "MANUAL");
+    let sticks = MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+        target: 1,
+        x: 500, // half forward
+        y: 0,
+        z: 500, // neutral heave
+        r: 0,
+        ..Default::default()
+    });
+    let mut last = None;
+    for _ in 0..10 {
+        gcs.send(&sticks);
+        t += 20_000;
+        v.odometry(t, 0.0, 0.0, 0.0);
+        last = Some(v.answer(t, T));
+    }
+    let c = last.expect("answers").controls;
+    // Surge on the vectored X: the front pair pushes forward, the aft pair backward
+    // (REPORT.md sec. 3 TCM row X = [+, +, -, -]); half stick = half of tau_max.
+    assert!(
+        c[0] > 0.1 && c[1] > 0.1 && c[2] < -0.1 && c[3] < -0.1,
+        "surge pattern: {c:?}"
+    );
+    // Sticks stop: after FS_MAN_TMO (0.5 s) the thrust is zero and a STATUSTEXT says why.
+    std::thread::sleep(Duration::from_millis(700));
+    t += 20_000;
+    v.odometry(t, 0.0, 0.0, 0.0);
+    let c = v.answer(t, T).controls;
+    assert!(
+        c.iter().all(|x| *x == 0.0),
+        "zero thrust after stick loss: {c:?}"
+    );
+    gcs.drain_for(Duration::from_millis(200));
+    assert!(
+        gcs.statustexts.iter().any(|s| s.contains("sticks lost")),
+        "{:?}",
+        gcs.statustexts
+    );
+    // POSHOLD holds where it is.
+    assert_eq!(gcs.set_mode(16), MavResult::MAV_RESULT_ACCEPTED);
+    let _ = feed(&mut v, t, 10);
+}

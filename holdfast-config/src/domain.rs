@@ -248,6 +248,8 @@ pub struct Estimator {
 #[derive(Debug, Clone)]
 pub struct Failsafe {
     pub odometry_timeout_s: f64,
+    /// MANUAL without MANUAL_CONTROL for this long: zero thrust and a STATUSTEXT, s.
+    pub manual_timeout_s: f64,
 }
 
 /// Simulator set-up (only `holdfast-sitl` and `--vehicle sim` use it).
@@ -369,6 +371,12 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
             "failsafe.odometry_timeout_s",
             raw.failsafe.odometry_timeout_s,
             0.01,
+            60.0,
+        )?,
+        manual_timeout_s: ctx.range(
+            "failsafe.manual_timeout_s",
+            raw.failsafe.manual_timeout_s,
+            0.05,
             60.0,
         )?,
     };

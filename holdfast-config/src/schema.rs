@@ -144,12 +144,14 @@ fn default_gate() -> f64 {
 #[serde(deny_unknown_fields, default)]
 pub struct FailsafeToml {
     pub odometry_timeout_s: f64,
+    pub manual_timeout_s: f64,
 }
 
 impl Default for FailsafeToml {
     fn default() -> Self {
         FailsafeToml {
             odometry_timeout_s: 1.0,
+            manual_timeout_s: 0.5,
         }
     }
 }

@@ -27,8 +27,6 @@ use crate::types::{
 
 /// Heartbeat and SYS_STATUS period.
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
-/// MANUAL_CONTROL older than this is treated as centred sticks.
-const MANUAL_TIMEOUT: Duration = Duration::from_millis(500);
 /// At most one STATUSTEXT about refused odometry per this period.
 const REFUSAL_TEXT_PERIOD: Duration = Duration::from_secs(5);
 
@@ -640,8 +638,11 @@ impl Core {
         let hold = self.supervisor.hold_request().target;
         let tau = match hold {
             Target::Manual => {
+                let manual_timeout =
+                    Duration::try_from_secs_f64(self.config.failsafe.manual_timeout_s)
+                        .unwrap_or(Duration::ZERO);
                 let sticks = match self.manual {
-                    Some((at, s)) if now.saturating_duration_since(at) <= MANUAL_TIMEOUT => {
+                    Some((at, s)) if now.saturating_duration_since(at) <= manual_timeout => {
                         self.manual_lost_reported = false;
                         s
                     }
@@ -649,7 +650,7 @@ impl Core {
                         if !self.manual_lost_reported {
                             self.manual_lost_reported = true;
                             tracing::warn!(
-                                "MANUAL: no MANUAL_CONTROL for {MANUAL_TIMEOUT:?}: zero thrust"
+                                "MANUAL: no MANUAL_CONTROL for {manual_timeout:?}: zero thrust"
                             );
                             self.pending_texts.push(GcsOut::StatusText {
                                 severity: Severity::Warning,
