@@ -1012,7 +1012,12 @@ impl Core {
         match effect {
             Some(Effect::Redesign) => {
                 if self.redesign_in_flight {
-                    self.redesign_queue.push_back((name.to_string(), value));
+                    // Latest value wins per parameter, so the queue is bounded by the
+                    // table (a PARAM_SET storm cannot grow it).
+                    match self.redesign_queue.iter_mut().find(|(n, _)| n == name) {
+                        Some(queued) => queued.1 = value,
+                        None => self.redesign_queue.push_back((name.to_string(), value)),
+                    }
                 } else {
                     self.redesign_in_flight = true;
                     o.redesign = Some(proposal);
