@@ -1,0 +1,356 @@
+//! The daemon's receive path without sockets: datagram bytes -> `codec` decoder ->
+//! `link::convert` -> [`Core`], dispatched exactly as `src/daemon/shell.rs` (GCS link) and
+//! `src/daemon/vehicle.rs` (vehicle link) do, with the invariants every handler must keep
+//! checked on each output. Shared by `tests/proptest_core.rs` and the cargo-fuzz target
+//! (`fuzz/fuzz_targets/decode_handle.rs`, which includes this file by path).
+//!
+//! A violated invariant panics with the reason, which is what both the property test and the
+//! fuzzer report.
+
+#![allow(dead_code)]
+
+use std::time::{Duration, Instant};
+
+use holdfast::daemon::core::{Core, Outputs, Sender, Step, TickOut};
+use holdfast::link::LinkStats;
+use holdfast::link::codec::{self, Decoder, FrameError};
+use holdfast::link::convert::{self, OdometryAssembler, VehicleFrame};
+use holdfast::mission::MissionOutput;
+use holdfast::types::{GcsOut, GcsRequest, ThrusterCommand};
+
+/// Most GCS messages one request may produce: a PARAM_REQUEST_LIST answers the whole table,
+/// anything else a handful.
+pub fn max_outputs(core: &Core) -> usize {
+    core.params().count() as usize + 16
+}
+
+/// A thruster command is finite, in [-1, 1], at most 8 channels, unused channels zero.
+pub fn check_command(cmd: &ThrusterCommand) {
+    assert!(cmd.count <= 8, "thruster count {} > 8", cmd.count);
+    for (i, c) in cmd.controls.iter().enumerate() {
+        assert!(
+            c.is_finite() && (-1.0..=1.0).contains(c),
+            "thruster {i} command {c} not finite in [-1, 1]: {cmd:?}"
+        );
+        if i >= cmd.count {
+            assert_eq!(*c, 0.0, "unused channel {i} non-zero: {cmd:?}");
+        }
+    }
+}
+
+fn check_gcs_out(o: &GcsOut) {
+    if let GcsOut::StatusText { text, .. } = o {
+        // STATUSTEXT carries 50 bytes per chunk; the encoder splits, but a runaway text is
+        // a bug (it would be a flood amplifier).
+        assert!(text.len() <= 500, "STATUSTEXT of {} bytes", text.len());
+    }
+    // Every message must encode without panicking.
+    let _ = convert::to_gcs(o);
+}
+
+/// The number of COMMAND_ACKs a request owes: one for anything with a command number.
+pub fn acks_owed(req: &GcsRequest, ack: Option<u16>) -> Option<u16> {
+    match req {
+        GcsRequest::Arm { .. } | GcsRequest::Disarm { .. } => Some(ack.unwrap_or(400)),
+        GcsRequest::SetMode(_) | GcsRequest::SetModeUnknown { .. } => Some(ack.unwrap_or(176)),
+        GcsRequest::Command { id, .. } => Some(ack.unwrap_or(*id)),
+        _ => ack,
+    }
+}
+
+/// Checks the outputs of one GCS request.
+pub fn check_gcs_outputs(core: &Core, req: &GcsRequest, ack: Option<u16>, o: &Outputs) {
+    let acks: Vec<u16> = o
+        .out
+        .iter()
+        .filter_map(|(_, m)| match m {
+            GcsOut::CommandAck { command, .. } => Some(*command),
+            _ => None,
+        })
+        .collect();
+    match acks_owed(req, ack) {
+        Some(c) => assert_eq!(acks, vec![c], "{req:?} (ack {ack:?}): want exactly one ACK"),
+        None => assert!(acks.is_empty(), "{req:?}: unexpected ACKs {acks:?}"),
+    }
+    assert!(
+        o.out.len() <= max_outputs(core),
+        "{req:?}: {} outputs",
+        o.out.len()
+    );
+    assert!(
+        o.intervals.len() <= 8,
+        "{} interval requests",
+        o.intervals.len()
+    );
+    assert!(o.mission.len() <= 4, "{} mission replies", o.mission.len());
+    if let Some(c) = &o.command {
+        check_command(c);
+    }
+    for (_, m) in &o.out {
+        check_gcs_out(m);
+    }
+    check_mission_outputs(&o.mission);
+}
+
+fn check_mission_outputs(m: &[MissionOutput]) {
+    for x in m {
+        let _ = convert::mission_to_gcs(x);
+    }
+}
+
+pub fn check_step(s: &Step, must_answer: bool) {
+    if must_answer {
+        assert!(
+            s.command.is_some(),
+            "a sample with a time stamp went unanswered"
+        );
+    }
+    if let Some(c) = &s.command {
+        check_command(c);
+    }
+    assert!(s.out.len() <= 32, "{} outputs from one sample", s.out.len());
+    for m in &s.out {
+        check_gcs_out(m);
+    }
+}
+
+pub fn check_tick(t: &TickOut) {
+    if let Some(c) = &t.command {
+        check_command(c);
+    }
+    assert!(t.out.len() <= 64, "{} outputs from one tick", t.out.len());
+    assert!(t.mission.len() <= 64, "{} mission retries", t.mission.len());
+    for m in &t.out {
+        check_gcs_out(m);
+    }
+    check_mission_outputs(&t.mission);
+}
+
+/// The core with both links' decoders, as the daemon holds them.
+pub struct Harness {
+    pub core: Core,
+    pub gcs_decoder: Decoder,
+    pub vehicle_decoder: Decoder,
+    pub assembler: OdometryAssembler,
+    /// Weight changes waiting for their design (finished by [`Harness::finish_redesigns`]).
+    pub redesigns: Vec<holdfast::params::Proposal>,
+    pub base: Instant,
+    pub now_ms: u64,
+    /// Counters for the caller: requests handled, commands produced.
+    pub handled: u64,
+    pub commands: u64,
+}
+
+impl Harness {
+    pub fn new(core: Core) -> Harness {
+        Harness {
+            core,
+            gcs_decoder: Decoder::new(),
+            vehicle_decoder: Decoder::new(),
+            assembler: OdometryAssembler::new(50),
+            redesigns: Vec::new(),
+            base: Instant::now(),
+            now_ms: 0,
+            handled: 0,
+            commands: 0,
+        }
+    }
+
+    pub fn now(&self) -> Instant {
+        self.base + Duration::from_millis(self.now_ms)
+    }
+
+    pub fn advance(&mut self, ms: u64) {
+        self.now_ms = self.now_ms.saturating_add(ms).min(1 << 40);
+    }
+
+    /// One GCS request straight into the core (as `shell.rs` does after conversion).
+    pub fn gcs(&mut self, sender: Sender, req: GcsRequest, ack: Option<u16>) {
+        let now = self.now();
+        let o = self.core.on_gcs(now, sender, req.clone(), ack);
+        check_gcs_outputs(&self.core, &req, ack, &o);
+        self.absorb(o);
+    }
+
+    fn absorb(&mut self, o: Outputs) {
+        self.handled += 1;
+        if let Some(p) = o.redesign {
+            assert!(
+                self.redesigns.is_empty(),
+                "a second re-design while one is in flight"
+            );
+            self.redesigns.push(p);
+        }
+    }
+
+    /// Runs the pending re-design (the shell does it on a blocking thread).
+    pub fn finish_redesigns(&mut self) {
+        while let Some(p) = self.redesigns.pop() {
+            let result = holdfast::plan::design(p.config());
+            let o = self.core.finish_redesign(p, result);
+            assert!(o.out.len() <= max_outputs(&self.core));
+            for (_, m) in &o.out {
+                check_gcs_out(m);
+            }
+            self.absorb(o);
+        }
+    }
+
+    pub fn tick(&mut self) {
+        let now = self.now();
+        let t = self.core.tick(now, 0, &LinkStats::default(), 0);
+        check_tick(&t);
+    }
+
+    /// A datagram on the GCS link: every frame decoded and dispatched as `shell.rs` does.
+    pub fn gcs_datagram(&mut self, bytes: &[u8]) {
+        let now = self.now();
+        let link = 0;
+        for r in self.gcs_decoder.decode(bytes) {
+            let (sender, request, ack) = match r {
+                Ok(frame) => {
+                    let sender = Sender {
+                        system: frame.system_id,
+                        component: frame.component_id,
+                    };
+                    if let Some(input) = convert::mission_from_gcs(&frame, link) {
+                        let o = self.core.on_mission(now, input);
+                        check_gcs_outputs(&self.core, &GcsRequest::ParamRequestList, None, &o);
+                        self.absorb(o);
+                        continue;
+                    }
+                    match convert::from_gcs(&frame) {
+                        Some(req) => {
+                            let ack = convert::ack_for(&frame, &req);
+                            (sender, req, ack)
+                        }
+                        None => continue,
+                    }
+                }
+                Err(FrameError::InvalidEnum {
+                    header,
+                    command: Some(raw),
+                    ..
+                }) => {
+                    let sender = Sender {
+                        system: header.system_id,
+                        component: header.component_id,
+                    };
+                    match convert::from_raw_command(&raw) {
+                        Some(req) => (sender, req, Some(raw.command)),
+                        None => continue,
+                    }
+                }
+                Err(FrameError::InvalidEnum {
+                    header,
+                    command: None,
+                    ..
+                }) if header.message_id == codec::MISSION_ITEM_INT_ID => {
+                    for (h, raw) in codec::raw_mission_items(bytes) {
+                        if h == header
+                            && let Some(input) = convert::mission_from_raw_item(
+                                &raw,
+                                h.system_id,
+                                h.component_id,
+                                link,
+                            )
+                        {
+                            let o = self.core.on_mission(now, input);
+                            check_gcs_outputs(&self.core, &GcsRequest::ParamRequestList, None, &o);
+                            self.absorb(o);
+                        }
+                    }
+                    continue;
+                }
+                Err(_) => continue,
+            };
+            self.gcs(sender, request, ack);
+        }
+    }
+
+    /// A datagram on the vehicle link, as `vehicle.rs` + `shell.rs` handle it.
+    pub fn vehicle_datagram(&mut self, bytes: &[u8]) {
+        let now = self.now();
+        for frame in self.vehicle_decoder.decode(bytes).into_iter().flatten() {
+            let (step, must_answer) = match convert::vehicle_frame(&frame) {
+                VehicleFrame::Odometry(Ok(o)) => (self.core.on_odometry(now, &o), true),
+                VehicleFrame::Odometry(Err((t, e))) => {
+                    (self.core.on_refused(now, Some(t), &e.to_string()), true)
+                }
+                VehicleFrame::SplitOdometry => match self.assembler.push(&frame) {
+                    Some(Ok(o)) => (self.core.on_odometry(now, &o), true),
+                    Some(Err(e)) => (self.core.on_refused(now, None, &e.to_string()), false),
+                    None => continue,
+                },
+                VehicleFrame::Other => continue,
+            };
+            check_step(&step, must_answer);
+            self.commands += u64::from(step.command.is_some());
+        }
+    }
+}
+
+/// Encodes a MAVLink 2 frame by hand: any message id, any payload bytes (so out-of-range
+/// enums, NaN and unterminated strings reach the decoder), correct CRC for known ids.
+pub fn frame_v2(sys: u8, comp: u8, seq: u8, msg_id: u32, payload: &[u8]) -> Vec<u8> {
+    let payload = &payload[..payload.len().min(255)];
+    let mut f = vec![
+        0xFD,
+        payload.len() as u8,
+        0,
+        0,
+        seq,
+        sys,
+        comp,
+        (msg_id & 0xFF) as u8,
+        ((msg_id >> 8) & 0xFF) as u8,
+        ((msg_id >> 16) & 0xFF) as u8,
+    ];
+    f.extend_from_slice(payload);
+    let extra = <mavlink::dialects::common::MavMessage as mavlink::Message>::extra_crc(msg_id);
+    let crc = crc_x25(&f[1..], extra);
+    f.extend_from_slice(&crc.to_le_bytes());
+    f
+}
+
+/// MAVLink's CRC-16/MCRF4XX over `bytes` then the CRC_EXTRA byte.
+pub fn crc_x25(bytes: &[u8], extra: u8) -> u16 {
+    let mut crc: u16 = 0xFFFF;
+    for &b in bytes.iter().chain(std::iter::once(&extra)) {
+        let mut tmp = b ^ (crc & 0xFF) as u8;
+        tmp ^= tmp << 4;
+        crc = (crc >> 8) ^ (u16::from(tmp) << 8) ^ (u16::from(tmp) << 3) ^ (u16::from(tmp) >> 4);
+    }
+    crc
+}
+
+/// Message ids the daemon acts on (GCS and vehicle side), for generators.
+pub const INTERESTING_IDS: &[u32] = &[
+    0,   // HEARTBEAT
+    11,  // SET_MODE
+    20,  // PARAM_REQUEST_READ
+    21,  // PARAM_REQUEST_LIST
+    23,  // PARAM_SET
+    30,  // ATTITUDE
+    32,  // LOCAL_POSITION_NED
+    38,  // MISSION_WRITE_PARTIAL_LIST
+    39,  // MISSION_ITEM
+    40,  // MISSION_REQUEST
+    41,  // MISSION_SET_CURRENT
+    43,  // MISSION_REQUEST_LIST
+    44,  // MISSION_COUNT
+    45,  // MISSION_CLEAR_ALL
+    47,  // MISSION_ACK
+    48,  // SET_GPS_GLOBAL_ORIGIN
+    51,  // MISSION_REQUEST_INT
+    66,  // REQUEST_DATA_STREAM
+    69,  // MANUAL_CONTROL
+    73,  // MISSION_ITEM_INT
+    75,  // COMMAND_INT
+    76,  // COMMAND_LONG
+    84,  // SET_POSITION_TARGET_LOCAL_NED
+    111, // TIMESYNC
+    331, // ODOMETRY
+    512, // (unknown to common: exercises unknown ids)
+    12_345,
+];
