@@ -25,6 +25,9 @@ use crate::types::GcsOut;
 const TICK: Duration = Duration::from_millis(100);
 /// Datagrams queued between the GCS readers and the core before new ones are dropped.
 const GCS_QUEUE: usize = 1024;
+/// Most peers with their own message intervals per GCS endpoint (the schedule is per-peer
+/// state: without a bound, SET_MESSAGE_INTERVAL from spoofed source ports grows it forever).
+const MAX_SCHEDULED_PEERS: usize = 64;
 
 struct Gcs {
     endpoint: Arc<Endpoint>,
@@ -44,6 +47,17 @@ enum Interval {
 
 impl Gcs {
     fn set_interval(&mut self, peer: SocketAddr, message_id: u32, interval_us: i64) {
+        if !self.schedule.contains_key(&peer) && self.schedule.len() >= MAX_SCHEDULED_PEERS {
+            // Many spoofed source ports: forget the peers the endpoint no longer tracks (its
+            // peer table is bounded), and if it is still full ignore the newcomer.
+            let live = self.endpoint.destinations(Instant::now());
+            self.schedule.retain(|p, _| live.contains(p));
+            self.last_sent.retain(|(p, _), _| live.contains(p));
+            if self.schedule.len() >= MAX_SCHEDULED_PEERS {
+                tracing::debug!("message interval for {peer} ignored: schedule table full");
+                return;
+            }
+        }
         let entry = self.schedule.entry(peer).or_default();
         match interval_us {
             -1 => {
