@@ -534,6 +534,8 @@ impl Core {
         let mut out = Vec::new();
         self.refusal_text(now, reason, &mut out);
         let command = time_usec.map(|ts| self.control(now, ts, None, self.dt_s));
+        // Texts the control step raised go out now (not only after the next fused sample).
+        out.append(&mut self.pending_texts);
         Step { command, out }
     }
 
