@@ -253,20 +253,8 @@ fn odometry(time_usec: u64, pos: [f64; 3], yaw: f64, vel: [f64; 3], var: Option<
     }
 }
 
-/// A core that has fused a few samples, is armed and holds position: the control law runs.
 fn armed_harness() -> Harness {
-    let mut h = Harness::new(new_core());
-    for k in 1..=5u64 {
-        let s = h.core.on_odometry(
-            h.now(),
-            &odometry(k * 20_000, [0.0; 3], 0.0, [0.0; 3], None),
-        );
-        pipeline::check_step(&s, true);
-        h.advance(20);
-    }
-    h.gcs(GCS, GcsRequest::Arm { force: false }, None);
-    h.gcs(GCS, GcsRequest::SetMode(Mode::PosHold), None);
-    h
+    Harness::armed(new_core())
 }
 
 fn apply(h: &mut Harness, time_usec: &mut u64, op: Op) {

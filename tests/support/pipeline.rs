@@ -18,6 +18,28 @@ use holdfast::link::convert::{self, OdometryAssembler, VehicleFrame};
 use holdfast::mission::MissionOutput;
 use holdfast::types::{GcsOut, GcsRequest, ThrusterCommand};
 
+/// The ground station the harness speaks as.
+pub const SENDER: Sender = Sender {
+    system: 255,
+    component: 190,
+};
+
+/// A sample at rest at the origin.
+pub fn still(time_usec: u64) -> holdfast::types::Odometry {
+    holdfast::types::Odometry {
+        time_usec,
+        position_ned_m: nalgebra::Vector3::zeros(),
+        roll_rad: 0.0,
+        pitch_rad: 0.0,
+        yaw_rad: 0.0,
+        velocity_body_mps: nalgebra::Vector3::zeros(),
+        rates_body_radps: nalgebra::Vector3::zeros(),
+        position_variance_m2: None,
+        yaw_variance_rad2: None,
+        velocity_variance: None,
+    }
+}
+
 /// Most GCS messages one request may produce: a PARAM_REQUEST_LIST answers the whole table,
 /// anything else a handful.
 pub fn max_outputs(core: &Core) -> usize {
@@ -154,6 +176,24 @@ impl Harness {
             handled: 0,
             commands: 0,
         }
+    }
+
+    /// A core that has fused a few samples, is armed and holds position, so the control law
+    /// (not only the disarmed zero-thrust path) is exercised.
+    pub fn armed(core: Core) -> Harness {
+        let mut h = Harness::new(core);
+        for k in 1..=5u64 {
+            let s = h.core.on_odometry(h.now(), &still(k * 20_000));
+            check_step(&s, true);
+            h.advance(20);
+        }
+        h.gcs(SENDER, GcsRequest::Arm { force: false }, None);
+        h.gcs(
+            SENDER,
+            GcsRequest::SetMode(holdfast::types::Mode::PosHold),
+            None,
+        );
+        h
     }
 
     pub fn now(&self) -> Instant {
