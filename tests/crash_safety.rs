@@ -121,7 +121,7 @@ fn kill_9_during_param_set_and_mission_upload_leaves_old_or_new_state() {
                 param_id: PARAM.into(),
                 param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
             }));
-            if k % 3 == 0 {
+            if k.is_multiple_of(3) {
                 let n = 1 + (k % 7) as u16;
                 counts.insert(usize::from(n));
                 upload(&mut gcs, n);
