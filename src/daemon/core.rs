@@ -534,6 +534,8 @@ impl Core {
         let mut out = Vec::new();
         self.refusal_text(now, reason, &mut out);
         let command = time_usec.map(|ts| self.control(now, ts, None, self.dt_s));
+        // Texts the control step raised go out now (not only after the next fused sample).
+        out.append(&mut self.pending_texts);
         Step { command, out }
     }
 
@@ -1012,7 +1014,12 @@ impl Core {
         match effect {
             Some(Effect::Redesign) => {
                 if self.redesign_in_flight {
-                    self.redesign_queue.push_back((name.to_string(), value));
+                    // Latest value wins per parameter, so the queue is bounded by the
+                    // table (a PARAM_SET storm cannot grow it).
+                    match self.redesign_queue.iter_mut().find(|(n, _)| n == name) {
+                        Some(queued) => queued.1 = value,
+                        None => self.redesign_queue.push_back((name.to_string(), value)),
+                    }
                 } else {
                     self.redesign_in_flight = true;
                     o.redesign = Some(proposal);
