@@ -54,3 +54,176 @@ pub(crate) fn spectral_abscissa(ev: &[Complex<f64>]) -> f64 {
 pub(crate) fn spectral_radius(ev: &[Complex<f64>]) -> f64 {
     ev.iter().map(|z| z.norm()).fold(0.0, f64::max)
 }
+
+// ---------------------------------------------------------------------------------------
+// Small dense kernels for the doubling loops (Riccati SDA, Smith). At n = 6..18 the general
+// routines spend most of their time outside the arithmetic: `matrixmultiply` packs and
+// allocates per call, `LU::solve` clones its right-hand side. These kernels work in place on
+// column-major slices and do not allocate. Each has one portable body, compiled a second time
+// with AVX2+FMA enabled and picked at run time when the CPU has them (the only `unsafe` here
+// is that call, behind the feature check).
+// ---------------------------------------------------------------------------------------
+
+/// True when the AVX2+FMA builds of the kernels may run on this CPU.
+#[inline]
+fn simd() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Runs `$body` (an expression using only safe code) through a copy compiled with AVX2+FMA
+/// when available.
+macro_rules! dispatch {
+    ($name:ident ( $($arg:ident : $ty:ty),* ) -> $ret:ty $body:block) => {
+        #[inline(always)]
+        fn portable($($arg: $ty),*) -> $ret $body
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        fn accelerated($($arg: $ty),*) -> $ret {
+            portable($($arg),*)
+        }
+        #[cfg(target_arch = "x86_64")]
+        if simd() {
+            // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+            return unsafe { accelerated($($arg),*) };
+        }
+        return portable($($arg),*);
+    };
+}
+
+/// C = alpha A B + beta C into an existing buffer (nalgebra's `gemm`, i.e. `matrixmultiply`
+/// at these sizes, which beats a plain loop kernel from n = 9 on); no result allocation.
+pub(crate) fn gemm_mat(
+    c: &mut DMatrix<f64>,
+    alpha: f64,
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    beta: f64,
+) {
+    c.gemm(alpha, a, b, beta);
+}
+
+/// `dst` = `src`^T without allocating.
+pub(crate) fn transpose_into(src: &DMatrix<f64>, dst: &mut DMatrix<f64>) {
+    src.transpose_to(dst);
+}
+
+/// In-place LU factorization with partial pivoting of a square matrix, and multi-column
+/// solves with it, for the doubling loops: no allocation once the pivot buffer exists.
+///
+/// Same pivoting rule and singularity test as `nalgebra::LU` (largest |entry| in the column;
+/// singular when a pivot is exactly zero).
+pub(crate) struct LuWork {
+    piv: Vec<usize>,
+}
+
+impl LuWork {
+    pub(crate) fn new(n: usize) -> Self {
+        Self { piv: vec![0; n] }
+    }
+
+    /// Factors `a` (n x n) in place into L (unit lower, below the diagonal) and U; false if
+    /// singular.
+    pub(crate) fn factor(&mut self, a: &mut DMatrix<f64>) -> bool {
+        let n = a.nrows();
+        debug_assert_eq!(a.ncols(), n);
+        self.piv.resize(n, 0);
+        lu_factor(a.as_mut_slice(), n, &mut self.piv)
+    }
+
+    /// Overwrites every column of `b` with the solution of A x = b, A factored by `factor`.
+    pub(crate) fn solve_in_place(&self, lu: &DMatrix<f64>, b: &mut DMatrix<f64>) {
+        debug_assert_eq!(b.nrows(), lu.nrows());
+        lu_solve(lu.as_slice(), lu.nrows(), &self.piv, b.as_mut_slice());
+    }
+
+    /// A^-1 into `out` (A factored by `factor`).
+    pub(crate) fn inverse_into(&self, lu: &DMatrix<f64>, out: &mut DMatrix<f64>) {
+        out.fill_with_identity();
+        self.solve_in_place(lu, out);
+    }
+}
+
+fn lu_factor(s: &mut [f64], n: usize, piv: &mut [usize]) -> bool {
+    dispatch!(kernel(s: &mut [f64], n: usize, piv: &mut [usize]) -> bool {
+        for k in 0..n {
+            let col = &s[k * n..(k + 1) * n];
+            let mut p = k;
+            let mut best = col[k].abs();
+            for (i, v) in col.iter().enumerate().skip(k + 1) {
+                if v.abs() > best {
+                    best = v.abs();
+                    p = i;
+                }
+            }
+            piv[k] = p;
+            if s[k * n + p] == 0.0 {
+                return false;
+            }
+            if p != k {
+                for c in 0..n {
+                    s.swap(c * n + k, c * n + p);
+                }
+            }
+            let inv = 1.0 / s[k * n + k];
+            for v in &mut s[k * n + k + 1..(k + 1) * n] {
+                *v *= inv;
+            }
+            // rank-1 update of the trailing block, column by column
+            let (left, right) = s.split_at_mut((k + 1) * n);
+            let lk = &left[k * n + k + 1..(k + 1) * n];
+            for cj in right.chunks_exact_mut(n) {
+                let ukj = cj[k];
+                for (x, l) in cj[k + 1..].iter_mut().zip(lk) {
+                    *x -= l * ukj;
+                }
+            }
+        }
+        true
+    });
+}
+
+fn lu_solve(f: &[f64], n: usize, piv: &[usize], b: &mut [f64]) {
+    dispatch!(kernel(f: &[f64], n: usize, piv: &[usize], b: &mut [f64]) -> () {
+        if n == 0 {
+            return;
+        }
+        for x in b.chunks_exact_mut(n) {
+            for (k, &p) in piv.iter().enumerate() {
+                if p != k {
+                    x.swap(k, p);
+                }
+            }
+        }
+        // Each elimination step is applied to every right-hand side before the next one,
+        // so the updates in flight are independent.
+        // forward: unit lower triangular
+        for k in 0..n {
+            let lk = &f[k * n + k + 1..(k + 1) * n];
+            for x in b.chunks_exact_mut(n) {
+                let xk = x[k];
+                for (xi, l) in x[k + 1..].iter_mut().zip(lk) {
+                    *xi -= l * xk;
+                }
+            }
+        }
+        // backward: upper triangular
+        for k in (0..n).rev() {
+            let uk = &f[k * n..k * n + k];
+            let ukk = f[k * n + k];
+            for x in b.chunks_exact_mut(n) {
+                let xk = x[k] / ukk;
+                x[k] = xk;
+                for (xi, u) in x[..k].iter_mut().zip(uk) {
+                    *xi -= u * xk;
+                }
+            }
+        }
+    });
+}

@@ -10,7 +10,9 @@
 use nalgebra::{DMatrix, LU};
 use thiserror::Error;
 
-use super::linalg::{add_identity, eigenvalues, spectral_abscissa, spectral_radius};
+use super::linalg::{
+    add_identity, eigenvalues, gemm_mat, spectral_abscissa, spectral_radius, transpose_into,
+};
 use crate::model::{MatrixError, check_square};
 
 /// Largest accepted relative residual of a Lyapunov solution.
@@ -38,11 +40,19 @@ pub enum LyapunovError {
     Residual { relative: f64 },
 }
 
+/// Squared Smith iteration X = sum_k A^k Q (A^T)^k: X_{j+1} = X_j + A_j X_j A_j^T,
+/// A_{j+1} = A_j^2. All products go into buffers allocated before the loop.
 fn smith(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let n = a.nrows();
     let mut x = q.clone();
     let mut ak = a.clone();
+    let mut akt = DMatrix::zeros(n, n);
+    let mut t = DMatrix::zeros(n, n);
+    let mut inc = DMatrix::zeros(n, n);
     for _ in 0..MAX_DOUBLING {
-        let inc = &ak * &x * ak.transpose();
+        transpose_into(&ak, &mut akt);
+        gemm_mat(&mut t, 1.0, &ak, &x, 0.0);
+        gemm_mat(&mut inc, 1.0, &t, &akt, 0.0);
         x += &inc;
         let (xn, dn) = (x.norm(), inc.norm());
         if !(xn.is_finite() && dn.is_finite()) {
@@ -51,7 +61,8 @@ fn smith(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
         if dn <= DOUBLING_TOL * xn {
             return Some(x);
         }
-        ak = &ak * &ak;
+        gemm_mat(&mut t, 1.0, &ak, &ak, 0.0);
+        std::mem::swap(&mut ak, &mut t);
     }
     None
 }

@@ -10,11 +10,12 @@
 //! checked: the relative residual must be <= 1e-9 and the closed loop A - B K stable; otherwise
 //! a typed error is returned (after a PBH test to tell an unstabilizable pair apart).
 
-use nalgebra::{Cholesky, Complex, DMatrix, Dyn, LU, SVD};
+use nalgebra::{Cholesky, Complex, DMatrix, Dyn, SVD};
 use thiserror::Error;
 
 use super::linalg::{
-    add_identity, eigenvalues, poles_list, spectral_abscissa, spectral_radius, symmetrize,
+    LuWork, add_identity, eigenvalues, gemm_mat, poles_list, spectral_abscissa, spectral_radius,
+    symmetrize, transpose_into,
 };
 use super::lyapunov::{dlyap_raw, lyap_raw};
 use crate::model::{MatrixError, check_finite, check_psd, check_shape, check_spd, check_square};
@@ -119,28 +120,47 @@ fn check_inputs(
 }
 
 /// SDA on a symplectic pencil in standard form (A0, G0, H0); returns H_k -> X.
+///
+/// One doubling step, with W = I + G H and [Y1 Y2] = W^-1 [A G]:
+/// A <- A Y1, G <- G + A Y2 A^T, H <- H + A^T H Y1.
+/// Every product goes into a buffer allocated once before the loop (the loop itself does
+/// not allocate); W is factored in place by LU with partial pivoting.
 fn sda(
     mut a: DMatrix<f64>,
     mut g: DMatrix<f64>,
     mut h: DMatrix<f64>,
 ) -> Result<(DMatrix<f64>, usize), RiccatiError> {
     let n = a.nrows();
-    let mut rhs = DMatrix::zeros(n, 2 * n);
+    let mut w = DMatrix::zeros(n, n);
+    let mut y = DMatrix::zeros(n, 2 * n);
+    let mut at = DMatrix::zeros(n, n);
+    let mut t = DMatrix::zeros(n, n);
+    let mut dh = DMatrix::zeros(n, n);
+    let mut lu = LuWork::new(n);
     let mut last = f64::INFINITY;
     for it in 1..=MAX_DOUBLING {
-        let mut w = &g * &h;
+        gemm_mat(&mut w, 1.0, &g, &h, 0.0);
         add_identity(&mut w, 1.0);
-        rhs.view_mut((0, 0), (n, n)).copy_from(&a);
-        rhs.view_mut((0, n), (n, n)).copy_from(&g);
-        let y = LU::new(w).solve(&rhs).ok_or(RiccatiError::Singular {
-            what: "I + G H in a doubling step",
-        })?;
-        let y1 = y.view((0, 0), (n, n));
-        let y2 = y.view((0, n), (n, n));
-        let at = a.transpose();
-        let dh = &at * (&h * y1);
-        g += &a * (y2 * &at);
-        a = &a * y1;
+        y.columns_mut(0, n).copy_from(&a);
+        y.columns_mut(n, n).copy_from(&g);
+        if !lu.factor(&mut w) {
+            return Err(RiccatiError::Singular {
+                what: "I + G H in a doubling step",
+            });
+        }
+        lu.solve_in_place(&w, &mut y);
+        let y1 = y.columns(0, n);
+        let y2 = y.columns(n, n);
+        transpose_into(&a, &mut at);
+        // dH = A^T (H Y1)
+        t.gemm(1.0, &h, &y1, 0.0);
+        dh.gemm(1.0, &at, &t, 0.0);
+        // G += A (Y2 A^T)
+        t.gemm(1.0, &y2, &at, 0.0);
+        g.gemm(1.0, &a, &t, 1.0);
+        // A <- A Y1
+        t.gemm(1.0, &a, &y1, 0.0);
+        std::mem::swap(&mut a, &mut t);
         h += &dh;
         symmetrize(&mut g);
         symmetrize(&mut h);
@@ -288,19 +308,28 @@ fn solve_care(
     let g = &chk.g;
     let mut gamma = cayley_gamma(a, g, q);
     // A_gamma = A - gamma I must be invertible; nudge gamma off an eigenvalue of A.
+    let n = a.nrows();
+    let mut lu = LuWork::new(n);
+    let mut fac = DMatrix::zeros(n, n);
+    let mut agi = DMatrix::zeros(n, n);
+    let mut wi = DMatrix::zeros(n, n);
     let mut start = None;
     for _ in 0..4 {
         let mut ag = a.clone();
         add_identity(&mut ag, -gamma);
-        if let Some(agi) = LU::new(ag.clone()).try_inverse() {
+        fac.copy_from(&ag);
+        if lu.factor(&mut fac) {
+            lu.inverse_into(&fac, &mut agi);
             // W = A_g + G A_g^-T Q; A0 = I + 2g W^-1; G0 = 2g W^-1 G A_g^-T; H0 = 2g W^-T Q A_g^-1
-            let y = agi.transpose() * q;
-            let w = &ag + g * &y;
-            if let Some(wi) = LU::new(w).try_inverse() {
+            let y = agi.tr_mul(q);
+            fac.copy_from(&ag);
+            fac.gemm(1.0, g, &y, 1.0);
+            if lu.factor(&mut fac) {
+                lu.inverse_into(&fac, &mut wi);
                 let mut a0 = &wi * (2.0 * gamma);
                 add_identity(&mut a0, 1.0);
                 let mut g0 = &wi * (g * agi.transpose()) * (2.0 * gamma);
-                let mut h0 = wi.transpose() * (q * &agi) * (2.0 * gamma);
+                let mut h0 = wi.tr_mul(&(q * &agi)) * (2.0 * gamma);
                 symmetrize(&mut g0);
                 symmetrize(&mut h0);
                 start = Some((a0, g0, h0));
