@@ -158,6 +158,18 @@ pub struct KalmanFilter {
     p: DMatrix<f64>,
     time_usec: Option<u64>,
     rejects: RejectCounts,
+    /// Buffers of the per-sample algebra (no allocation in the time update).
+    work: Work,
+}
+
+/// Preallocated storage for [`KalmanFilter::predict`]: Ad^T and the body-frame state and
+/// covariance of one step.
+#[derive(Debug, Clone)]
+struct Work {
+    ad_t: DMatrix<f64>,
+    xb: DVector<f64>,
+    pb: DMatrix<f64>,
+    tmp: DMatrix<f64>,
 }
 
 /// Default restart threshold: a gap longer than this (s) restarts the filter.
@@ -205,6 +217,12 @@ impl KalmanFilter {
         }
         let max_gap_steps = (DEFAULT_MAX_GAP_S / m.dt_s).round().max(1.0) as u64;
         let p = m.p0.clone();
+        let work = Work {
+            ad_t: m.ad.transpose(),
+            xb: DVector::zeros(2 * n),
+            pb: DMatrix::zeros(2 * n, 2 * n),
+            tmp: DMatrix::zeros(2 * n, 2 * n),
+        };
         Ok(KalmanFilter {
             m,
             layout,
@@ -214,6 +232,7 @@ impl KalmanFilter {
             p,
             time_usec: None,
             rejects: RejectCounts::default(),
+            work,
         })
     }
 
@@ -305,13 +324,24 @@ impl KalmanFilter {
         }
         let bu = &self.m.bd * tau_body;
         for _ in 0..steps {
-            let t = self.layout.state_rotation(self.psi());
-            let xb = t.transpose() * &self.x;
-            let pb = t.transpose() * &self.p * &t;
-            let xb = &self.m.ad * xb + &bu;
-            let pb = &self.m.ad * pb * self.m.ad.transpose() + &self.m.wd;
-            self.x = &t * xb;
-            self.p = symmetric(&t * pb * t.transpose());
+            // The frame rotation T_s only mixes the (x, y) pair: applied in place
+            // (`rotate_state_*`) rather than as dense 2n x 2n products.
+            let psi = self.psi();
+            let w = &mut self.work;
+            w.xb.copy_from(&self.x);
+            self.layout.rotate_state_vec(&mut w.xb, psi, true);
+            w.pb.copy_from(&self.p);
+            self.layout.rotate_state_cov(&mut w.pb, psi, true);
+            // x_b+ = Ad x_b + Bd tau
+            self.x.gemv(1.0, &self.m.ad, &w.xb, 0.0);
+            self.x += &bu;
+            // P_b+ = Ad P_b Ad^T + Wd
+            w.tmp.gemm(1.0, &self.m.ad, &w.pb, 0.0);
+            self.p.gemm(1.0, &w.tmp, &w.ad_t, 0.0);
+            self.p += &self.m.wd;
+            self.layout.rotate_state_vec(&mut self.x, psi, false);
+            self.layout.rotate_state_cov(&mut self.p, psi, false);
+            symmetrize(&mut self.p);
         }
     }
 
@@ -456,8 +486,21 @@ impl KalmanFilter {
     }
 }
 
-fn symmetric(p: DMatrix<f64>) -> DMatrix<f64> {
-    (&p + p.transpose()) * 0.5
+fn symmetric(mut p: DMatrix<f64>) -> DMatrix<f64> {
+    symmetrize(&mut p);
+    p
+}
+
+/// P <- (P + P^T) / 2 in place (the diagonal is unchanged).
+fn symmetrize(p: &mut DMatrix<f64>) {
+    let n = p.nrows();
+    for c in 0..n {
+        for r in 0..c {
+            let m = (p[(r, c)] + p[(c, r)]) * 0.5;
+            p[(r, c)] = m;
+            p[(c, r)] = m;
+        }
+    }
 }
 
 fn check_values(

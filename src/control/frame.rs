@@ -89,6 +89,48 @@ impl DofLayout {
         out.view_mut((n, n), (n, n)).copy_from(&t);
         out
     }
+    /// In place, for the 2n-state rotation T_s = blockdiag(T, T) of [`state_rotation`]:
+    /// `to_body` M <- T_s^T M T_s, else M <- T_s M T_s^T. T only mixes the (x, y) pair, so
+    /// this is a plane rotation of two row pairs and two column pairs: the numbers of the
+    /// dense products, at O(n) cost and without allocating.
+    ///
+    /// [`state_rotation`]: Self::state_rotation
+    pub fn rotate_state_cov(&self, m: &mut DMatrix<f64>, psi_rad: f64, to_body: bool) {
+        let Some((ix, iy)) = self.xy else { return };
+        let n = self.n();
+        let (s, c) = psi_rad.sin_cos();
+        // T^T: (a, b) -> (c a + s b, -s a + c b); T: (a, b) -> (c a - s b, s a + c b)
+        let s = if to_body { s } else { -s };
+        for off in [0, n] {
+            let (i, j) = (off + ix, off + iy);
+            for col in 0..m.ncols() {
+                let (a, b) = (m[(i, col)], m[(j, col)]);
+                m[(i, col)] = c * a + s * b;
+                m[(j, col)] = -s * a + c * b;
+            }
+            for row in 0..m.nrows() {
+                let (a, b) = (m[(row, i)], m[(row, j)]);
+                m[(row, i)] = c * a + s * b;
+                m[(row, j)] = -s * a + c * b;
+            }
+        }
+    }
+
+    /// In place: `to_body` v <- T_s^T v, else v <- T_s v (see [`rotate_state_cov`]).
+    ///
+    /// [`rotate_state_cov`]: Self::rotate_state_cov
+    pub fn rotate_state_vec(&self, v: &mut DVector<f64>, psi_rad: f64, to_body: bool) {
+        let Some((ix, iy)) = self.xy else { return };
+        let n = self.n();
+        let (s, c) = psi_rad.sin_cos();
+        let s = if to_body { s } else { -s };
+        for off in [0, n] {
+            let (i, j) = (off + ix, off + iy);
+            let (a, b) = (v[i], v[j]);
+            v[i] = c * a + s * b;
+            v[j] = -s * a + c * b;
+        }
+    }
 
     /// v_b = T(psi)^T v_n for an n-vector.
     pub fn ned_to_body(&self, v_ned: &DVector<f64>, psi_rad: f64) -> DVector<f64> {
@@ -154,5 +196,30 @@ mod tests {
         let l = DofLayout::new(&[Dof::X, Dof::Z, Dof::Yaw]).unwrap();
         // x without y: nothing to rotate.
         assert_eq!(l.rotation(1.0), DMatrix::identity(3, 3));
+    }
+
+    #[test]
+    fn in_place_state_rotation_matches_the_dense_products() {
+        for dofs in [
+            &[Dof::X, Dof::Y, Dof::Yaw][..],
+            &[Dof::Z, Dof::Yaw, Dof::Y, Dof::X][..],
+        ] {
+            let l = DofLayout::new(dofs).unwrap();
+            let n2 = 2 * l.n();
+            let m = DMatrix::from_fn(n2, n2, |i, j| ((i * 7 + j * 3) % 11) as f64 - 5.0);
+            let v = DVector::from_fn(n2, |i, _| i as f64 - 2.5);
+            let psi = 0.83;
+            let t = l.state_rotation(psi);
+            let (mut mb, mut mn) = (m.clone(), m.clone());
+            l.rotate_state_cov(&mut mb, psi, true);
+            l.rotate_state_cov(&mut mn, psi, false);
+            assert!((mb - t.transpose() * &m * &t).amax() < 1e-12);
+            assert!((mn - &t * &m * t.transpose()).amax() < 1e-12);
+            let (mut vb, mut vn) = (v.clone(), v.clone());
+            l.rotate_state_vec(&mut vb, psi, true);
+            l.rotate_state_vec(&mut vn, psi, false);
+            assert!((vb - t.transpose() * &v).amax() < 1e-12);
+            assert!((vn - &t * &v).amax() < 1e-12);
+        }
     }
 }
