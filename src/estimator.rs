@@ -162,14 +162,17 @@ pub struct KalmanFilter {
     work: Work,
 }
 
-/// Preallocated storage for [`KalmanFilter::predict`]: Ad^T and the body-frame state and
-/// covariance of one step.
+/// Preallocated storage for [`KalmanFilter::predict`] (Ad^T, the body-frame state and
+/// covariance of one step) and the Joseph-form update.
 #[derive(Debug, Clone)]
 struct Work {
     ad_t: DMatrix<f64>,
     xb: DVector<f64>,
     pb: DMatrix<f64>,
     tmp: DMatrix<f64>,
+    /// I - K C and its transpose (measurement update).
+    ikc: DMatrix<f64>,
+    ikc_t: DMatrix<f64>,
 }
 
 /// Default restart threshold: a gap longer than this (s) restarts the filter.
@@ -222,6 +225,8 @@ impl KalmanFilter {
             xb: DVector::zeros(2 * n),
             pb: DMatrix::zeros(2 * n, 2 * n),
             tmp: DMatrix::zeros(2 * n, 2 * n),
+            ikc: DMatrix::zeros(2 * n, 2 * n),
+            ikc_t: DMatrix::zeros(2 * n, 2 * n),
         };
         Ok(KalmanFilter {
             m,
@@ -406,13 +411,19 @@ impl KalmanFilter {
         }
         let k = self.gain(variance).ok_or(RejectReason::Singular)?;
         self.x += &k * &nu;
-        // Joseph form: P = (I - K C) P (I - K C)^T + K V K^T.
-        let mut ikc = DMatrix::identity(2 * n, 2 * n);
+        // Joseph form: P = (I - K C) P (I - K C)^T + K V K^T (products into buffers).
+        let w = &mut self.work;
+        w.ikc.fill_with_identity();
         {
-            let mut kc = ikc.columns_mut(0, n);
+            let mut kc = w.ikc.columns_mut(0, n);
             kc -= &k;
         }
-        self.p = symmetric(&ikc * &self.p * ikc.transpose() + &k * v * k.transpose());
+        w.ikc.transpose_to(&mut w.ikc_t);
+        w.tmp.gemm(1.0, &w.ikc, &self.p, 0.0);
+        self.p.gemm(1.0, &w.tmp, &w.ikc_t, 0.0);
+        let kv = &k * v;
+        self.p.gemm(1.0, &kv, &k.transpose(), 1.0);
+        symmetrize(&mut self.p);
         Ok(Innovation {
             innovation: nu,
             normalized,
@@ -484,11 +495,6 @@ impl KalmanFilter {
             fused: true,
         }
     }
-}
-
-fn symmetric(mut p: DMatrix<f64>) -> DMatrix<f64> {
-    symmetrize(&mut p);
-    p
 }
 
 /// P <- (P + P^T) / 2 in place (the diagonal is unchanged).
