@@ -365,8 +365,13 @@ impl KalmanFilter {
     /// 2n x n). P is a-priori only after [`predict`](Self::predict) or right after
     /// initialization; after a `step` it is a-posteriori.
     pub fn gain(&self, variance: Option<&DVector<f64>>) -> Option<DMatrix<f64>> {
+        self.gain_with_noise(&self.noise_ned(variance))
+    }
+
+    /// [`gain`](Self::gain) with the NED measurement noise already formed.
+    fn gain_with_noise(&self, v: &DMatrix<f64>) -> Option<DMatrix<f64>> {
         let n = self.n();
-        let s = self.p.view((0, 0), (n, n)) + self.noise_ned(variance);
+        let s = self.p.view((0, 0), (n, n)) + v;
         let chol = s.cholesky()?;
         let pct = self.p.columns(0, n).into_owned();
         // K = P C^T S^-1, S symmetric: K^T = S^-1 C P.
@@ -409,7 +414,7 @@ impl KalmanFilter {
                 gate_sigma: self.gate_sigma,
             });
         }
-        let k = self.gain(variance).ok_or(RejectReason::Singular)?;
+        let k = self.gain_with_noise(&v).ok_or(RejectReason::Singular)?;
         self.x += &k * &nu;
         // Joseph form: P = (I - K C) P (I - K C)^T + K V K^T (products into buffers).
         let w = &mut self.work;

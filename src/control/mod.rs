@@ -275,7 +275,8 @@ impl Controller {
             err_n[n + i] = input.x_hat_ned[n + i] - input.reference.velocity[i];
         }
         self.layout.wrap_angles(&mut err_n);
-        let err_b = self.layout.state_rotation(psi).transpose() * err_n;
+        let mut err_b = err_n;
+        self.layout.rotate_state_vec(&mut err_b, psi, true);
 
         if self.pending_switch {
             self.pending_switch = false;
