@@ -143,6 +143,15 @@ impl LuWork {
         lu_solve(lu.as_slice(), lu.nrows(), &self.piv, b.as_mut_slice());
     }
 
+    /// Solves A X = B for the transposed right-hand side: `bt` holds B^T (r x n) on entry and
+    /// X^T on return. Every elimination step is then one contiguous axpy over all r
+    /// right-hand sides, which is what the doubling loops want (r = 2n).
+    pub(crate) fn solve_transposed_in_place(&self, lu: &DMatrix<f64>, bt: &mut DMatrix<f64>) {
+        debug_assert_eq!(bt.ncols(), lu.nrows());
+        let r = bt.nrows();
+        lu_solve_t(lu.as_slice(), lu.nrows(), &self.piv, bt.as_mut_slice(), r);
+    }
+
     /// A^-1 into `out` (A factored by `factor`).
     pub(crate) fn inverse_into(&self, lu: &DMatrix<f64>, out: &mut DMatrix<f64>) {
         out.fill_with_identity();
@@ -222,6 +231,47 @@ fn lu_solve(f: &[f64], n: usize, piv: &[usize], b: &mut [f64]) {
                 x[k] = xk;
                 for (xi, u) in x[..k].iter_mut().zip(uk) {
                     *xi -= u * xk;
+                }
+            }
+        }
+    });
+}
+
+fn lu_solve_t(f: &[f64], n: usize, piv: &[usize], bt: &mut [f64], r: usize) {
+    dispatch!(kernel(f: &[f64], n: usize, piv: &[usize], bt: &mut [f64], r: usize) -> () {
+        if n == 0 || r == 0 {
+            return;
+        }
+        // column k of bt = row k of B (length r, contiguous)
+        for (k, &p) in piv.iter().enumerate() {
+            if p != k {
+                let (lo, hi) = bt.split_at_mut(p * r);
+                lo[k * r..(k + 1) * r].swap_with_slice(&mut hi[..r]);
+            }
+        }
+        // forward: unit lower triangular, row_i -= L[i, k] row_k
+        for k in 0..n {
+            let (head, tail) = bt.split_at_mut((k + 1) * r);
+            let xk = &head[k * r..];
+            for (i, xi) in tail.chunks_exact_mut(r).enumerate() {
+                let l = f[k * n + k + 1 + i];
+                for (v, w) in xi.iter_mut().zip(xk) {
+                    *v -= l * w;
+                }
+            }
+        }
+        // backward: upper triangular, row_k /= U[k, k]; row_i -= U[i, k] row_k (i < k)
+        for k in (0..n).rev() {
+            let (head, tail) = bt.split_at_mut(k * r);
+            let xk = &mut tail[..r];
+            let ukk = f[k * n + k];
+            for v in xk.iter_mut() {
+                *v /= ukk;
+            }
+            for (i, xi) in head.chunks_exact_mut(r).enumerate() {
+                let u = f[k * n + i];
+                for (v, w) in xi.iter_mut().zip(xk.iter()) {
+                    *v -= u * w;
                 }
             }
         }

@@ -133,6 +133,7 @@ fn sda(
     let n = a.nrows();
     let mut w = DMatrix::zeros(n, n);
     let mut y = DMatrix::zeros(n, 2 * n);
+    let mut yt = DMatrix::zeros(2 * n, n);
     let mut at = DMatrix::zeros(n, n);
     let mut t = DMatrix::zeros(n, n);
     let mut dh = DMatrix::zeros(n, n);
@@ -141,17 +142,19 @@ fn sda(
     for it in 1..=MAX_DOUBLING {
         gemm_mat(&mut w, 1.0, &g, &h, 0.0);
         add_identity(&mut w, 1.0);
-        y.columns_mut(0, n).copy_from(&a);
-        y.columns_mut(n, n).copy_from(&g);
+        // [Y1 Y2] = W^-1 [A G], solved in transposed form (rows of [A G] contiguous)
+        transpose_into(&a, &mut at);
+        yt.rows_mut(0, n).copy_from(&at);
+        yt.rows_mut(n, n).tr_copy_from(&g);
         if !lu.factor(&mut w) {
             return Err(RiccatiError::Singular {
                 what: "I + G H in a doubling step",
             });
         }
-        lu.solve_in_place(&w, &mut y);
+        lu.solve_transposed_in_place(&w, &mut yt);
+        yt.transpose_to(&mut y);
         let y1 = y.columns(0, n);
         let y2 = y.columns(n, n);
-        transpose_into(&a, &mut at);
         // dH = A^T (H Y1)
         t.gemm(1.0, &h, &y1, 0.0);
         dh.gemm(1.0, &at, &t, 0.0);
