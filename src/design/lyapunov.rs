@@ -11,7 +11,7 @@ use nalgebra::{DMatrix, LU};
 use thiserror::Error;
 
 use super::linalg::{
-    add_identity, eigenvalues, gemm_mat, spectral_abscissa, spectral_radius, transpose_into,
+    add_identity, eigenvalues, spectral_abscissa, spectral_radius, transpose_into,
 };
 use crate::model::{MatrixError, check_square};
 
@@ -41,28 +41,33 @@ pub enum LyapunovError {
 }
 
 /// Squared Smith iteration X = sum_k A^k Q (A^T)^k: X_{j+1} = X_j + A_j X_j A_j^T,
-/// A_{j+1} = A_j^2. All products go into buffers allocated before the loop.
+/// A_{j+1} = A_j^2. [X_j, A_j] live side by side in one buffer so that A_j X_j and A_j^2 are
+/// one product; nothing is allocated inside the loop.
 fn smith(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     let n = a.nrows();
-    let mut x = q.clone();
+    let mut xa = DMatrix::zeros(n, 2 * n);
+    xa.columns_mut(0, n).copy_from(q);
+    xa.columns_mut(n, n).copy_from(a);
     let mut ak = a.clone();
     let mut akt = DMatrix::zeros(n, n);
-    let mut t = DMatrix::zeros(n, n);
+    let mut prod = DMatrix::zeros(n, 2 * n);
     let mut inc = DMatrix::zeros(n, n);
     for _ in 0..MAX_DOUBLING {
         transpose_into(&ak, &mut akt);
-        gemm_mat(&mut t, 1.0, &ak, &x, 0.0);
-        gemm_mat(&mut inc, 1.0, &t, &akt, 0.0);
+        // [A_j X_j, A_j^2]
+        prod.gemm(1.0, &ak, &xa, 0.0);
+        inc.gemm(1.0, &prod.columns(0, n), &akt, 0.0);
+        let mut x = xa.columns_mut(0, n);
         x += &inc;
         let (xn, dn) = (x.norm(), inc.norm());
         if !(xn.is_finite() && dn.is_finite()) {
             return None;
         }
         if dn <= DOUBLING_TOL * xn {
-            return Some(x);
+            return Some(x.into_owned());
         }
-        gemm_mat(&mut t, 1.0, &ak, &ak, 0.0);
-        std::mem::swap(&mut ak, &mut t);
+        ak.copy_from(&prod.columns(n, n));
+        xa.columns_mut(n, n).copy_from(&ak);
     }
     None
 }

@@ -122,7 +122,7 @@ fn check_inputs(
 /// SDA on a symplectic pencil in standard form (A0, G0, H0); returns H_k -> X.
 ///
 /// One doubling step, with W = I + G H and [Y1 Y2] = W^-1 [A G]:
-/// A <- A Y1, G <- G + A Y2 A^T, H <- H + A^T H Y1.
+/// A <- A Y1, G <- G + A Y2 A^T, H <- H + A^T H Y1 (five products, A [Y1 Y2] as one).
 /// Every product goes into a buffer allocated once before the loop (the loop itself does
 /// not allocate); W is factored in place by LU with partial pivoting.
 fn sda(
@@ -134,6 +134,7 @@ fn sda(
     let mut w = DMatrix::zeros(n, n);
     let mut y = DMatrix::zeros(n, 2 * n);
     let mut yt = DMatrix::zeros(2 * n, n);
+    let mut ay = DMatrix::zeros(n, 2 * n);
     let mut at = DMatrix::zeros(n, n);
     let mut t = DMatrix::zeros(n, n);
     let mut dh = DMatrix::zeros(n, n);
@@ -153,17 +154,15 @@ fn sda(
         }
         lu.solve_transposed_in_place(&w, &mut yt);
         yt.transpose_to(&mut y);
-        let y1 = y.columns(0, n);
-        let y2 = y.columns(n, n);
+        // [A Y1, A Y2] = A [Y1 Y2] in one product
+        ay.gemm(1.0, &a, &y, 0.0);
         // dH = A^T (H Y1)
-        t.gemm(1.0, &h, &y1, 0.0);
+        t.gemm(1.0, &h, &y.columns(0, n), 0.0);
         dh.gemm(1.0, &at, &t, 0.0);
-        // G += A (Y2 A^T)
-        t.gemm(1.0, &y2, &at, 0.0);
-        g.gemm(1.0, &a, &t, 1.0);
+        // G += (A Y2) A^T
+        g.gemm(1.0, &ay.columns(n, n), &at, 1.0);
         // A <- A Y1
-        t.gemm(1.0, &a, &y1, 0.0);
-        std::mem::swap(&mut a, &mut t);
+        a.copy_from(&ay.columns(0, n));
         h += &dh;
         symmetrize(&mut g);
         symmetrize(&mut h);
