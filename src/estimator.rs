@@ -170,9 +170,6 @@ struct Work {
     xb: DVector<f64>,
     pb: DMatrix<f64>,
     tmp: DMatrix<f64>,
-    /// I - K C and its transpose (measurement update).
-    ikc: DMatrix<f64>,
-    ikc_t: DMatrix<f64>,
 }
 
 /// Default restart threshold: a gap longer than this (s) restarts the filter.
@@ -225,8 +222,6 @@ impl KalmanFilter {
             xb: DVector::zeros(2 * n),
             pb: DMatrix::zeros(2 * n, 2 * n),
             tmp: DMatrix::zeros(2 * n, 2 * n),
-            ikc: DMatrix::zeros(2 * n, 2 * n),
-            ikc_t: DMatrix::zeros(2 * n, 2 * n),
         };
         Ok(KalmanFilter {
             m,
@@ -416,18 +411,17 @@ impl KalmanFilter {
         }
         let k = self.gain_with_noise(&v).ok_or(RejectReason::Singular)?;
         self.x += &k * &nu;
-        // Joseph form: P = (I - K C) P (I - K C)^T + K V K^T (products into buffers).
+        // Joseph form: P = (I - K C) P (I - K C)^T + K V K^T. C = [I 0] (checked in `new`),
+        // so each factor I - K C is applied as a rank-n update: M (I - K C)^T = M - M C^T K^T
+        // with M C^T the first n columns of M (and likewise from the left).
         let w = &mut self.work;
-        w.ikc.fill_with_identity();
-        {
-            let mut kc = w.ikc.columns_mut(0, n);
-            kc -= &k;
-        }
-        w.ikc.transpose_to(&mut w.ikc_t);
-        w.tmp.gemm(1.0, &w.ikc, &self.p, 0.0);
-        self.p.gemm(1.0, &w.tmp, &w.ikc_t, 0.0);
+        let kt = k.transpose();
+        w.tmp.copy_from(&self.p);
+        w.tmp.gemm(-1.0, &k, &self.p.rows(0, n), 1.0);
+        self.p.copy_from(&w.tmp);
+        self.p.gemm(-1.0, &w.tmp.columns(0, n), &kt, 1.0);
         let kv = &k * v;
-        self.p.gemm(1.0, &kv, &k.transpose(), 1.0);
+        self.p.gemm(1.0, &kv, &kt, 1.0);
         symmetrize(&mut self.p);
         Ok(Innovation {
             innovation: nu,
