@@ -134,12 +134,27 @@ impl DofLayout {
 
     /// v_b = T(psi)^T v_n for an n-vector.
     pub fn ned_to_body(&self, v_ned: &DVector<f64>, psi_rad: f64) -> DVector<f64> {
-        self.rotation(psi_rad).transpose() * v_ned
+        self.rotate_pair(v_ned, psi_rad, true)
     }
 
     /// v_n = T(psi) v_b for an n-vector.
     pub fn body_to_ned(&self, v_body: &DVector<f64>, psi_rad: f64) -> DVector<f64> {
-        self.rotation(psi_rad) * v_body
+        self.rotate_pair(v_body, psi_rad, false)
+    }
+
+    /// T^T v (`to_body`) or T v for an n-vector, as a plane rotation of the (x, y) pair
+    /// (the numbers of the dense product with [`rotation`](Self::rotation), one allocation).
+    fn rotate_pair(&self, v: &DVector<f64>, psi_rad: f64, to_body: bool) -> DVector<f64> {
+        debug_assert_eq!(v.len(), self.n());
+        let mut out = v.clone();
+        if let Some((ix, iy)) = self.xy {
+            let (s, c) = psi_rad.sin_cos();
+            let s = if to_body { s } else { -s };
+            let (a, b) = (v[ix], v[iy]);
+            out[ix] = c * a + s * b;
+            out[iy] = -s * a + c * b;
+        }
+        out
     }
 
     /// Wrap every angular entry of an n-vector (or the first n of a 2n state) to (-pi, pi].
