@@ -350,8 +350,9 @@ impl KalmanFilter {
         match variance {
             Some(v) => DMatrix::from_diagonal(v),
             None => {
-                let t = self.layout.rotation(self.psi());
-                &t * &self.m.vd * t.transpose()
+                let mut v = self.m.vd.clone();
+                self.layout.rotate_cov(&mut v, self.psi(), false);
+                v
             }
         }
     }

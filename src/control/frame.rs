@@ -96,12 +96,23 @@ impl DofLayout {
     ///
     /// [`state_rotation`]: Self::state_rotation
     pub fn rotate_state_cov(&self, m: &mut DMatrix<f64>, psi_rad: f64, to_body: bool) {
+        self.rotate_cov_blocks(m, psi_rad, to_body, &[0, self.n()]);
+    }
+
+    /// In place, n x n: `to_body` M <- T^T M T, else M <- T M T^T (see
+    /// [`rotate_state_cov`](Self::rotate_state_cov)).
+    pub fn rotate_cov(&self, m: &mut DMatrix<f64>, psi_rad: f64, to_body: bool) {
+        self.rotate_cov_blocks(m, psi_rad, to_body, &[0]);
+    }
+
+    /// The plane rotation of the (x, y) pair applied to rows and columns `off + ix`,
+    /// `off + iy` for each offset.
+    fn rotate_cov_blocks(&self, m: &mut DMatrix<f64>, psi_rad: f64, to_body: bool, offs: &[usize]) {
         let Some((ix, iy)) = self.xy else { return };
-        let n = self.n();
         let (s, c) = psi_rad.sin_cos();
         // T^T: (a, b) -> (c a + s b, -s a + c b); T: (a, b) -> (c a - s b, s a + c b)
         let s = if to_body { s } else { -s };
-        for off in [0, n] {
+        for &off in offs {
             let (i, j) = (off + ix, off + iy);
             for col in 0..m.ncols() {
                 let (a, b) = (m[(i, col)], m[(j, col)]);
@@ -235,6 +246,11 @@ mod tests {
             l.rotate_state_vec(&mut vn, psi, false);
             assert!((vb - t.transpose() * &v).amax() < 1e-12);
             assert!((vn - &t * &v).amax() < 1e-12);
+            let r = l.rotation(psi);
+            let small = m.view((0, 0), (l.n(), l.n())).into_owned();
+            let mut sb = small.clone();
+            l.rotate_cov(&mut sb, psi, false);
+            assert!((sb - &r * &small * r.transpose()).amax() < 1e-12);
         }
     }
 }
