@@ -162,11 +162,10 @@ pub struct KalmanFilter {
     work: Work,
 }
 
-/// Preallocated storage for [`KalmanFilter::predict`] (Ad^T, the body-frame state and
-/// covariance of one step) and the Joseph-form update.
+/// Preallocated storage for [`KalmanFilter::predict`] (the body-frame state and covariance
+/// of one step) and the Joseph-form update.
 #[derive(Debug, Clone)]
 struct Work {
-    ad_t: DMatrix<f64>,
     xb: DVector<f64>,
     pb: DMatrix<f64>,
     tmp: DMatrix<f64>,
@@ -218,7 +217,6 @@ impl KalmanFilter {
         let max_gap_steps = (DEFAULT_MAX_GAP_S / m.dt_s).round().max(1.0) as u64;
         let p = m.p0.clone();
         let work = Work {
-            ad_t: m.ad.transpose(),
             xb: DVector::zeros(2 * n),
             pb: DMatrix::zeros(2 * n, 2 * n),
             tmp: DMatrix::zeros(2 * n, 2 * n),
@@ -335,10 +333,11 @@ impl KalmanFilter {
             // x_b+ = Ad x_b + Bd tau
             self.x.gemv(1.0, &self.m.ad, &w.xb, 0.0);
             self.x += &bu;
-            // P_b+ = Ad P_b Ad^T + Wd
-            w.tmp.gemm(1.0, &self.m.ad, &w.pb, 0.0);
-            self.p.gemm(1.0, &w.tmp, &w.ad_t, 0.0);
-            self.p += &self.m.wd;
+            // P_b+ = Ad P_b Ad^T + Wd (a gemv/ger quadratic form; x_b is done, so its
+            // buffer is the workspace; beats two gemm calls at these sizes)
+            self.p.copy_from(&self.m.wd);
+            self.p
+                .quadform_tr_with_workspace(&mut w.xb, 1.0, &self.m.ad, &w.pb, 1.0);
             self.layout.rotate_state_vec(&mut self.x, psi, false);
             self.layout.rotate_state_cov(&mut self.p, psi, false);
             symmetrize(&mut self.p);
