@@ -56,12 +56,13 @@ pub(crate) fn spectral_radius(ev: &[Complex<f64>]) -> f64 {
 }
 
 // ---------------------------------------------------------------------------------------
-// Small dense kernels for the doubling loops (Riccati SDA, Smith). At n = 6..18 the general
-// routines spend most of their time outside the arithmetic: `matrixmultiply` packs and
-// allocates per call, `LU::solve` clones its right-hand side. These kernels work in place on
-// column-major slices and do not allocate. Each has one portable body, compiled a second time
-// with AVX2+FMA enabled and picked at run time when the CPU has them (the only `unsafe` here
-// is that call, behind the feature check).
+// LU kernels for the Riccati doubling (SDA steps and the CARE Cayley start). At n = 6..18
+// `nalgebra::LU::solve` clones its right-hand side and sweeps one short column at a time;
+// these work in place on column-major slices and do not allocate. Each has one portable
+// body, compiled a second time with AVX2+FMA enabled and picked at run time when the CPU has
+// them (the only `unsafe` here is that call, behind the feature check). The products stay
+// with nalgebra's `gemm` into preallocated buffers: `matrixmultiply` beat plain loop kernels
+// from n = 9 on in our measurements.
 // ---------------------------------------------------------------------------------------
 
 /// True when the AVX2+FMA builds of the kernels may run on this CPU.
@@ -95,18 +96,6 @@ macro_rules! dispatch {
         }
         return portable($($arg),*);
     };
-}
-
-/// C = alpha A B + beta C into an existing buffer (nalgebra's `gemm`, i.e. `matrixmultiply`
-/// at these sizes, which beats a plain loop kernel from n = 9 on); no result allocation.
-pub(crate) fn gemm_mat(
-    c: &mut DMatrix<f64>,
-    alpha: f64,
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    beta: f64,
-) {
-    c.gemm(alpha, a, b, beta);
 }
 
 /// `dst` = `src`^T without allocating.

@@ -14,8 +14,8 @@ use nalgebra::{Cholesky, Complex, DMatrix, Dyn, SVD};
 use thiserror::Error;
 
 use super::linalg::{
-    LuWork, add_identity, eigenvalues, gemm_mat, poles_list, spectral_abscissa, spectral_radius,
-    symmetrize, transpose_into,
+    LuWork, add_identity, eigenvalues, poles_list, spectral_abscissa, spectral_radius, symmetrize,
+    transpose_into,
 };
 use super::lyapunov::{dlyap_raw, lyap_raw};
 use crate::model::{MatrixError, check_finite, check_psd, check_shape, check_spd, check_square};
@@ -141,7 +141,7 @@ fn sda(
     let mut lu = LuWork::new(n);
     let mut last = f64::INFINITY;
     for it in 1..=MAX_DOUBLING {
-        gemm_mat(&mut w, 1.0, &g, &h, 0.0);
+        w.gemm(1.0, &g, &h, 0.0);
         add_identity(&mut w, 1.0);
         // [Y1 Y2] = W^-1 [A G], solved in transposed form (rows of [A G] contiguous)
         transpose_into(&a, &mut at);
