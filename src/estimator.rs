@@ -158,6 +158,17 @@ pub struct KalmanFilter {
     p: DMatrix<f64>,
     time_usec: Option<u64>,
     rejects: RejectCounts,
+    /// Buffers of the per-sample algebra (no allocation in the time update).
+    work: Work,
+}
+
+/// Preallocated storage for [`KalmanFilter::predict`] (the body-frame state and covariance
+/// of one step) and the Joseph-form update.
+#[derive(Debug, Clone)]
+struct Work {
+    xb: DVector<f64>,
+    pb: DMatrix<f64>,
+    tmp: DMatrix<f64>,
 }
 
 /// Default restart threshold: a gap longer than this (s) restarts the filter.
@@ -205,6 +216,11 @@ impl KalmanFilter {
         }
         let max_gap_steps = (DEFAULT_MAX_GAP_S / m.dt_s).round().max(1.0) as u64;
         let p = m.p0.clone();
+        let work = Work {
+            xb: DVector::zeros(2 * n),
+            pb: DMatrix::zeros(2 * n, 2 * n),
+            tmp: DMatrix::zeros(2 * n, 2 * n),
+        };
         Ok(KalmanFilter {
             m,
             layout,
@@ -214,6 +230,7 @@ impl KalmanFilter {
             p,
             time_usec: None,
             rejects: RejectCounts::default(),
+            work,
         })
     }
 
@@ -321,13 +338,25 @@ impl KalmanFilter {
         }
         let bu = &self.m.bd * tau_body;
         for _ in 0..steps {
-            let t = self.layout.state_rotation(self.psi());
-            let xb = t.transpose() * &self.x;
-            let pb = t.transpose() * &self.p * &t;
-            let xb = &self.m.ad * xb + &bu;
-            let pb = &self.m.ad * pb * self.m.ad.transpose() + &self.m.wd;
-            self.x = &t * xb;
-            self.p = symmetric(&t * pb * t.transpose());
+            // The frame rotation T_s only mixes the (x, y) pair: applied in place
+            // (`rotate_state_*`) rather than as dense 2n x 2n products.
+            let psi = self.psi();
+            let w = &mut self.work;
+            w.xb.copy_from(&self.x);
+            self.layout.rotate_state_vec(&mut w.xb, psi, true);
+            w.pb.copy_from(&self.p);
+            self.layout.rotate_state_cov(&mut w.pb, psi, true);
+            // x_b+ = Ad x_b + Bd tau
+            self.x.gemv(1.0, &self.m.ad, &w.xb, 0.0);
+            self.x += &bu;
+            // P_b+ = Ad P_b Ad^T + Wd (a gemv/ger quadratic form; x_b is done, so its
+            // buffer is the workspace; beats two gemm calls at these sizes)
+            self.p.copy_from(&self.m.wd);
+            self.p
+                .quadform_tr_with_workspace(&mut w.xb, 1.0, &self.m.ad, &w.pb, 1.0);
+            self.layout.rotate_state_vec(&mut self.x, psi, false);
+            self.layout.rotate_state_cov(&mut self.p, psi, false);
+            symmetrize(&mut self.p);
         }
     }
 
@@ -336,8 +365,9 @@ impl KalmanFilter {
         match variance {
             Some(v) => DMatrix::from_diagonal(v),
             None => {
-                let t = self.layout.rotation(self.psi());
-                &t * &self.m.vd * t.transpose()
+                let mut v = self.m.vd.clone();
+                self.layout.rotate_cov(&mut v, self.psi(), false);
+                v
             }
         }
     }
@@ -346,8 +376,13 @@ impl KalmanFilter {
     /// 2n x n). P is a-priori only after [`predict`](Self::predict) or right after
     /// initialization; after a `step` it is a-posteriori.
     pub fn gain(&self, variance: Option<&DVector<f64>>) -> Option<DMatrix<f64>> {
+        self.gain_with_noise(&self.noise_ned(variance))
+    }
+
+    /// [`gain`](Self::gain) with the NED measurement noise already formed.
+    fn gain_with_noise(&self, v: &DMatrix<f64>) -> Option<DMatrix<f64>> {
         let n = self.n();
-        let s = self.p.view((0, 0), (n, n)) + self.noise_ned(variance);
+        let s = self.p.view((0, 0), (n, n)) + v;
         let chol = s.cholesky()?;
         let pct = self.p.columns(0, n).into_owned();
         // K = P C^T S^-1, S symmetric: K^T = S^-1 C P.
@@ -390,15 +425,20 @@ impl KalmanFilter {
                 gate_sigma: self.gate_sigma,
             });
         }
-        let k = self.gain(variance).ok_or(RejectReason::Singular)?;
+        let k = self.gain_with_noise(&v).ok_or(RejectReason::Singular)?;
         self.x += &k * &nu;
-        // Joseph form: P = (I - K C) P (I - K C)^T + K V K^T.
-        let mut ikc = DMatrix::identity(2 * n, 2 * n);
-        {
-            let mut kc = ikc.columns_mut(0, n);
-            kc -= &k;
-        }
-        self.p = symmetric(&ikc * &self.p * ikc.transpose() + &k * v * k.transpose());
+        // Joseph form: P = (I - K C) P (I - K C)^T + K V K^T. C = [I 0] (checked in `new`),
+        // so each factor I - K C is applied as a rank-n update: M (I - K C)^T = M - M C^T K^T
+        // with M C^T the first n columns of M (and likewise from the left).
+        let w = &mut self.work;
+        let kt = k.transpose();
+        w.tmp.copy_from(&self.p);
+        w.tmp.gemm(-1.0, &k, &self.p.rows(0, n), 1.0);
+        self.p.copy_from(&w.tmp);
+        self.p.gemm(-1.0, &w.tmp.columns(0, n), &kt, 1.0);
+        let kv = &k * v;
+        self.p.gemm(1.0, &kv, &kt, 1.0);
+        symmetrize(&mut self.p);
         Ok(Innovation {
             innovation: nu,
             normalized,
@@ -472,8 +512,16 @@ impl KalmanFilter {
     }
 }
 
-fn symmetric(p: DMatrix<f64>) -> DMatrix<f64> {
-    (&p + p.transpose()) * 0.5
+/// P <- (P + P^T) / 2 in place (the diagonal is unchanged).
+fn symmetrize(p: &mut DMatrix<f64>) {
+    let n = p.nrows();
+    for c in 0..n {
+        for r in 0..c {
+            let m = (p[(r, c)] + p[(c, r)]) * 0.5;
+            p[(r, c)] = m;
+            p[(c, r)] = m;
+        }
+    }
 }
 
 fn check_values(
