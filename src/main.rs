@@ -29,6 +29,10 @@ enum Command {
     /// Print the controller design for a configuration: gains, poles, predicted RMS,
     /// the Kalman filter floor and a step check against the thrust limits.
     Design(DesignArgs),
+    /// Run the paper's experiments headless (daemon core and simulator in one process, in
+    /// lockstep): one run to CSV, or the whole evidence set (Monte Carlo, sweeps, figures,
+    /// tables) that docs/results.md shows.
+    Scenario(holdfast::evidence::cli::ScenarioArgs),
 }
 
 #[derive(Args, Debug, Clone, Default)]
@@ -76,6 +80,7 @@ fn main() -> ExitCode {
     match cli.command {
         Some(Command::Design(args)) => design(args),
         Some(Command::Run(args)) => run(args),
+        Some(Command::Scenario(args)) => holdfast::evidence::cli::main(args),
         None => run(cli.run),
     }
 }
