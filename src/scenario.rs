@@ -146,6 +146,8 @@ pub struct Row {
     pub tau: [f64; 3],
     /// Sum over thrusters of |thrust|, N.
     pub thrust_abs_sum_n: f64,
+    /// Some thruster is commanded at its limit (|command| >= 0.99).
+    pub thruster_at_limit: bool,
 }
 
 /// A finished run.
@@ -170,6 +172,9 @@ pub fn scenario_config(base: &Config, s: &Scenario) -> Config {
     c.sitl.truth.mass_scale *= s.mass_scale;
     c.sitl.truth.added_mass_scale *= s.mass_scale;
     c.sitl.truth.damping_scale *= s.damping_scale;
+    // `[sitl.truth] mass_scale` scales the weight too; keep the trim (weight - buoyancy) of the
+    // nominal vehicle so the sweep is an inertia mismatch, not a large buoyancy fault.
+    c.sitl.truth.buoyancy_offset_n += base.vehicle.weight_n * (s.mass_scale - 1.0);
     c
 }
 
@@ -329,6 +334,7 @@ pub fn run(base: &Config, s: &Scenario) -> anyhow::Result<Trace> {
             setpoint,
             tau: [tau[0], tau[1], tau[5]],
             thrust_abs_sum_n: truth.thrust_n.iter().map(|x| x.abs()).sum(),
+            thruster_at_limit: truth.command.iter().any(|c| c.abs() >= 0.99),
         });
         if k < periods {
             sim.advance(&controls);
@@ -359,7 +365,7 @@ pub fn csv(trace: &Trace) -> String {
     let mut s = String::with_capacity(trace.rows.len() * 200);
     s.push_str(
         "t_s,truth_x_m,truth_y_m,truth_psi_rad,meas_x_m,meas_y_m,meas_psi_rad,\
-         est_x_m,est_y_m,est_psi_rad,sp_x_m,sp_y_m,sp_psi_rad,tau_x_n,tau_y_n,tau_n_nm,thrust_abs_sum_n\n",
+         est_x_m,est_y_m,est_psi_rad,sp_x_m,sp_y_m,sp_psi_rad,tau_x_n,tau_y_n,tau_n_nm,thrust_abs_sum_n,thruster_at_limit\n",
     );
     let opt = |s: &mut String, v: Option<[f64; 3]>| match v {
         Some([a, b, c]) => {
@@ -378,8 +384,12 @@ pub fn csv(trace: &Trace) -> String {
         opt(&mut s, r.setpoint);
         let _ = writeln!(
             s,
-            ",{:.6},{:.6},{:.6},{:.6}",
-            r.tau[0], r.tau[1], r.tau[2], r.thrust_abs_sum_n
+            ",{:.6},{:.6},{:.6},{:.6},{}",
+            r.tau[0],
+            r.tau[1],
+            r.tau[2],
+            r.thrust_abs_sum_n,
+            u8::from(r.thruster_at_limit)
         );
     }
     s
@@ -418,6 +428,8 @@ pub struct Metrics {
     pub impulse_moment_nms: f64,
     /// Fraction of the run any generalized force sits at its limit (within 1 %).
     pub saturated_fraction: f64,
+    /// Fraction of the steady window some thruster is commanded at its limit.
+    pub thruster_limited_fraction: f64,
     /// Everything finite.
     pub finite: bool,
 }
@@ -456,6 +468,7 @@ pub fn metrics(trace: &Trace) -> Metrics {
     let (mut ne, mut see, mut seh) = (0usize, 0.0, 0.0);
     let (mut sf, mut sm) = (0.0, 0.0);
     let mut sat = 0usize;
+    let mut thr = 0usize;
     for r in rows {
         let e = err(r);
         let fxy = r.tau[0].hypot(r.tau[1]);
@@ -480,6 +493,7 @@ pub fn metrics(trace: &Trace) -> Metrics {
             sy += e[1];
             spsi += e[2];
             m.max_radial_m = m.max_radial_m.max(rad2.sqrt());
+            thr += usize::from(r.thruster_at_limit);
             sf += fxy * fxy;
             sm += r.tau[2] * r.tau[2];
             if let Some(est) = r.estimate {
@@ -500,6 +514,7 @@ pub fn metrics(trace: &Trace) -> Metrics {
     m.rms_estimate_m = (see / nef).sqrt();
     m.rms_estimate_heading_rad = (seh / nef).sqrt();
     m.saturated_fraction = sat as f64 / rows.len().max(1) as f64;
+    m.thruster_limited_fraction = thr as f64 / nf;
     // Settling: 1 s moving mean of the radial error.
     let w = ((1.0 / dt).round() as usize).max(1);
     let radial: Vec<f64> = rows

@@ -126,6 +126,8 @@ pub struct Summary {
     pub impulse_force_ns: f64,
     pub impulse_moment_nms: f64,
     pub saturated_pct: f64,
+    /// Mean % of the steady window some thruster is at its limit.
+    pub thruster_limited_pct: f64,
     pub all_finite: bool,
 }
 
@@ -157,6 +159,7 @@ pub fn summarize(ms: &[Metrics]) -> Summary {
         impulse_force_ns: mean_sd(&col(&|m| m.impulse_force_ns)).0,
         impulse_moment_nms: mean_sd(&col(&|m| m.impulse_moment_nms)).0,
         saturated_pct: 100.0 * mean_sd(&col(&|m| m.saturated_fraction)).0,
+        thruster_limited_pct: 100.0 * mean_sd(&col(&|m| m.thruster_limited_fraction)).0,
         all_finite: ms.iter().all(|m| m.finite),
     }
 }
@@ -167,6 +170,19 @@ pub const STABLE_MAX_RADIAL_M: f64 = 0.5;
 impl Summary {
     pub fn stable(&self) -> bool {
         self.all_finite && self.max_radial_m < STABLE_MAX_RADIAL_M
+    }
+
+    /// "yes", or why not: the thrusters at their limit most of the steady window means the
+    /// environment asks for more thrust than the vehicle has (no law can hold), not a loop
+    /// instability.
+    pub fn verdict(&self) -> &'static str {
+        if self.stable() {
+            "yes"
+        } else if self.all_finite && self.thruster_limited_pct > 50.0 {
+            "thrust-limited"
+        } else {
+            "**no**"
+        }
     }
 }
 
@@ -315,13 +331,13 @@ pub fn mismatch(
 
 pub fn mismatch_table(rows: &[(f64, f64, Summary)]) -> String {
     let mut t = String::from(
-        "| mass × | damping × | N | bias, mm | RMS radial, m | max radial (steady), m | RMS heading, rad | settling, s (never) | peak X/Y, N | stable |\n\
-         |---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
+        "| mass × | damping × | N | bias, mm | RMS radial, m | max radial (steady), m | RMS heading, rad | settling, s (never) | peak X/Y, N | thruster at limit, % | holds (max < 0.5 m) |\n\
+         |---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
     );
     for (ms, ds, s) in rows {
         let _ = writeln!(
             t,
-            "| {ms} | {ds} | {} | {:.2} | {:.4} | {:.4} | {:.4} | {} ({}) | {:.0} | {} |",
+            "| {ms} | {ds} | {} | {:.2} | {:.4} | {:.4} | {:.4} | {} ({}) | {:.0} | {:.1} | {} |",
             s.n,
             1e3 * s.bias_m,
             s.rms_radial_m.0,
@@ -330,7 +346,8 @@ pub fn mismatch_table(rows: &[(f64, f64, Summary)]) -> String {
             opt(s.settling_s, 1),
             s.never_settled,
             s.peak_force_n,
-            if s.stable() { "yes" } else { "**no**" }
+            s.thruster_limited_pct,
+            s.verdict()
         );
     }
     t
@@ -375,7 +392,7 @@ pub fn current_sweep(config: &Config, seeds: u64, jobs: usize) -> anyhow::Result
 
 pub fn current_table(rows: &CurrentRows) -> String {
     let mut t = String::from(
-        "| law | current, m/s | N per direction | bias, mm (worst direction) | RMS radial, m (mean / worst) | RMS heading, rad (worst) | peak X/Y, N | at a limit, % (worst) | stable in all 8 directions |\n\
+        "| law | current, m/s | N per direction | bias, mm (worst direction) | RMS radial, m (mean / worst) | RMS heading, rad (worst) | peak X/Y, N | thruster at limit, % (worst) | holds in all 8 directions (max < 0.5 m) |\n\
          |---|---:|---:|---:|---:|---:|---:|---:|---|\n",
     );
     for (m, v, dirs) in rows {
@@ -392,21 +409,30 @@ pub fn current_table(rows: &CurrentRows) -> String {
             worst(&|s| s.rms_radial_m.0),
             worst(&|s| s.rms_heading_rad.0),
             worst(&|s| s.peak_force_n),
-            worst(&|s| s.saturated_pct),
-            if dirs
-                .iter()
-                .all(|s| s.all_finite && s.max_radial_m.is_finite())
-                && matches!(m, ControlMode::Lqg)
-            {
-                "finite (offset by design)"
-            } else if dirs.iter().all(Summary::stable) {
-                "yes"
+            worst(&|s| s.thruster_limited_pct),
+            if matches!(m, ControlMode::Lqg) && dirs.iter().all(|s| s.all_finite) {
+                "finite; off target by design".to_string()
             } else {
-                "**no**"
+                verdicts(dirs)
             }
         );
     }
     t
+}
+
+/// "yes" if every direction holds, else the directions that do not and why.
+fn verdicts(dirs: &[Summary]) -> String {
+    let bad: Vec<String> = dirs
+        .iter()
+        .zip(CURRENT_DIRS.iter())
+        .filter(|(s, _)| !s.stable())
+        .map(|(s, d)| format!("{d:.0}°: {}", s.verdict()))
+        .collect();
+    if bad.is_empty() {
+        "yes".to_string()
+    } else {
+        bad.join(", ")
+    }
 }
 
 pub fn design_table(design: &Design) -> String {
