@@ -511,6 +511,9 @@ fn write(path: &Path, text: &str) -> anyhow::Result<()> {
     std::fs::write(path, text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
+/// A table and the name of its markers in docs/results.md.
+pub type NamedTable = (&'static str, String);
+
 /// The deterministic tables (Monte Carlo, sweeps, design) for a configuration: the part two
 /// runs must agree on byte for byte.
 pub fn tables(
@@ -518,7 +521,7 @@ pub fn tables(
     seeds: u64,
     sweep_seeds: u64,
     jobs: usize,
-) -> anyhow::Result<(Vec<(&'static str, String)>, f64, f64)> {
+) -> anyhow::Result<(Vec<NamedTable>, f64, f64)> {
     let design = crate::plan::design(config)?;
     let (cells, sim_s, wall_s) = monte_carlo(config, seeds, jobs)?;
     let mis = mismatch(config, sweep_seeds, jobs)?;
