@@ -40,8 +40,7 @@ fn benches(c: &mut Criterion) {
     let dofs = config.controller.dofs.clone();
 
     // --- the whole per-sample path -------------------------------------------------------
-    let mut core =
-        Core::new(config.clone(), &BTreeMap::new()).expect("core start-up");
+    let mut core = Core::new(config.clone(), &BTreeMap::new()).expect("core start-up");
     let t0 = Instant::now();
     let at = |k: u64| t0 + Duration::from_secs_f64(k as f64 * dt_s);
     let gcs = Sender {
