@@ -55,8 +55,11 @@ struct RunArgs {
     /// (.tlog, readable by pymavlink's mavlogdump.py and MAVExplorer).
     #[arg(long, value_name = "FILE")]
     tlog: Option<PathBuf>,
-    /// MAVLink 2 signing key file (64 hex characters). Signing is not available in this
-    /// version yet: with this flag the daemon refuses to start rather than run unsigned.
+    /// MAVLink 2 signing: FILE holds the 32-byte secret as 64 hex characters. Everything sent
+    /// is signed; GCS frames that are unsigned (except `[signing] allow_unsigned`, default
+    /// RADIO_STATUS), wrongly signed or replayed are counted and not acted on. The signing
+    /// timestamp persists in --state-dir (signing.toml); a key rotated by SETUP_SIGNING is
+    /// kept in --state-dir/signing.key and used on the next start while newer than FILE.
     #[arg(long, value_name = "FILE")]
     signing_key: Option<PathBuf>,
 }

@@ -29,6 +29,18 @@ pub const PARAMS_FILE: &str = "params.toml";
 /// File holding the uploaded mission and the local origin.
 pub const MISSION_FILE: &str = "mission.json";
 
+/// File holding the signing timestamp high-water mark (10 µs units since 2015), written ahead
+/// of use so a restart never reuses a timestamp.
+pub const SIGNING_FILE: &str = "signing.toml";
+/// File holding a key rotated by SETUP_SIGNING (64 hex characters, mode 0600).
+pub const SIGNING_KEY_FILE: &str = "signing.key";
+
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SavedSigning {
+    timestamp: u64,
+}
+
 /// What persists of the mission service: the items as uploaded and the global origin.
 #[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -139,6 +151,46 @@ impl StateDir {
             })
     }
 
+    /// The persisted signing timestamp; `None` if there is none yet.
+    pub fn load_signing_timestamp(&self) -> Result<Option<u64>, StateError> {
+        let path = self.dir.join(SIGNING_FILE);
+        let text = match fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => {
+                return Err(StateError::Io {
+                    path,
+                    reason: format!("cannot read: {e}"),
+                });
+            }
+        };
+        let saved: SavedSigning = toml::from_str(&text).map_err(|e| StateError::Corrupt {
+            path: path.clone(),
+            reason: e.message().to_string(),
+        })?;
+        Ok(Some(saved.timestamp))
+    }
+
+    /// Replaces the persisted signing timestamp atomically.
+    pub fn save_signing_timestamp(&self, timestamp: u64) -> Result<(), StateError> {
+        let text = format!(
+            "# MAVLink 2 signing timestamp high-water mark, 10 us units since 2015-01-01 UTC.\n\
+             # The daemon never signs with a timestamp at or below it after a restart.\n\
+             timestamp = {timestamp}\n"
+        );
+        write_atomic(&self.dir.join(SIGNING_FILE), text.as_bytes())
+    }
+
+    /// Path of the key a SETUP_SIGNING rotated to.
+    pub fn signing_key_path(&self) -> PathBuf {
+        self.dir.join(SIGNING_KEY_FILE)
+    }
+
+    /// Writes a rotated key (owner-only permissions, atomically).
+    pub fn save_signing_key(&self, hex: &str) -> Result<(), StateError> {
+        write_atomic_private(&self.signing_key_path(), format!("{hex}\n").as_bytes())
+    }
+
     /// Replaces the saved mission atomically.
     pub fn save_mission(&self, mission: &SavedMission) -> Result<(), StateError> {
         let path = self.dir.join(MISSION_FILE);
@@ -152,6 +204,16 @@ impl StateDir {
 
 /// Writes `bytes` to `path` so that a crash leaves either the old or the new content.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StateError> {
+    write_atomic_mode(path, bytes, false)
+}
+
+/// [`write_atomic`] for secrets: the file is readable by its owner only (mode 0600 on Unix)
+/// from the moment it is created.
+pub fn write_atomic_private(path: &Path, bytes: &[u8]) -> Result<(), StateError> {
+    write_atomic_mode(path, bytes, true)
+}
+
+fn write_atomic_mode(path: &Path, bytes: &[u8], private: bool) -> Result<(), StateError> {
     let io = |reason: String| StateError::Io {
         path: path.to_path_buf(),
         reason,
@@ -163,7 +225,18 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StateError> {
         .unwrap_or_else(|| "state".to_string());
     let tmp = dir.join(format!(".{file_name}.tmp-{}", std::process::id()));
     let result = (|| -> std::io::Result<()> {
-        let mut f = fs::File::create(&tmp)?;
+        let mut options = fs::OpenOptions::new();
+        options.write(true).create(true).truncate(true);
+        #[cfg(unix)]
+        if private {
+            use std::os::unix::fs::OpenOptionsExt as _;
+            // A leftover temp file would keep its old mode: start from none.
+            let _ = fs::remove_file(&tmp);
+            options.mode(0o600);
+        }
+        #[cfg(not(unix))]
+        let _ = private;
+        let mut f = options.open(&tmp)?;
         f.write_all(bytes)?;
         f.sync_all()?;
         drop(f);

@@ -17,6 +17,7 @@ pub struct Config {
     pub estimator: Estimator,
     pub failsafe: Failsafe,
     pub sitl: Sitl,
+    pub signing: Signing,
 }
 
 /// Rigid body, hydrodynamics and thrusters (Fossen 2021, ch. 3 and 6). Body frame FRD with
@@ -252,6 +253,18 @@ pub struct Failsafe {
     pub manual_timeout_s: f64,
 }
 
+/// MAVLink 2 signing policy (used only with `holdfast run --signing-key`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Signing {
+    /// Sign the vehicle link too (and act only on verified vehicle frames).
+    pub vehicle_link: bool,
+    /// MAVLink message names a GCS endpoint may still pass unsigned (e.g. RADIO_STATUS).
+    pub allow_unsigned: Vec<String>,
+}
+
+/// Most entries in `signing.allow_unsigned`: the list is meant to stay short.
+pub const MAX_ALLOW_UNSIGNED: usize = 8;
+
 /// Simulator set-up (only `holdfast-sitl` and `--vehicle sim` use it).
 #[derive(Debug, Clone)]
 pub struct Sitl {
@@ -381,6 +394,7 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
         )?,
     };
     let sitl = validate_sitl(ctx, raw.sitl)?;
+    let signing = validate_signing(ctx, raw.signing)?;
     Ok(Config {
         source: ctx.file.clone(),
         vehicle,
@@ -388,6 +402,39 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
         estimator,
         failsafe,
         sitl,
+        signing,
+    })
+}
+
+fn validate_signing(ctx: &Ctx, s: schema::SigningToml) -> Result<Signing, ConfigError> {
+    let key = "signing.allow_unsigned";
+    if s.allow_unsigned.len() > MAX_ALLOW_UNSIGNED {
+        return Err(ctx.err(
+            key,
+            format!(
+                "{} entries; at most {MAX_ALLOW_UNSIGNED} (the allow-list is meant to be short)",
+                s.allow_unsigned.len()
+            ),
+        ));
+    }
+    for name in &s.allow_unsigned {
+        let ok = !name.is_empty()
+            && name.len() <= 50
+            && name
+                .bytes()
+                .all(|b| b.is_ascii_uppercase() || b.is_ascii_digit() || b == b'_');
+        if !ok {
+            return Err(ctx.err(
+                key,
+                format!(
+                    "{name:?} is not a MAVLink message name (upper case, e.g. \"RADIO_STATUS\")"
+                ),
+            ));
+        }
+    }
+    Ok(Signing {
+        vehicle_link: s.vehicle_link,
+        allow_unsigned: s.allow_unsigned,
     })
 }
 

@@ -16,6 +16,8 @@ pub struct FileToml {
     pub failsafe: FailsafeToml,
     #[serde(default)]
     pub sitl: SitlToml,
+    #[serde(default)]
+    pub signing: SigningToml,
 }
 
 #[derive(Debug, Deserialize)]
@@ -152,6 +154,22 @@ impl Default for FailsafeToml {
         FailsafeToml {
             odometry_timeout_s: 1.0,
             manual_timeout_s: 0.5,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SigningToml {
+    pub vehicle_link: bool,
+    pub allow_unsigned: Vec<String>,
+}
+
+impl Default for SigningToml {
+    fn default() -> Self {
+        SigningToml {
+            vehicle_link: false,
+            allow_unsigned: vec!["RADIO_STATUS".to_string()],
         }
     }
 }

@@ -9,22 +9,133 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
+use mavlink::Message as _;
 use tokio::sync::mpsc;
 
 use super::Options;
 use super::core::{Core, CoreError, Outputs, Route, STREAMED, Sender};
 use super::vehicle::{Vehicle, VehicleInput};
 use crate::config::Config;
-use crate::link::codec::{Decoder, Encoder, FrameError};
+use crate::link::codec::{Decoder, Encoder, FrameError, Signature};
 use crate::link::convert;
+use crate::link::signing::{self, Signing};
 use crate::link::{Endpoint, EndpointUrl, LinkStats};
 use crate::state::StateDir;
-use crate::types::GcsOut;
+use crate::types::{GcsOut, Severity};
 
 /// Period of the housekeeping tick (heartbeat, telemetry, failsafe checks).
 const TICK: Duration = Duration::from_millis(100);
 /// Datagrams queued between the GCS readers and the core before new ones are dropped.
 const GCS_QUEUE: usize = 1024;
+/// At most one "Signing: refused ..." STATUSTEXT per this period.
+const SIGNING_REPORT_PERIOD: Duration = Duration::from_secs(5);
+/// Link id the daemon writes into signatures on the vehicle link; GCS endpoint `i` uses `i + 1`.
+pub const VEHICLE_LINK_ID: u8 = 0;
+
+/// MAVLink 2 signing as configured by `--signing-key` and the `[signing]` section.
+pub struct SigningSetup {
+    pub signing: Arc<Signing>,
+    /// Message ids a GCS endpoint may pass unsigned.
+    pub allow_unsigned: Vec<u32>,
+    /// Sign and verify the vehicle link too.
+    pub vehicle_link: bool,
+}
+
+impl SigningSetup {
+    /// Loads the key (the operator's file, or the one a SETUP_SIGNING rotated to if that is
+    /// newer), starts the clock past the persisted timestamp and persists a fresh reservation
+    /// before anything is signed.
+    pub fn open(
+        key_file: &std::path::Path,
+        config: &Config,
+        state: &StateDir,
+    ) -> anyhow::Result<Self> {
+        let mut key =
+            signing::load_key_file(key_file).map_err(|e| anyhow::anyhow!("--signing-key {e}"))?;
+        let rotated = state.signing_key_path();
+        let modified = |p: &std::path::Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+        if let (Some(r), Some(k)) = (modified(&rotated), modified(key_file))
+            && r > k
+        {
+            key = signing::load_key_file(&rotated).map_err(|e| anyhow::anyhow!("{e}"))?;
+            tracing::info!(
+                "signing: using the key rotated by SETUP_SIGNING ({}), newer than {}",
+                rotated.display(),
+                key_file.display()
+            );
+        }
+        let mut allow_unsigned = Vec::new();
+        for name in &config.signing.allow_unsigned {
+            match <mavlink::dialects::common::MavMessage as mavlink::Message>::message_id_from_name(
+                name,
+            ) {
+                Some(id) => allow_unsigned.push(id),
+                None => anyhow::bail!(
+                    "{}: signing.allow_unsigned: {name:?} is not a MAVLink message of the common dialect",
+                    config.source
+                ),
+            }
+        }
+        let persisted = state.load_signing_timestamp()?.unwrap_or(0);
+        let signing = Arc::new(Signing::new(key, persisted.saturating_add(1)));
+        if let Some(ts) = signing.reservation() {
+            state.save_signing_timestamp(ts)?;
+            signing.reserved(ts);
+        }
+        Ok(SigningSetup {
+            signing,
+            allow_unsigned,
+            vehicle_link: config.signing.vehicle_link,
+        })
+    }
+
+    /// Whether a GCS frame with this signature state may be acted on.
+    fn admits(&self, signature: Signature, message_id: u32) -> bool {
+        match signature {
+            Signature::Verified { .. } => true,
+            // The decoder verifies every signed frame; an unchecked one never reaches here.
+            Signature::Unchecked { .. } => false,
+            Signature::Unsigned => self.allow_unsigned.contains(&message_id),
+        }
+    }
+}
+
+/// Whether a GCS frame may be acted on: always without signing, else by the policy.
+fn admitted(setup: Option<&SigningSetup>, signature: Signature, message_id: u32) -> bool {
+    setup.is_none_or(|s| s.admits(signature, message_id))
+}
+
+/// Refusal counts already reported by STATUSTEXT, and when.
+#[derive(Default)]
+struct SigningReport {
+    reported: (u64, u64, u64),
+    last: Option<Instant>,
+}
+
+impl SigningReport {
+    /// A STATUSTEXT if refusals grew since the last report and the period has passed.
+    fn due(&mut self, now: Instant, stats: &LinkStats) -> Option<GcsOut> {
+        let totals = (stats.unsigned_refused, stats.bad_signature, stats.replayed);
+        if totals == self.reported
+            || self
+                .last
+                .is_some_and(|t| now.saturating_duration_since(t) < SIGNING_REPORT_PERIOD)
+        {
+            return None;
+        }
+        let (u, b, r) = (
+            totals.0.saturating_sub(self.reported.0),
+            totals.1.saturating_sub(self.reported.1),
+            totals.2.saturating_sub(self.reported.2),
+        );
+        self.reported = totals;
+        self.last = Some(now);
+        Some(GcsOut::StatusText {
+            severity: Severity::Warning,
+            text: format!("Signing: refused {u} unsigned, {b} bad, {r} replayed frames"),
+        })
+    }
+}
 
 struct Gcs {
     endpoint: Arc<Endpoint>,
@@ -85,18 +196,16 @@ impl Gcs {
 
 /// Runs until SIGINT/SIGTERM.
 pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
-    if let Some(key) = &options.signing_key {
-        anyhow::bail!(
-            "--signing-key {}: MAVLink 2 signing is not available in this version yet; \
-             refusing to run unsigned when signing was asked for",
-            key.display()
-        );
-    }
     let state_path = options
         .state_dir
         .clone()
         .unwrap_or_else(StateDir::default_path);
     let state = StateDir::open(&state_path)?;
+    let signing_setup = match &options.signing_key {
+        Some(key_file) => Some(SigningSetup::open(key_file, &config, &state)?),
+        None => None,
+    };
+    let signer = signing_setup.as_ref().map(|s| s.signing.clone());
     let saved = state.load_params()?;
     let mut core = Core::new(config.clone(), &saved).map_err(|e| match e {
         CoreError::SavedParam { .. } => anyhow::anyhow!(
@@ -133,15 +242,36 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 .local_addr()
                 .map_or_else(|_| "?".to_string(), |a| a.to_string())
         );
+        let link_id = u8::try_from(gcs.len() + 1).unwrap_or(u8::MAX);
+        let (decoder, encoder) = match &signer {
+            Some(s) => (
+                Decoder::with_signing(s.clone()),
+                Encoder::autopilot().with_signing(s.clone(), link_id),
+            ),
+            None => (Decoder::new(), Encoder::autopilot()),
+        };
         gcs.push(Gcs {
             endpoint: Arc::new(endpoint),
-            decoder: Decoder::new(),
-            encoder: Encoder::autopilot(),
+            decoder,
+            encoder,
             schedule: HashMap::new(),
             last_sent: HashMap::new(),
         });
     }
-    let mut vehicle = Vehicle::open(&options.vehicle, &config, tlog.clone()).await?;
+    let vehicle_signing = signing_setup
+        .as_ref()
+        .filter(|s| s.vehicle_link)
+        .map(|s| s.signing.clone());
+    let mut vehicle =
+        Vehicle::open(&options.vehicle, &config, tlog.clone(), vehicle_signing).await?;
+    if let Some(s) = &signing_setup {
+        tracing::info!(
+            "MAVLink 2 signing on: GCS frames act only if verified (unsigned allowed: {:?}), vehicle link {}",
+            config.signing.allow_unsigned,
+            if s.vehicle_link { "signed" } else { "unsigned" }
+        );
+    }
+    let mut signing_report = SigningReport::default();
     tracing::info!(
         "holdfast {} up: vehicle {}, controller {} at {} Hz over {:?}, state in {}",
         env!("CARGO_PKG_VERSION"),
@@ -197,6 +327,16 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 for r in frames {
                     let (sender, request, ack) = match r {
                         Ok(frame) => {
+                            if !admitted(signing_setup.as_ref(), frame.signature, frame.msg.message_id()) {
+                                tracing::debug!("GCS {from}: unsigned message {} refused", frame.msg.message_id());
+                                gcs[i].decoder.refuse_unsigned();
+                                continue;
+                            }
+                            if let mavlink::dialects::common::MavMessage::SETUP_SIGNING(d) = &frame.msg {
+                                let out = setup_signing(signing_setup.as_ref(), &state, &frame, d);
+                                broadcast(&mut gcs, &out).await;
+                                continue;
+                            }
                             let sender = Sender { system: frame.system_id, component: frame.component_id };
                             if let Some(input) = convert::mission_from_gcs(&frame, links.id(i, from)) {
                                 let outputs = core.on_mission(now, input);
@@ -210,6 +350,12 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                                 }
                                 None => continue,
                             }
+                        }
+                        Err(FrameError::InvalidEnum { header, signature, .. })
+                            if !admitted(signing_setup.as_ref(), signature, header.message_id) =>
+                        {
+                            gcs[i].decoder.refuse_unsigned();
+                            continue;
                         }
                         Err(FrameError::InvalidEnum { header, command: Some(raw), .. }) => {
                             let sender = Sender { system: header.system_id, component: header.component_id };
@@ -261,7 +407,11 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 let unix_usec = std::time::SystemTime::now()
                     .duration_since(std::time::UNIX_EPOCH)
                     .map_or(0, |d| d.as_micros() as u64);
-                let tick_out = core.tick(now, unix_usec, &stats, dropped.load(Ordering::Relaxed));
+                let mut tick_out = core.tick(now, unix_usec, &stats, dropped.load(Ordering::Relaxed));
+                if let Some(s) = &signing_setup {
+                    tick_out.out.extend(signing_report.due(now, &stats));
+                    persist_signing_clock(&s.signing, &state);
+                }
                 if let Some(cmd) = tick_out.command {
                     vehicle.send_command(&cmd).await;
                 }
@@ -286,6 +436,10 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
     }
     if let Some(mission) = core.take_dirty_mission() {
         state.save_mission(&mission)?;
+    }
+    if let Some(s) = &signing_setup {
+        // Every timestamp used is at or below the clock: the next start begins above it.
+        state.save_signing_timestamp(s.signing.clock())?;
     }
     if let Some(t) = &tlog {
         t.flush();
@@ -340,6 +494,81 @@ fn persist(core: &mut Core, state: &StateDir) {
         && let Err(e) = state.save_mission(&mission)
     {
         tracing::error!("{e}");
+    }
+}
+
+/// Keeps the persisted signing timestamp ahead of the clock (a failure is logged; the write
+/// is retried on the next tick).
+fn persist_signing_clock(signing: &Signing, state: &StateDir) {
+    if let Some(ts) = signing.reservation() {
+        match state.save_signing_timestamp(ts) {
+            Ok(()) => signing.reserved(ts),
+            Err(e) => tracing::error!("{e}"),
+        }
+    }
+}
+
+/// SETUP_SIGNING (#256): rotates the key, only from a frame that itself verified (so only a
+/// holder of the current key can change it) and addressed to this system. The new key is
+/// used at once in memory and written to `--state-dir/signing.key` (mode 0600), which the
+/// next start prefers over `--signing-key` while it is the newer file. An all-zero key
+/// (ArduPilot: "disable signing") is refused: signing cannot be switched off over MAVLink.
+fn setup_signing(
+    setup: Option<&SigningSetup>,
+    state: &StateDir,
+    frame: &crate::link::Frame,
+    d: &mavlink::dialects::common::SETUP_SIGNING_DATA,
+) -> Vec<GcsOut> {
+    let text = |severity, text: String| vec![GcsOut::StatusText { severity, text }];
+    let Some(setup) = setup else {
+        tracing::warn!("SETUP_SIGNING ignored: the daemon runs without --signing-key");
+        return text(
+            Severity::Warning,
+            "Signing: SETUP_SIGNING ignored (no --signing-key)".to_string(),
+        );
+    };
+    if d.target_system != crate::link::OUR_SYSTEM_ID
+        || (d.target_component != 0 && d.target_component != crate::link::OUR_COMPONENT_ID)
+    {
+        return Vec::new();
+    }
+    if !matches!(frame.signature, Signature::Verified { .. }) {
+        // An allow-list must never open this; refused and counted like any unsigned frame.
+        return text(
+            Severity::Warning,
+            "Signing: SETUP_SIGNING refused (not signed with the current key)".to_string(),
+        );
+    }
+    if d.secret_key.iter().all(|b| *b == 0) {
+        return text(
+            Severity::Warning,
+            "Signing: SETUP_SIGNING with an all-zero key refused (signing stays on)".to_string(),
+        );
+    }
+    setup.signing.rotate(d.secret_key, d.initial_timestamp);
+    tracing::warn!(
+        "signing: key rotated by SETUP_SIGNING from {}/{}",
+        frame.system_id,
+        frame.component_id
+    );
+    match state.save_signing_key(&signing::key_to_hex(&d.secret_key)) {
+        Ok(()) => text(
+            Severity::Notice,
+            format!(
+                "Signing: key rotated by {}/{} (saved for restarts)",
+                frame.system_id, frame.component_id
+            ),
+        ),
+        Err(e) => {
+            tracing::error!("{e}");
+            text(
+                Severity::Warning,
+                format!(
+                    "Signing: key rotated by {}/{} in memory only (cannot save it)",
+                    frame.system_id, frame.component_id
+                ),
+            )
+        }
     }
 }
 
@@ -404,6 +633,8 @@ fn add(a: LinkStats, b: LinkStats) -> LinkStats {
         resyncs: a.resyncs + b.resyncs,
         unsupported_flags: a.unsupported_flags + b.unsupported_flags,
         bad_signature: a.bad_signature + b.bad_signature,
+        replayed: a.replayed + b.replayed,
+        unsigned_refused: a.unsigned_refused + b.unsigned_refused,
         ..a
     }
 }

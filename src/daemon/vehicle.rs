@@ -11,7 +11,7 @@ use nalgebra::Vector3;
 use tokio::sync::{mpsc, watch};
 
 use crate::config::Config;
-use crate::link::codec::{Decoder, Encoder};
+use crate::link::codec::{Decoder, Encoder, Signature};
 use crate::link::convert::{self, OdometryAssembler, VehicleFrame};
 use crate::link::{Endpoint, EndpointUrl, LinkStats};
 use crate::types::{Odometry, ThrusterCommand, VehicleStatus};
@@ -41,6 +41,7 @@ impl Vehicle {
         spec: &str,
         config: &Config,
         tlog: Option<std::sync::Arc<crate::link::tlog::Tlog>>,
+        signing: Option<std::sync::Arc<crate::link::signing::Signing>>,
     ) -> anyhow::Result<Vehicle> {
         if spec == "sim" {
             Ok(Vehicle::Sim(SimVehicle::start(config)?))
@@ -53,7 +54,9 @@ impl Vehicle {
             if let Some(t) = tlog {
                 endpoint.set_tap(t);
             }
-            Ok(Vehicle::Mavlink(Box::new(MavlinkVehicle::new(endpoint))))
+            Ok(Vehicle::Mavlink(Box::new(MavlinkVehicle::new(
+                endpoint, signing,
+            ))))
         }
     }
 
@@ -114,11 +117,23 @@ pub struct MavlinkVehicle {
 }
 
 impl MavlinkVehicle {
-    fn new(endpoint: Endpoint) -> Self {
+    /// With `signing` (`[signing] vehicle_link = true`), every frame sent is signed and only
+    /// verified frames are acted on; unsigned ones are counted and dropped.
+    fn new(
+        endpoint: Endpoint,
+        signing: Option<std::sync::Arc<crate::link::signing::Signing>>,
+    ) -> Self {
+        let (decoder, encoder) = match signing {
+            Some(s) => (
+                Decoder::with_signing(s.clone()),
+                Encoder::autopilot().with_signing(s, super::shell::VEHICLE_LINK_ID),
+            ),
+            None => (Decoder::new(), Encoder::autopilot()),
+        };
         MavlinkVehicle {
             endpoint,
-            decoder: Decoder::new(),
-            encoder: Encoder::autopilot(),
+            decoder,
+            encoder,
             assembler: OdometryAssembler::new(50),
             pending: VecDeque::new(),
             source: None,
@@ -141,7 +156,12 @@ impl MavlinkVehicle {
                 }
             };
             let datagram = &self.buf[..n];
+            let verifies = self.decoder.verifies();
             for frame in self.decoder.decode(datagram).into_iter().flatten() {
+                if verifies && !matches!(frame.signature, Signature::Verified { .. }) {
+                    self.decoder.refuse_unsigned();
+                    continue;
+                }
                 let input = match convert::vehicle_frame(&frame) {
                     VehicleFrame::Odometry(r) => {
                         self.source = Some((from, frame.system_id, frame.component_id));

@@ -7,7 +7,9 @@
 use std::sync::Arc;
 
 use mavlink::dialects::common::{MavMessage, MavResult};
-use mavlink::{MAVLinkV2MessageRaw, MavlinkVersion, Message, SigningData, calculate_crc};
+use mavlink::{MAVLinkV2MessageRaw, MavlinkVersion, Message, calculate_crc};
+
+use super::signing::{SignatureFault, Signing};
 
 /// MAVLink 1 start-of-frame marker.
 pub const STX_V1: u8 = 0xFE;
@@ -105,8 +107,11 @@ pub enum FrameError {
     UnknownMessageId { header: FrameHeader },
     #[error("bad CRC on message id {}", header.message_id)]
     BadCrc { header: FrameHeader },
-    #[error("bad or replayed signature on message id {}", header.message_id)]
-    BadSignature { header: FrameHeader },
+    #[error("message id {}: {fault}", header.message_id)]
+    BadSignature {
+        header: FrameHeader,
+        fault: SignatureFault,
+    },
     #[error("message id {}: {enum_type} has no value {value}", header.message_id)]
     InvalidEnum {
         header: FrameHeader,
@@ -114,6 +119,8 @@ pub enum FrameError {
         value: u64,
         /// Set for COMMAND_LONG / COMMAND_INT, which still need an ACK.
         command: Option<RawCommand>,
+        /// The frame's signature state: act on it only under the same policy as a [`Frame`].
+        signature: Signature,
     },
     #[error("message id {}: {reason}", header.message_id)]
     Malformed { header: FrameHeader, reason: String },
@@ -132,7 +139,13 @@ pub struct LinkStats {
     /// Number of such skipped runs.
     pub resyncs: u64,
     pub unsupported_flags: u64,
+    /// Signed frames with a wrong MAC (wrong key or altered).
     pub bad_signature: u64,
+    /// Signed frames with a good MAC but a replayed or stale timestamp.
+    pub replayed: u64,
+    /// Unsigned frames refused by the link's signing policy (counted by the caller,
+    /// [`Decoder::refuse_unsigned`]).
+    pub unsigned_refused: u64,
     pub invalid_enum: u64,
     pub malformed: u64,
 }
@@ -151,7 +164,11 @@ impl LinkStats {
                 FrameError::UnsupportedFlags { .. } => self.unsupported_flags += 1,
                 FrameError::UnknownMessageId { .. } => self.unknown_id += 1,
                 FrameError::BadCrc { .. } => self.bad_crc += 1,
-                FrameError::BadSignature { .. } => self.bad_signature += 1,
+                FrameError::BadSignature {
+                    fault: SignatureFault::BadMac,
+                    ..
+                } => self.bad_signature += 1,
+                FrameError::BadSignature { .. } => self.replayed += 1,
                 FrameError::InvalidEnum { .. } => self.invalid_enum += 1,
                 FrameError::Malformed { .. } => self.malformed += 1,
             },
@@ -166,6 +183,8 @@ impl LinkStats {
             + self.resyncs
             + self.unsupported_flags
             + self.bad_signature
+            + self.replayed
+            + self.unsigned_refused
             + self.malformed
     }
 
@@ -199,6 +218,10 @@ impl LinkStats {
                 .unsupported_flags
                 .saturating_sub(earlier.unsupported_flags),
             bad_signature: self.bad_signature.saturating_sub(earlier.bad_signature),
+            replayed: self.replayed.saturating_sub(earlier.replayed),
+            unsigned_refused: self
+                .unsigned_refused
+                .saturating_sub(earlier.unsigned_refused),
             invalid_enum: self.invalid_enum.saturating_sub(earlier.invalid_enum),
             malformed: self.malformed.saturating_sub(earlier.malformed),
         }
@@ -208,7 +231,7 @@ impl LinkStats {
 /// Decodes datagrams and keeps the link's counters.
 #[derive(Default)]
 pub struct Decoder {
-    signing: Option<Arc<SigningData>>,
+    signing: Option<Arc<Signing>>,
     stats: LinkStats,
 }
 
@@ -218,8 +241,8 @@ impl Decoder {
         Self::default()
     }
 
-    /// A decoder that verifies every signed frame with `signing` (key and replay window).
-    pub fn with_signing(signing: Arc<SigningData>) -> Self {
+    /// A decoder that verifies every signed frame with `signing` (key and replay windows).
+    pub fn with_signing(signing: Arc<Signing>) -> Self {
         Self {
             signing: Some(signing),
             stats: LinkStats::default(),
@@ -234,6 +257,16 @@ impl Decoder {
     pub fn stats(&self) -> &LinkStats {
         &self.stats
     }
+
+    /// Whether signed frames are verified.
+    pub fn verifies(&self) -> bool {
+        self.signing.is_some()
+    }
+
+    /// Counts an unsigned frame the caller refused under its signing policy.
+    pub fn refuse_unsigned(&mut self) {
+        self.stats.unsigned_refused += 1;
+    }
 }
 
 /// Walks every frame in one datagram (MAVLink 1 and 2). Never panics; each fault is returned
@@ -241,7 +274,7 @@ impl Decoder {
 pub fn decode_datagram(
     datagram: &[u8],
     stats: &mut LinkStats,
-    verify: Option<&SigningData>,
+    verify: Option<&Signing>,
 ) -> Vec<Result<Frame, FrameError>> {
     stats.bytes += datagram.len() as u64;
     let mut out = Vec::new();
@@ -299,7 +332,7 @@ fn decode_v1(buf: &[u8]) -> (Result<Frame, FrameError>, usize) {
     (outcome, total)
 }
 
-fn decode_v2(buf: &[u8], verify: Option<&SigningData>) -> (Result<Frame, FrameError>, usize) {
+fn decode_v2(buf: &[u8], verify: Option<&Signing>) -> (Result<Frame, FrameError>, usize) {
     if buf.len() < V2_HEADER_LEN {
         return truncated(V2_HEADER_LEN, buf.len());
     }
@@ -332,18 +365,20 @@ fn decode_v2(buf: &[u8], verify: Option<&SigningData>) -> (Result<Frame, FrameEr
         match verify {
             None => Signature::Unchecked { link_id },
             Some(signing) => {
-                // TODO(signing hardening): the crate's check also advances the replay window;
-                // a per-message unsigned whitelist is the caller's policy on `Signature`.
+                // The unsigned allow-list is the caller's policy on `Signature`.
                 let mut bytes = [0u8; MAX_FRAME_LEN];
                 bytes[..total].copy_from_slice(&buf[..total]);
                 let raw = MAVLinkV2MessageRaw::from_bytes_unparsed(bytes);
                 // Only a frame with a valid CRC may touch the replay window.
                 if !header_known_and_crc_ok(&header, &buf[1..crc_at], &buf[crc_at..crc_at + 2]) {
                     Signature::Unchecked { link_id }
-                } else if signing.verify_signature(&raw) {
-                    Signature::Verified { link_id }
                 } else {
-                    return (Err(FrameError::BadSignature { header }), total);
+                    match signing.verify(&raw) {
+                        Ok(()) => Signature::Verified { link_id },
+                        Err(fault) => {
+                            return (Err(FrameError::BadSignature { header, fault }), total);
+                        }
+                    }
                 }
             }
         }
@@ -398,6 +433,7 @@ fn check_and_parse(
                 enum_type,
                 value,
                 command: raw_command(id, payload),
+                signature,
             })
         }
         Err(e) => Err(FrameError::Malformed {
@@ -487,7 +523,8 @@ pub struct Encoder {
     pub component_id: u8,
     /// Sequence number of the next frame.
     pub seq: u8,
-    signing: Option<Arc<SigningData>>,
+    /// The signer and the link id written into each signature.
+    signing: Option<(Arc<Signing>, u8)>,
 }
 
 impl Encoder {
@@ -505,9 +542,9 @@ impl Encoder {
         Self::new(1, 1)
     }
 
-    /// Signs every frame this encoder produces.
-    pub fn with_signing(mut self, signing: Arc<SigningData>) -> Self {
-        self.signing = Some(signing);
+    /// Signs every frame this encoder produces, with `link_id` in the signature.
+    pub fn with_signing(mut self, signing: Arc<Signing>, link_id: u8) -> Self {
+        self.signing = Some((signing, link_id));
         self
     }
 
@@ -589,9 +626,9 @@ impl Encoder {
         self.seq = self.seq.wrapping_add(1);
         match &self.signing {
             None => buf[..crc_at + CRC_LEN].to_vec(),
-            Some(signing) => {
+            Some((signing, link_id)) => {
                 let mut raw = MAVLinkV2MessageRaw::from_bytes_unparsed(buf);
-                signing.sign_message(&mut raw);
+                signing.sign(&mut raw, *link_id);
                 raw.raw_bytes().to_vec()
             }
         }
@@ -728,7 +765,7 @@ pub fn raw_mission_items(datagram: &[u8]) -> Vec<(FrameHeader, RawMissionItem)> 
 mod tests {
     use super::*;
     use mavlink::dialects::common::*;
-    use mavlink::{MAVLinkV1MessageRaw, MavHeader, SigningConfig};
+    use mavlink::{MAVLinkV1MessageRaw, MavHeader};
 
     fn heartbeat() -> MavMessage {
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -1003,6 +1040,7 @@ mod tests {
             enum_type,
             value,
             command: Some(cmd),
+            ..
         }) = &out[0]
         else {
             panic!("want InvalidEnum with a raw command, got {out:?}")
@@ -1113,15 +1151,13 @@ mod tests {
         }
     }
 
-    fn signing(key: u8) -> Arc<SigningData> {
-        Arc::new(SigningData::from_config(SigningConfig::new(
-            [key; 32], 3, true, false,
-        )))
+    fn signing(key: u8) -> Arc<Signing> {
+        Arc::new(Signing::new([key; 32], 0))
     }
 
     #[test]
     fn signed_frames_parse_and_verify() {
-        let mut enc = Encoder::autopilot().with_signing(signing(7));
+        let mut enc = Encoder::autopilot().with_signing(signing(7), 3);
         let bytes = enc.encode(&odometry());
         assert_eq!(bytes[2] & IFLAG_SIGNED, IFLAG_SIGNED);
 
@@ -1136,12 +1172,22 @@ mod tests {
             Ok(Signature::Verified { link_id: 3 })
         );
         let replay = good.decode(&bytes);
-        assert!(matches!(replay[0], Err(FrameError::BadSignature { .. })));
+        assert!(matches!(
+            replay[0],
+            Err(FrameError::BadSignature {
+                fault: SignatureFault::Replayed,
+                ..
+            })
+        ));
+        assert_eq!(good.stats().replayed, 1);
 
         let mut wrong_key = Decoder::with_signing(signing(8));
         assert!(matches!(
             wrong_key.decode(&bytes)[0],
-            Err(FrameError::BadSignature { .. })
+            Err(FrameError::BadSignature {
+                fault: SignatureFault::BadMac,
+                ..
+            })
         ));
         assert_eq!(wrong_key.stats().bad_signature, 1);
 
@@ -1179,6 +1225,7 @@ mod tests {
                 + s.resyncs
                 + s.unsupported_flags
                 + s.bad_signature
+                + s.replayed
                 + s.invalid_enum
                 + s.malformed
         }

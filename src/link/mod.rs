@@ -5,6 +5,7 @@
 pub mod codec;
 pub mod convert;
 pub mod endpoint;
+pub mod signing;
 pub mod tlog;
 
 pub use codec::{Decoder, Encoder, Frame, FrameError, LinkStats, Outgoing, RawCommand, Version};
