@@ -132,7 +132,8 @@ impl SigningReport {
         self.last = Some(now);
         Some(GcsOut::StatusText {
             severity: Severity::Warning,
-            text: format!("Signing: refused {u} unsigned, {b} bad, {r} replayed frames"),
+            // STATUSTEXT holds 50 characters: "Signing: refused 12 unsig 3 bad 4 replay".
+            text: format!("Signing: refused {u} unsig {b} bad {r} replay"),
         })
     }
 }
