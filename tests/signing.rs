@@ -474,3 +474,106 @@ fn pymavlink_signed_accepted_unsigned_wrong_key_and_replay_refused() {
     d.terminate();
     assert!(d.wait(Duration::from_secs(10)).success());
 }
+
+fn odometry(time_usec: u64) -> MavMessage {
+    MavMessage::ODOMETRY(ODOMETRY_DATA {
+        time_usec,
+        q: [1.0, 0.0, 0.0, 0.0],
+        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+        pose_covariance: [f32::NAN; 21],
+        velocity_covariance: [f32::NAN; 21],
+        ..Default::default()
+    })
+}
+
+/// Signatures of the SET_ACTUATOR_CONTROL_TARGET frames received for `d`.
+fn thruster_answers(sock: &UdpSocket, rx: &mut Decoder, d: Duration) -> Vec<Signature> {
+    let mut out = Vec::new();
+    let deadline = Instant::now() + d;
+    let mut buf = [0u8; 65536];
+    while Instant::now() < deadline {
+        if let Ok((n, _)) = sock.recv_from(&mut buf) {
+            for f in rx.decode(&buf[..n]).into_iter().flatten() {
+                if let MavMessage::SET_ACTUATOR_CONTROL_TARGET(_) = f.msg {
+                    out.push(f.signature);
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn signed_vehicle_link_acts_only_on_verified_odometry() {
+    let dir = temp_dir("sign-vehicle");
+    let key_file = write_key(&dir, "gcs.key", KEY_HEX);
+    let config =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/default.toml"))
+            .expect("default config")
+            .replace("vehicle_link = false", "vehicle_link = true");
+    assert!(config.contains("vehicle_link = true"));
+    let config_file = dir.join("signed-vehicle.toml");
+    std::fs::write(&config_file, config).expect("write config");
+    let vehicle_port = free_udp_port();
+    let gcs = UdpSocket::bind("127.0.0.1:0").expect("bind gcs");
+    let mut cmd = Command::new(holdfast_bin());
+    cmd.arg("run")
+        .arg("--config")
+        .arg(&config_file)
+        .arg("--vehicle")
+        .arg(format!("udpin:127.0.0.1:{vehicle_port}"))
+        .arg("--gcs")
+        .arg(format!("udpout:{}", gcs.local_addr().expect("addr")))
+        .arg("--state-dir")
+        .arg(dir.join("state"))
+        .arg("--signing-key")
+        .arg(&key_file)
+        .env("RUST_LOG", "warn");
+    let mut d = ChildGuard::spawn("holdfast", cmd);
+    // Up once it is heard on the GCS side.
+    gcs.set_read_timeout(Some(Duration::from_secs(20)))
+        .expect("timeout");
+    let mut buf = [0u8; 2048];
+    gcs.recv_from(&mut buf).expect("the daemon is up");
+
+    let vehicle = UdpSocket::bind("127.0.0.1:0").expect("bind vehicle");
+    vehicle
+        .set_read_timeout(Some(Duration::from_millis(50)))
+        .expect("timeout");
+    let to = ("127.0.0.1", vehicle_port);
+    let mut rx = Decoder::with_signing(signer(KEY_HEX));
+
+    // Unsigned odometry: not acted on, so no thruster command comes back.
+    let mut plain = Encoder::new(1, 197);
+    for i in 0..20u64 {
+        vehicle
+            .send_to(&plain.encode(&odometry(1_000_000 + i * 20_000)), to)
+            .expect("send");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let answers = thruster_answers(&vehicle, &mut rx, Duration::from_millis(500));
+    assert!(
+        answers.is_empty(),
+        "answered unsigned odometry: {answers:?}"
+    );
+
+    // Signed odometry: answered, and the answer is signed.
+    let mut signed = Encoder::new(1, 197).with_signing(signer(KEY_HEX), 5);
+    for i in 0..20u64 {
+        vehicle
+            .send_to(&signed.encode(&odometry(2_000_000 + i * 20_000)), to)
+            .expect("send");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let answers = thruster_answers(&vehicle, &mut rx, Duration::from_millis(500));
+    assert!(!answers.is_empty(), "no answer to signed odometry");
+    assert!(
+        answers
+            .iter()
+            .all(|s| matches!(s, Signature::Verified { link_id: 0 })),
+        "{answers:?}"
+    );
+    d.terminate();
+    assert!(d.wait(Duration::from_secs(10)).success());
+}
