@@ -503,8 +503,10 @@ fn manual_sticks_drive_the_thrusters_and_their_loss_stops_them() {
         ..Default::default()
     });
     let mut last = None;
-    for _ in 0..10 {
+    for _ in 0..20 {
         gcs.send(&sticks);
+        // Let the GCS datagram be read before the sample (the vehicle link has priority).
+        std::thread::sleep(Duration::from_millis(10));
         t += 20_000;
         v.odometry(t, 0.0, 0.0, 0.0);
         last = Some(v.answer(t, T));
