@@ -322,8 +322,9 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
     tokio::pin!(shutdown);
 
     loop {
+        // Not `biased`: branches are polled from a random start, so a flood on one link
+        // (junk on the vehicle port, say) cannot starve the GCS, the tick or the shutdown.
         tokio::select! {
-            biased;
             _ = &mut shutdown => break,
             input = vehicle.recv() => {
                 let now = Instant::now();
