@@ -475,6 +475,7 @@ mod tests {
             &Failsafe {
                 odometry_timeout_s: 1.0,
                 manual_timeout_s: 0.5,
+                ..Default::default()
             },
             false,
         )
@@ -722,6 +723,7 @@ mod tests {
             &Failsafe {
                 odometry_timeout_s: 1.0,
                 manual_timeout_s: 0.5,
+                ..Default::default()
             },
             true,
         );
@@ -894,6 +896,7 @@ mod tests {
             &Failsafe {
                 odometry_timeout_s: f64::NAN,
                 manual_timeout_s: 0.5,
+                ..Default::default()
             },
             false,
         );

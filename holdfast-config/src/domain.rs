@@ -53,6 +53,9 @@ pub struct Thruster {
     pub time_constant_s: f64,
     /// Normalized commands with |u| below this produce no thrust.
     pub deadband: f64,
+    /// The autopilot allocates over healthy thrusters only (`THR<i>_HEALTHY`); a thruster
+    /// marked unhealthy gets command 0. The simulator ignores it (`sitl.faults` kills one).
+    pub healthy: bool,
 }
 
 /// Skew-symmetric cross-product matrix S(a), S(a) b = a x b (Fossen 2021 eq. 2.10).
@@ -250,6 +253,71 @@ pub struct Failsafe {
     pub odometry_timeout_s: f64,
     /// MANUAL without MANUAL_CONTROL for this long: zero thrust and a STATUSTEXT, s.
     pub manual_timeout_s: f64,
+    /// No message from any ground station for this long while armed: `gcs_action`, s;
+    /// 0 disables the GCS failsafe.
+    pub gcs_timeout_s: f64,
+    pub gcs_action: GcsAction,
+    /// This many consecutive odometry samples with identical values (while noise is reported
+    /// or thrust applied) mean a frozen sensor: refused from then on.
+    pub frozen_samples: u32,
+    /// This many consecutive samples refused by the innovation gate: stage 1 of the
+    /// position-jump failsafe (STATUSTEXT, hold on the prediction). Stage 2 is
+    /// `odometry_timeout_s` without a fused sample: SURFACE.
+    pub gate_warn_samples: u32,
+}
+
+impl Default for Failsafe {
+    /// The documented defaults (`config/default.toml`).
+    fn default() -> Self {
+        Failsafe {
+            odometry_timeout_s: 1.0,
+            manual_timeout_s: 0.5,
+            gcs_timeout_s: 5.0,
+            gcs_action: GcsAction::PosHold,
+            frozen_samples: 10,
+            gate_warn_samples: 10,
+        }
+    }
+}
+
+/// What the GCS link-loss failsafe does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GcsAction {
+    /// STATUSTEXT and log only.
+    Warn,
+    /// Keep station: POSHOLD, GUIDED and AUTO keep their fixed targets; MANUAL (whose sticks
+    /// come over the lost link) switches to POSHOLD.
+    PosHold,
+    /// The failsafe SURFACE (system status CRITICAL).
+    Surface,
+}
+
+impl GcsAction {
+    /// Parameter value: 0 warn, 1 poshold, 2 surface.
+    pub fn param_value(self) -> u8 {
+        match self {
+            GcsAction::Warn => 0,
+            GcsAction::PosHold => 1,
+            GcsAction::Surface => 2,
+        }
+    }
+
+    pub fn from_param(v: f64) -> Option<GcsAction> {
+        match v {
+            x if x == 0.0 => Some(GcsAction::Warn),
+            x if x == 1.0 => Some(GcsAction::PosHold),
+            x if x == 2.0 => Some(GcsAction::Surface),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            GcsAction::Warn => "warn",
+            GcsAction::PosHold => "poshold",
+            GcsAction::Surface => "surface",
+        }
+    }
 }
 
 /// Simulator set-up (only `holdfast-sitl` and `--vehicle sim` use it).
@@ -273,6 +341,44 @@ pub struct Sitl {
     pub initial_yaw_rad: f64,
     pub current: Current,
     pub truth: Truth,
+    pub faults: Faults,
+}
+
+/// Injected faults (`[sitl.faults]`), drawn from their own random stream so a run without
+/// them is bit-identical to one before they existed. Times are simulated seconds; a negative
+/// `*_at_s` means never.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Faults {
+    /// Probability that a delivered sample is sent twice (same time stamp).
+    pub duplicate_probability: f64,
+    /// Probability that the previous sample is sent again after this one (older time stamp).
+    pub reorder_probability: f64,
+    /// From `freeze_at_s` for `freeze_for_s`: the sensor repeats its last values with new
+    /// time stamps (a stuck driver republishing the last fix).
+    pub freeze_at_s: f64,
+    pub freeze_for_s: f64,
+    /// From `nan_at_s` for `nan_for_s`: the position fields are NaN.
+    pub nan_at_s: f64,
+    pub nan_for_s: f64,
+    /// From `jump_at_s` for `jump_for_s`: the measured position is offset by `jump_m` (NED).
+    pub jump_at_s: f64,
+    pub jump_for_s: f64,
+    pub jump_m: Vector3<f64>,
+    /// Thruster (1-based, config order; 0 = none) that produces no thrust from `dead_at_s`.
+    pub dead_thruster: usize,
+    pub dead_at_s: f64,
+}
+
+impl Faults {
+    /// Whether any fault is configured.
+    pub fn any(&self) -> bool {
+        self.duplicate_probability > 0.0
+            || self.reorder_probability > 0.0
+            || self.freeze_at_s >= 0.0
+            || self.nan_at_s >= 0.0
+            || self.jump_at_s >= 0.0
+            || self.dead_thruster > 0
+    }
 }
 
 /// Irrotational ocean current in NED.
@@ -366,7 +472,34 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
     let controller = validate_controller(ctx, raw.controller, &vehicle)?;
     let n = controller.dofs.len();
     let estimator = validate_estimator(ctx, raw.estimator, n)?;
+    let gcs_timeout_s = raw.failsafe.gcs_timeout_s;
+    if gcs_timeout_s != 0.0 {
+        ctx.range("failsafe.gcs_timeout_s", gcs_timeout_s, 0.5, 600.0)?;
+    }
+    if !(2..=1000).contains(&raw.failsafe.frozen_samples) {
+        return Err(ctx.err(
+            "failsafe.frozen_samples",
+            format!("must be in [2, 1000], got {}", raw.failsafe.frozen_samples),
+        ));
+    }
+    if !(1..=10000).contains(&raw.failsafe.gate_warn_samples) {
+        return Err(ctx.err(
+            "failsafe.gate_warn_samples",
+            format!(
+                "must be in [1, 10000], got {}",
+                raw.failsafe.gate_warn_samples
+            ),
+        ));
+    }
     let failsafe = Failsafe {
+        gcs_timeout_s,
+        gcs_action: match raw.failsafe.gcs_action {
+            schema::GcsActionToml::Warn => GcsAction::Warn,
+            schema::GcsActionToml::Poshold => GcsAction::PosHold,
+            schema::GcsActionToml::Surface => GcsAction::Surface,
+        },
+        frozen_samples: raw.failsafe.frozen_samples,
+        gate_warn_samples: raw.failsafe.gate_warn_samples,
         odometry_timeout_s: ctx.range(
             "failsafe.odometry_timeout_s",
             raw.failsafe.odometry_timeout_s,
@@ -380,7 +513,7 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
             60.0,
         )?,
     };
-    let sitl = validate_sitl(ctx, raw.sitl)?;
+    let sitl = validate_sitl(ctx, raw.sitl, vehicle.thrusters.len())?;
     Ok(Config {
         source: ctx.file.clone(),
         vehicle,
@@ -439,6 +572,7 @@ fn validate_vehicle(ctx: &Ctx, v: schema::VehicleToml) -> Result<Vehicle, Config
             max_reverse_n: t.max_reverse_n,
             time_constant_s: t.time_constant_s,
             deadband: t.deadband,
+            healthy: t.healthy,
         });
     }
     let vehicle = Vehicle {
@@ -619,7 +753,11 @@ fn validate_estimator(
     })
 }
 
-fn validate_sitl(ctx: &Ctx, s: schema::SitlToml) -> Result<Sitl, ConfigError> {
+fn validate_sitl(
+    ctx: &Ctx,
+    s: schema::SitlToml,
+    raw_thruster_count: usize,
+) -> Result<Sitl, ConfigError> {
     ctx.range("sitl.physics_step_s", s.physics_step_s, 1e-5, 0.05)?;
     ctx.range("sitl.odometry_rate_hz", s.odometry_rate_hz, 1.0, 1000.0)?;
     let period = 1.0 / s.odometry_rate_hz;
@@ -658,6 +796,7 @@ fn validate_sitl(ctx: &Ctx, s: schema::SitlToml) -> Result<Sitl, ConfigError> {
     } else {
         ctx.non_negative("sitl.current.variation_period_s", c.variation_period_s)?;
     }
+    let faults = validate_faults(ctx, &s.faults, raw_thruster_count)?;
     let t = s.truth;
     ctx.range("sitl.truth.mass_scale", t.mass_scale, 0.05, 20.0)?;
     ctx.range("sitl.truth.added_mass_scale", t.added_mass_scale, 0.0, 20.0)?;
@@ -690,11 +829,63 @@ fn validate_sitl(ctx: &Ctx, s: schema::SitlToml) -> Result<Sitl, ConfigError> {
             variation_mps: c.variation_mps,
             variation_period_s: c.variation_period_s,
         },
+        faults,
         truth: Truth {
             mass_scale: t.mass_scale,
             added_mass_scale: t.added_mass_scale,
             damping_scale: t.damping_scale,
             buoyancy_offset_n: t.buoyancy_offset_n,
         },
+    })
+}
+
+fn validate_faults(
+    ctx: &Ctx,
+    f: &schema::FaultsToml,
+    thrusters: usize,
+) -> Result<Faults, ConfigError> {
+    ctx.range(
+        "sitl.faults.duplicate_probability",
+        f.duplicate_probability,
+        0.0,
+        0.99,
+    )?;
+    ctx.range(
+        "sitl.faults.reorder_probability",
+        f.reorder_probability,
+        0.0,
+        0.99,
+    )?;
+    for (key, at, dur) in [
+        ("freeze", f.freeze_at_s, f.freeze_for_s),
+        ("nan", f.nan_at_s, f.nan_for_s),
+        ("jump", f.jump_at_s, f.jump_for_s),
+    ] {
+        ctx.range(&format!("sitl.faults.{key}_at_s"), at, -1.0, 1e6)?;
+        ctx.range(&format!("sitl.faults.{key}_for_s"), dur, 0.0, 1e6)?;
+    }
+    ctx.each("sitl.faults.jump_m", &f.jump_m, -1e4, 1e4)?;
+    if f.dead_thruster as usize > thrusters {
+        return Err(ctx.err(
+            "sitl.faults.dead_thruster",
+            format!(
+                "must be 0 (none) or a thruster number in [1, {thrusters}], got {}",
+                f.dead_thruster
+            ),
+        ));
+    }
+    ctx.range("sitl.faults.dead_at_s", f.dead_at_s, 0.0, 1e6)?;
+    Ok(Faults {
+        duplicate_probability: f.duplicate_probability,
+        reorder_probability: f.reorder_probability,
+        freeze_at_s: f.freeze_at_s,
+        freeze_for_s: f.freeze_for_s,
+        nan_at_s: f.nan_at_s,
+        nan_for_s: f.nan_for_s,
+        jump_at_s: f.jump_at_s,
+        jump_for_s: f.jump_for_s,
+        jump_m: v3(f.jump_m),
+        dead_thruster: f.dead_thruster as usize,
+        dead_at_s: f.dead_at_s,
     })
 }

@@ -54,6 +54,8 @@ pub struct ThrusterToml {
     pub time_constant_s: f64,
     #[serde(default)]
     pub deadband: f64,
+    #[serde(default = "default_true")]
+    pub healthy: bool,
 }
 
 fn default_thruster_tau() -> f64 {
@@ -145,6 +147,10 @@ fn default_gate() -> f64 {
 pub struct FailsafeToml {
     pub odometry_timeout_s: f64,
     pub manual_timeout_s: f64,
+    pub gcs_timeout_s: f64,
+    pub gcs_action: GcsActionToml,
+    pub frozen_samples: u32,
+    pub gate_warn_samples: u32,
 }
 
 impl Default for FailsafeToml {
@@ -152,8 +158,24 @@ impl Default for FailsafeToml {
         FailsafeToml {
             odometry_timeout_s: 1.0,
             manual_timeout_s: 0.5,
+            gcs_timeout_s: 5.0,
+            gcs_action: GcsActionToml::Poshold,
+            frozen_samples: 10,
+            gate_warn_samples: 10,
         }
     }
+}
+
+#[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum GcsActionToml {
+    Warn,
+    Poshold,
+    Surface,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 #[derive(Debug, Deserialize)]
@@ -176,6 +198,42 @@ pub struct SitlToml {
     pub initial_yaw_rad: f64,
     pub current: CurrentToml,
     pub truth: TruthToml,
+    pub faults: FaultsToml,
+}
+
+/// `[sitl.faults]`: injected sensor and actuator faults (all off by default).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FaultsToml {
+    pub duplicate_probability: f64,
+    pub reorder_probability: f64,
+    pub freeze_at_s: f64,
+    pub freeze_for_s: f64,
+    pub nan_at_s: f64,
+    pub nan_for_s: f64,
+    pub jump_at_s: f64,
+    pub jump_for_s: f64,
+    pub jump_m: [f64; 3],
+    pub dead_thruster: u32,
+    pub dead_at_s: f64,
+}
+
+impl Default for FaultsToml {
+    fn default() -> Self {
+        FaultsToml {
+            duplicate_probability: 0.0,
+            reorder_probability: 0.0,
+            freeze_at_s: -1.0,
+            freeze_for_s: 0.0,
+            nan_at_s: -1.0,
+            nan_for_s: 0.0,
+            jump_at_s: -1.0,
+            jump_for_s: 0.0,
+            jump_m: [0.0; 3],
+            dead_thruster: 0,
+            dead_at_s: 0.0,
+        }
+    }
 }
 
 impl Default for SitlToml {
@@ -198,6 +256,7 @@ impl Default for SitlToml {
             initial_yaw_rad: 0.0,
             current: CurrentToml::default(),
             truth: TruthToml::default(),
+            faults: FaultsToml::default(),
         }
     }
 }
