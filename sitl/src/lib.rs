@@ -9,6 +9,7 @@
 //! - [`thrusters`]: command -> thrust (deadband, saturation, lag) -> τ = T f.
 //! - [`environment`]: current (NED) and held white-noise disturbance (body).
 //! - [`sensors`]: odometry sampling with noise, dropout, latency.
+//! - [`faults`]: injected duplicates, reordering, frozen stream, NaN, position jump (`[sitl.faults]`).
 //! - [`sim`]: [`Simulator`], the synchronous API that owns simulated time.
 //! - [`truth_log`]: ground-truth CSV.
 //! - [`link`]: MAVLink 2 over a UDP socket (the only module naming MAVLink types).
@@ -16,6 +17,7 @@
 
 pub mod dynamics;
 pub mod environment;
+pub mod faults;
 pub mod link;
 pub mod runner;
 pub mod sensors;

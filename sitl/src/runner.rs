@@ -39,6 +39,12 @@ pub struct Summary {
     pub samples_dropped: u64,
     pub garbage_frames: u64,
     pub non_finite_commands: u64,
+    /// Injected faults (`[sitl.faults]`).
+    pub samples_duplicated: u64,
+    pub samples_reordered: u64,
+    pub samples_frozen: u64,
+    pub samples_nan: u64,
+    pub samples_jumped: u64,
 }
 
 impl Summary {
@@ -62,7 +68,12 @@ impl fmt::Display for Summary {
         writeln!(f, "samples_sent={}", self.samples_sent)?;
         writeln!(f, "samples_dropped={}", self.samples_dropped)?;
         writeln!(f, "garbage_frames={}", self.garbage_frames)?;
-        write!(f, "non_finite_commands={}", self.non_finite_commands)
+        writeln!(f, "non_finite_commands={}", self.non_finite_commands)?;
+        writeln!(f, "samples_duplicated={}", self.samples_duplicated)?;
+        writeln!(f, "samples_reordered={}", self.samples_reordered)?;
+        writeln!(f, "samples_frozen={}", self.samples_frozen)?;
+        writeln!(f, "samples_nan={}", self.samples_nan)?;
+        write!(f, "samples_jumped={}", self.samples_jumped)
     }
 }
 
@@ -118,10 +129,16 @@ pub fn run<W: Write>(
             link.send_heartbeat()?;
             next_heartbeat_s += HEARTBEAT_PERIOD_S;
         }
-        if let Some(sample) = sim.sample() {
-            // Not sent (no udpin peer yet, or refused): nothing to wait for.
-            let sent = link.send_odometry(&sample)?;
-            summary.samples_sent += u64::from(sent);
+        let deliveries = sim.deliveries();
+        if let Some(sample) = deliveries.first().copied() {
+            // Not sent (no udpin peer yet, or refused): nothing to wait for. Extra deliveries
+            // (injected duplicates, stale re-sends) follow the sample; its answer is awaited.
+            let mut sent = false;
+            for (i, d) in deliveries.iter().enumerate() {
+                let ok = link.send_odometry(d)?;
+                sent |= ok && i == 0;
+                summary.samples_sent += u64::from(ok);
+            }
             if opts.lockstep && sent {
                 match wait_answer(
                     link,
@@ -175,6 +192,11 @@ pub fn run<W: Write>(
     summary.wall_time_s = start.elapsed().as_secs_f64();
     summary.samples_dropped = stats.dropped;
     summary.non_finite_commands = stats.non_finite_commands;
+    summary.samples_duplicated = stats.faults.duplicated;
+    summary.samples_reordered = stats.faults.reordered;
+    summary.samples_frozen = stats.faults.frozen;
+    summary.samples_nan = stats.faults.nan;
+    summary.samples_jumped = stats.faults.jumped;
     summary.garbage_frames = link.stats.garbage;
     Ok(summary)
 }

@@ -9,6 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::dynamics::kinematics::wrap_pi;
 use crate::dynamics::{DynamicsError, Forcing, Model, State};
 use crate::environment::{Current, Disturbance};
+use crate::faults::{FaultInjector, FaultStats};
 use crate::sensors::{NoiseStd, SensorSample, Sensors};
 use crate::thrusters::Thrusters;
 
@@ -18,6 +19,8 @@ const STREAM_DISTURBANCE: u64 = 1;
 const STREAM_NOISE: u64 = 2;
 /// Random stream of the dropouts.
 const STREAM_DROPOUT: u64 = 3;
+/// Random stream of the injected faults (`[sitl.faults]`).
+const STREAM_FAULTS: u64 = 4;
 
 /// Why a simulator cannot be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -72,6 +75,8 @@ pub struct SimStats {
     pub dropped: u64,
     /// Non-finite thruster commands replaced by 0.
     pub non_finite_commands: u64,
+    /// What the fault injector did.
+    pub faults: FaultStats,
 }
 
 /// The simulated vehicle.
@@ -82,6 +87,7 @@ pub struct Simulator {
     current: Current,
     disturbance: Disturbance,
     sensors: Sensors,
+    faults: FaultInjector,
     state: State,
     h_s: f64,
     steps_per_period: u64,
@@ -156,6 +162,7 @@ impl Simulator {
                 s.dropout_probability,
                 latency_periods,
             ),
+            faults: FaultInjector::new(s.faults.clone(), stream(STREAM_FAULTS)),
             state: State::at_rest(Vector6::new(p.x, p.y, p.z, 0.0, 0.0, s.initial_yaw_rad)),
             h_s,
             steps_per_period,
@@ -223,9 +230,27 @@ impl Simulator {
         self.sensors.take(self.k)
     }
 
+    /// The sample due now as the faulty link delivers it (`[sitl.faults]`): empty when
+    /// [`Simulator::sample`] gives none, else the sample (possibly frozen, jumped or NaN)
+    /// first, then any duplicate or stale re-delivery.
+    pub fn deliveries(&mut self) -> Vec<SensorSample> {
+        match self.sample() {
+            Some(s) => self.faults.deliver(s),
+            None => Vec::new(),
+        }
+    }
+
     /// Sets the thruster commands (normalized, `controls[i]` for thruster i) held from now on.
+    /// A thruster killed by `sitl.faults.dead_thruster` gets 0 from `dead_at_s` on.
     pub fn set_command(&mut self, controls: &[f64]) {
-        self.thrusters.set_command(controls);
+        match self.faults.dead_thruster(self.time_s()) {
+            Some(dead) if dead < controls.len() => {
+                let mut c = controls.to_vec();
+                c[dead] = 0.0;
+                self.thrusters.set_command(&c);
+            }
+            _ => self.thrusters.set_command(controls),
+        }
     }
 
     /// Integrates one sensor period with the held command, then draws the next disturbance.
@@ -283,6 +308,7 @@ impl Simulator {
             periods: self.k,
             dropped: self.sensors.dropped(),
             non_finite_commands: self.thrusters.non_finite_commands(),
+            faults: self.faults.stats(),
         }
     }
 }
