@@ -149,7 +149,12 @@ enum Target {
     RefYawAcc,
     FsOdomTmo,
     FsManTmo,
+    FsGcsTmo,
+    FsGcsAct,
+    FsFrzCnt,
+    FsGateCnt,
     ThrFwd(usize),
+    ThrHealthy(usize),
     ThrRev(usize),
     CtrlMode,
     SysId,
@@ -183,6 +188,11 @@ impl Target {
             Target::RefYawAcc => r.max_yaw_accel_radps2,
             Target::FsOdomTmo => c.failsafe.odometry_timeout_s,
             Target::FsManTmo => c.failsafe.manual_timeout_s,
+            Target::FsGcsTmo => c.failsafe.gcs_timeout_s,
+            Target::FsGcsAct => f64::from(c.failsafe.gcs_action.param_value()),
+            Target::FsFrzCnt => f64::from(c.failsafe.frozen_samples),
+            Target::FsGateCnt => f64::from(c.failsafe.gate_warn_samples),
+            Target::ThrHealthy(i) => f64::from(u8::from(th.get(i)?.healthy)),
             Target::ThrFwd(i) => th.get(i)?.max_forward_n,
             Target::ThrRev(i) => th.get(i)?.max_reverse_n,
             Target::CtrlMode => f64::from(k.mode.param_value()),
@@ -222,6 +232,23 @@ impl Target {
             Target::RefYawAcc => put(Some(&mut k.reference.max_yaw_accel_radps2), v),
             Target::FsOdomTmo => put(Some(&mut c.failsafe.odometry_timeout_s), v),
             Target::FsManTmo => put(Some(&mut c.failsafe.manual_timeout_s), v),
+            Target::FsGcsTmo => put(Some(&mut c.failsafe.gcs_timeout_s), v),
+            Target::FsGcsAct => match crate::config::GcsAction::from_param(v) {
+                Some(a) => {
+                    c.failsafe.gcs_action = a;
+                    true
+                }
+                None => false,
+            },
+            Target::FsFrzCnt => {
+                c.failsafe.frozen_samples = v as u32;
+                true
+            }
+            Target::FsGateCnt => {
+                c.failsafe.gate_warn_samples = v as u32;
+                true
+            }
+            Target::ThrHealthy(i) => th.get_mut(i).map(|t| t.healthy = v != 0.0).is_some(),
             Target::ThrFwd(i) => put(th.get_mut(i).map(|t| &mut t.max_forward_n), v),
             Target::ThrRev(i) => put(th.get_mut(i).map(|t| &mut t.max_reverse_n), v),
             Target::CtrlMode => match ControlMode::from_param(v) {
@@ -498,7 +525,7 @@ struct Single {
     target: Target,
 }
 
-const SINGLES_EST_REF_FS: [Single; 10] = [
+const SINGLES_EST_REF_FS: [Single; 14] = [
     Single {
         name: "EST_GATE",
         unit: "sigma",
@@ -589,6 +616,42 @@ const SINGLES_EST_REF_FS: [Single; 10] = [
         effect: Effect::Live,
         target: Target::FsManTmo,
     },
+    Single {
+        name: "FS_GCS_TMO",
+        unit: "s",
+        range: Range::closed(0.0, 600.0),
+        key: Some("failsafe.gcs_timeout_s"),
+        what: "GCS silence that runs FS_GCS_ACT (0 off)",
+        effect: Effect::Live,
+        target: Target::FsGcsTmo,
+    },
+    Single {
+        name: "FS_GCS_ACT",
+        unit: "",
+        range: Range::integer(0.0, 2.0),
+        key: Some("failsafe.gcs_action"),
+        what: "GCS loss: 0 warn, 1 poshold, 2 surface",
+        effect: Effect::Live,
+        target: Target::FsGcsAct,
+    },
+    Single {
+        name: "FS_FRZ_CNT",
+        unit: "",
+        range: Range::integer(2.0, 1000.0),
+        key: Some("failsafe.frozen_samples"),
+        what: "identical odometry samples = frozen",
+        effect: Effect::Live,
+        target: Target::FsFrzCnt,
+    },
+    Single {
+        name: "FS_GATE_CNT",
+        unit: "",
+        range: Range::integer(1.0, 10000.0),
+        key: Some("failsafe.gate_warn_samples"),
+        what: "consecutive gated samples: jump stage 1",
+        effect: Effect::Live,
+        target: Target::FsGateCnt,
+    },
 ];
 
 const SINGLES_LAST: [Single; 2] = [
@@ -618,7 +681,7 @@ const THRUST_RANGE: Range = Range::closed(1e-6, 1e7);
 impl ParamTable {
     /// The table of `config`, its values the config's. Order: the per-DOF groups Q_POS,
     /// Q_VEL, Q_INT, R, TAU_MAX, PID_KP, PID_KI, PID_KD, EST_W, EST_V (each in `dofs`
-    /// order), EST_GATE, REF_*, FS_ODOM_TMO, `THR<i>_FWD_N`/`THR<i>_REV_N` per thruster,
+    /// order), EST_GATE, REF_*, FS_* (ODOM_TMO, MAN_TMO, GCS_TMO, GCS_ACT, FRZ_CNT, GATE_CNT), `THR<i>_FWD_N`/`THR<i>_REV_N`/`THR<i>_HEALTHY` per thruster,
     /// CTRL_MODE, SYSID_THISMAV.
     pub fn new(config: &Config) -> ParamTable {
         let mut specs = Vec::new();
@@ -685,6 +748,15 @@ impl ParamTable {
                     target,
                 ));
             }
+            specs.push(row(
+                format!("THR{}_HEALTHY", i + 1),
+                "",
+                Range::integer(0.0, 1.0),
+                Some(format!("vehicle.thrusters[{i}].healthy")),
+                format!("{} healthy (0 = dead, not allocated)", t.name),
+                Effect::Reallocate,
+                Target::ThrHealthy(i),
+            ));
         }
         specs.extend(SINGLES_LAST.iter().map(single));
         debug_assert!(specs.len() <= usize::from(u16::MAX));
@@ -1008,7 +1080,7 @@ mod tests {
         }
         assert!(!n.iter().any(|x| x.ends_with("_Z")), "{n:?}");
         let thr = paper().vehicle.thrusters.len();
-        assert_eq!(t.len(), 10 * 3 + 10 + 2 * thr + 2);
+        assert_eq!(t.len(), 10 * 3 + 14 + 3 * thr + 2);
         assert_eq!(value(&t, "CTRL_MODE"), 2.0);
         assert_eq!(value(&t, "SYSID_THISMAV"), 1.0);
         let r = t.spec(t.index_of("R_YAW").unwrap()).unwrap();
