@@ -62,7 +62,16 @@ pub struct HoldRequest {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FailsafeReason {
     /// No odometry fused for longer than the timeout; `age` is `None` if none ever was.
-    OdometryTimeout { age: Option<Duration> },
+    /// `cause` names a detected odometry fault that kept it from being fused ("frozen",
+    /// "gated"), if the daemon reported one ([`Supervisor::set_odometry_fault`]).
+    OdometryTimeout {
+        age: Option<Duration>,
+        cause: Option<&'static str>,
+    },
+    /// No message from any ground station for `age` with `failsafe.gcs_action = "surface"`.
+    GcsLost { age: Duration },
+    /// The healthy thrusters cannot produce the controlled DOFs.
+    Thrusters,
 }
 
 /// Something that happened, for one STATUSTEXT and the log.
@@ -198,6 +207,8 @@ pub struct Supervisor {
     epoch: u64,
     /// A setpoint rejection was already announced since the last mode entry.
     setpoint_reject_announced: bool,
+    /// A detected odometry fault the daemon reported (quoted if the timeout fires).
+    odometry_fault: Option<&'static str>,
 }
 
 impl Supervisor {
@@ -220,6 +231,7 @@ impl Supervisor {
             target: entry_target(INITIAL_MODE, depth_controlled),
             epoch: 0,
             setpoint_reject_announced: false,
+            odometry_fault: None,
         }
     }
 
@@ -378,6 +390,45 @@ impl Supervisor {
         Decision::refused(CommandResult::TemporarilyRejected, Severity::Warning, text)
     }
 
+    /// The daemon detected an odometry fault (a frozen stream, persistent gate refusals) or
+    /// saw it clear (`None`): quoted in the failsafe the odometry timeout then enters.
+    pub fn set_odometry_fault(&mut self, cause: Option<&'static str>) {
+        self.odometry_fault = cause;
+    }
+
+    /// Enters the failsafe SURFACE for `reason` (GCS loss with the surface action, thrusters
+    /// insufficient): armed, in any mode but SURFACE, no failsafe holding yet. Leaving it
+    /// needs a mode command, as for the odometry failsafe.
+    pub fn enter_failsafe(&mut self, reason: FailsafeReason) -> Option<Event> {
+        if !self.armed || self.failsafe.is_some() || self.mode == Mode::Surface {
+            return None;
+        }
+        let from = self.mode;
+        self.failsafe = Some(reason);
+        self.mode = Mode::Surface;
+        self.setpoint_reject_announced = false;
+        self.new_target(entry_target(Mode::Surface, self.depth_controlled));
+        Some(Event::FailsafeEntered { from, reason })
+    }
+
+    /// GCS link loss with the poshold action: MANUAL (whose sticks came over the link)
+    /// switches to POSHOLD if the estimate is valid; the position modes keep their fixed
+    /// targets; nothing changes otherwise.
+    pub fn gcs_lost_hold(&mut self, now: Duration) -> Option<Event> {
+        if !self.armed || self.mode != Mode::Manual || !self.estimate_valid(now) {
+            return None;
+        }
+        let from = self.mode;
+        self.mode = Mode::PosHold;
+        self.setpoint_reject_announced = false;
+        self.new_target(entry_target(Mode::PosHold, self.depth_controlled));
+        Some(Event::ModeChanged {
+            from,
+            to: Mode::PosHold,
+            cleared_failsafe: false,
+        })
+    }
+
     /// Failsafe checks; call every control step (and on a timer when odometry stops).
     pub fn tick(&mut self, now: Duration) -> Vec<Event> {
         let mut events = Vec::new();
@@ -386,6 +437,7 @@ impl Supervisor {
         if !valid && self.armed && self.failsafe.is_none() && self.mode.needs_estimate() {
             let reason = FailsafeReason::OdometryTimeout {
                 age: self.estimate_age(now),
+                cause: self.odometry_fault,
             };
             let from = self.mode;
             self.failsafe = Some(reason);
@@ -436,7 +488,15 @@ fn entry_target(mode: Mode, depth_controlled: bool) -> Target {
 
 fn reason_text(reason: &FailsafeReason) -> String {
     match reason {
-        FailsafeReason::OdometryTimeout { age } => format!("no odometry ({})", age_text(*age)),
+        FailsafeReason::OdometryTimeout { age, cause: None } => {
+            format!("no odometry ({})", age_text(*age))
+        }
+        FailsafeReason::OdometryTimeout {
+            age,
+            cause: Some(c),
+        } => format!("odometry {c} ({})", age_text(*age)),
+        FailsafeReason::GcsLost { age } => format!("GCS lost ({})", age_text(Some(*age))),
+        FailsafeReason::Thrusters => "thrusters insufficient".to_string(),
     }
 }
 
@@ -708,6 +768,59 @@ mod tests {
     }
 
     #[test]
+    fn detected_odometry_fault_is_quoted_by_the_timeout_failsafe() {
+        let mut sv = armed_guided();
+        sv.set_odometry_fault(Some("frozen"));
+        let ev = sv.tick(s(12.0));
+        let text = ev
+            .iter()
+            .find(|e| matches!(e, Event::FailsafeEntered { .. }))
+            .expect("failsafe")
+            .text();
+        assert!(text.contains("odometry frozen"), "{text}");
+        check_text(&text);
+        assert_eq!(sv.mode(), Mode::Surface);
+    }
+
+    #[test]
+    fn external_failsafe_surfaces_once_and_needs_a_mode_command() {
+        let mut sv = armed_guided();
+        let e = sv.enter_failsafe(FailsafeReason::GcsLost { age: s(5.0) });
+        assert!(matches!(
+            e,
+            Some(Event::FailsafeEntered {
+                from: Mode::Guided,
+                ..
+            })
+        ));
+        check_text(&e.unwrap().text());
+        assert_eq!(sv.mode(), Mode::Surface);
+        assert_eq!(sv.system_status(), SystemStatus::Critical);
+        assert!(sv.enter_failsafe(FailsafeReason::Thrusters).is_none());
+        let mut disarmed = sup();
+        assert!(disarmed.enter_failsafe(FailsafeReason::Thrusters).is_none());
+    }
+
+    #[test]
+    fn gcs_loss_hold_switches_manual_to_poshold_only() {
+        let mut sv = armed_guided();
+        assert!(
+            sv.gcs_lost_hold(s(10.1)).is_none(),
+            "GUIDED keeps its setpoint"
+        );
+        assert_eq!(sv.request_mode(s(10.1), 19).result, CommandResult::Accepted);
+        let e = sv.gcs_lost_hold(s(10.2));
+        assert!(matches!(
+            e,
+            Some(Event::ModeChanged {
+                to: Mode::PosHold,
+                ..
+            })
+        ));
+        assert_eq!(sv.hold_request().target, Target::HoldCurrentPose);
+    }
+
+    #[test]
     fn manual_and_surface_targets() {
         let mut sv = armed_guided();
         sv.request_mode(s(10.1), MANUAL);
@@ -745,7 +858,11 @@ mod tests {
         match &events[0] {
             Event::FailsafeEntered {
                 from: Mode::Guided,
-                reason: FailsafeReason::OdometryTimeout { age: Some(age) },
+                reason:
+                    FailsafeReason::OdometryTimeout {
+                        age: Some(age),
+                        cause: None,
+                    },
             } => assert!((age.as_secs_f64() - 1.2).abs() < 1e-9),
             other => panic!("want FailsafeEntered, got {other:?}"),
         }
@@ -860,7 +977,10 @@ mod tests {
             matches!(
                 events.as_slice(),
                 [Event::FailsafeEntered {
-                    reason: FailsafeReason::OdometryTimeout { age: None },
+                    reason: FailsafeReason::OdometryTimeout {
+                        age: None,
+                        cause: None
+                    },
                     ..
                 }]
             ),
