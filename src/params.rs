@@ -1114,7 +1114,7 @@ mod tests {
             }
         }
         assert!(t.index_of("THR9_FWD_N").is_none());
-        assert_eq!(t.len(), 10 * 4 + 10 + 16 + 2);
+        assert_eq!(t.len(), 10 * 4 + 14 + 24 + 2);
     }
 
     #[test]

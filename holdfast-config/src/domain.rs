@@ -303,11 +303,14 @@ impl GcsAction {
     }
 
     pub fn from_param(v: f64) -> Option<GcsAction> {
-        match v {
-            x if x == 0.0 => Some(GcsAction::Warn),
-            x if x == 1.0 => Some(GcsAction::PosHold),
-            x if x == 2.0 => Some(GcsAction::Surface),
-            _ => None,
+        if v == 0.0 {
+            Some(GcsAction::Warn)
+        } else if v == 1.0 {
+            Some(GcsAction::PosHold)
+        } else if v == 2.0 {
+            Some(GcsAction::Surface)
+        } else {
+            None
         }
     }
 

@@ -14,12 +14,14 @@ use crate::control::{
     ControlError, ControlGains, ControlInput, Controller, RefState, ReferenceModel,
 };
 use crate::design::{Design, DesignError};
-use crate::estimator::{EstimatorError, KalmanFilter, KalmanMatrices, Measurement};
+use crate::estimator::{
+    EstimatorError, KalmanFilter, KalmanMatrices, Measurement, RejectReason, StepReport,
+};
 use crate::link::LinkStats;
 use crate::mission::{ExecEvent, Mission, MissionConfig, MissionInput, MissionOutput, Pose};
 use crate::params::{Effect, ParamTable, Proposal};
 use crate::state::SavedMission;
-use crate::supervisor::{Decision, Event, Supervisor, Target};
+use crate::supervisor::{Decision, Event, FailsafeReason, Supervisor, Target};
 use crate::types::{
     CommandResult, EstimateTelemetry, GcsOut, GcsRequest, Odometry, ParamRef, Rejection, Setpoint,
     Severity, TargetTelemetry, ThrusterCommand, VehicleStatus,
@@ -189,6 +191,52 @@ pub struct Core {
     manual_lost_reported: bool,
     /// STATUSTEXTs raised inside the control step, sent with the step's outputs.
     pending_texts: Vec<GcsOut>,
+    /// Sensor and link fault detection (frozen stream, gate run, GCS loss, thrusters).
+    faults: FaultWatch,
+}
+
+/// Values of one odometry sample compared for the frozen-stream check (pose, velocities,
+/// rates), as received.
+type OdomValues = [f64; 12];
+
+/// The state of the fault detectors (see [`Core::check_frozen`], [`Core::gate_outcome`],
+/// [`Core::check_gcs`], [`Core::check_thrusters`]).
+#[derive(Debug, Default)]
+struct FaultWatch {
+    /// The values of the last in-order sample.
+    last_values: Option<OdomValues>,
+    /// Consecutive in-order samples identical to their predecessor.
+    identical_run: u32,
+    /// The frozen stream was announced (until a sample differs).
+    frozen: bool,
+    /// Samples refused as frozen so far.
+    frozen_refused: u64,
+    /// Consecutive samples refused by the innovation gate.
+    gate_run: u32,
+    /// Stage 1 of the position-jump failsafe was announced (until a sample is fused).
+    gate_warned: bool,
+    /// Last message from any ground station.
+    last_gcs: Option<Instant>,
+    /// The GCS link-loss action ran (until a GCS is heard again).
+    gcs_lost: bool,
+    /// The healthy thrusters cannot produce the controlled DOFs (the reason).
+    thrusters_insufficient: Option<String>,
+}
+
+/// The allocator of `cfg` over its healthy thrusters. If they cannot produce the controlled
+/// DOFs, the allocator keeps every thruster and the reason comes back (the core surfaces and
+/// [`Core::finish`] still gives the dead ones 0).
+fn healthy_allocator(
+    cfg: &Config,
+    dofs: &[Dof],
+) -> Result<(Allocator, Option<String>), AllocationError> {
+    let mut a = Allocator::new(&cfg.vehicle, dofs)?;
+    let mask: Vec<bool> = cfg.vehicle.thrusters.iter().map(|t| t.healthy).collect();
+    if mask.iter().all(|&h| h) {
+        return Ok((a, None));
+    }
+    let insufficient = a.set_healthy(&mask).err().map(|e| e.to_string());
+    Ok((a, insufficient))
 }
 
 /// The filter's matrices from a design (the plant part of the discrete design).
@@ -239,7 +287,7 @@ impl Core {
         let gains = control_gains(&design);
         let controller = Controller::new(&config.controller, gains.clone())?;
         let reference = ReferenceModel::new(&config.controller.reference, &dofs)?;
-        let allocator = Allocator::new(&config.vehicle, &dofs)?;
+        let (allocator, thrusters_insufficient) = healthy_allocator(&config, &dofs)?;
         let depth_controlled = dofs.contains(&Dof::Z);
         let supervisor = Supervisor::new(&config.failsafe, depth_controlled);
         let thruster_count = config.vehicle.thrusters.len();
@@ -279,6 +327,10 @@ impl Core {
             measured_ms: (0.0, 0.0),
             manual_lost_reported: false,
             pending_texts: Vec::new(),
+            faults: FaultWatch {
+                thrusters_insufficient,
+                ..FaultWatch::default()
+            },
             redesign_in_flight: false,
             redesign_queue: std::collections::VecDeque::new(),
             mission: Mission::new(MissionConfig {
@@ -314,6 +366,7 @@ impl Core {
         let t = self.t(now);
         let outs = self.mission.handle(t, input);
         let mut o = Outputs::default();
+        self.gcs_heard(now, &mut o.out);
         self.mission_outputs(outs, &mut o.mission, &mut o.out);
         o
     }
@@ -497,7 +550,13 @@ impl Core {
         let t = self.t(now);
         let meas = self.measurement(o);
         let mut out = Vec::new();
-        let (fused, steps) = match self.filter.step(&meas, &self.tau_applied) {
+        let result = if self.check_frozen(o, &mut out) {
+            Err(None)
+        } else {
+            self.filter.step(&meas, &self.tau_applied).map_err(Some)
+        };
+        self.gate_outcome(&result, &mut out);
+        let (fused, steps) = match result {
             Ok(report) => {
                 self.supervisor.odometry_fused(t);
                 if self.home.is_none() {
@@ -506,8 +565,12 @@ impl Core {
                 (true, report.predicted_steps.max(1))
             }
             Err(e) => {
-                self.supervisor.odometry_refused(t, &e.to_string());
-                self.refusal_text(now, &e.to_string(), &mut out);
+                let reason = e.map_or_else(
+                    || "frozen (identical values)".to_string(),
+                    |e| e.to_string(),
+                );
+                self.supervisor.odometry_refused(t, &reason);
+                self.refusal_text(now, &reason, &mut out);
                 (false, 1)
             }
         };
@@ -535,6 +598,198 @@ impl Core {
         self.refusal_text(now, reason, &mut out);
         let command = time_usec.map(|ts| self.control(now, ts, None, self.dt_s));
         Step { command, out }
+    }
+
+    /// Frozen-stream detection: an in-order sample whose values (pose, velocities, rates)
+    /// equal its predecessor's, the `failsafe.frozen_samples`-th such in a row or later, while
+    /// the sensor reports noise or thrust is applied, is refused (a real sensor's noise or the
+    /// vehicle's motion changes some value every sample). Announced once per episode; the
+    /// odometry timeout then surfaces, quoting "frozen". Out-of-order samples are left to the
+    /// filter (a stream frozen with its time stamps is refused as out of order).
+    fn check_frozen(&mut self, o: &Odometry, out: &mut Vec<GcsOut>) -> bool {
+        if self.filter.is_initialized() && o.time_usec <= self.last_time_usec {
+            return false;
+        }
+        let p = &o.position_ned_m;
+        let v = &o.velocity_body_mps;
+        let w = &o.rates_body_radps;
+        let values: OdomValues = [
+            p.x,
+            p.y,
+            p.z,
+            o.roll_rad,
+            o.pitch_rad,
+            o.yaw_rad,
+            v.x,
+            v.y,
+            v.z,
+            w.x,
+            w.y,
+            w.z,
+        ];
+        let same = self.faults.last_values == Some(values);
+        self.faults.last_values = Some(values);
+        let noise_reported = o.position_variance_m2.is_some_and(|v| v.max() > 0.0)
+            || o.yaw_variance_rad2.is_some_and(|v| v > 0.0);
+        let thrust = self
+            .tau_applied
+            .iter()
+            .zip(self.config.controller.tau_max.iter())
+            .any(|(t, m)| t.abs() > 0.05 * m);
+        let n = self.config.failsafe.frozen_samples.max(2);
+        if same && (noise_reported || thrust) {
+            self.faults.identical_run = self.faults.identical_run.saturating_add(1);
+        } else {
+            self.faults.identical_run = 0;
+            if self.faults.frozen {
+                self.faults.frozen = false;
+                out.push(GcsOut::StatusText {
+                    severity: Severity::Notice,
+                    text: "Odometry no longer frozen".to_string(),
+                });
+            }
+        }
+        let frozen = self.faults.identical_run + 1 >= n;
+        if frozen {
+            self.faults.frozen_refused += 1;
+            if !self.faults.frozen {
+                self.faults.frozen = true;
+                self.supervisor.set_odometry_fault(Some("frozen"));
+                tracing::warn!("odometry frozen: {n} identical samples; refused until it changes");
+                out.push(GcsOut::StatusText {
+                    severity: Severity::Warning,
+                    text: format!("Odometry frozen: {n} identical samples"),
+                });
+            }
+        }
+        frozen
+    }
+
+    /// The position-jump failsafe, staged: every gated sample is refused and counted (the
+    /// filter's reject counts, ODOM_GATE telemetry) and answered from the prediction; stage 1,
+    /// `failsafe.gate_warn_samples` refusals in a row: one STATUSTEXT, the filter keeps
+    /// holding on its prediction; stage 2, no sample fused for `failsafe.odometry_timeout_s`:
+    /// the supervisor's timeout enters SURFACE quoting "gated". A fused sample ends it.
+    fn gate_outcome(
+        &mut self,
+        result: &Result<StepReport, Option<RejectReason>>,
+        out: &mut Vec<GcsOut>,
+    ) {
+        match result {
+            Ok(_) => {
+                if self.faults.gate_warned {
+                    out.push(GcsOut::StatusText {
+                        severity: Severity::Notice,
+                        text: "Position fix accepted again".to_string(),
+                    });
+                }
+                self.faults.gate_run = 0;
+                self.faults.gate_warned = false;
+                self.supervisor.set_odometry_fault(None);
+            }
+            Err(Some(RejectReason::Gate { .. })) => {
+                self.faults.gate_run = self.faults.gate_run.saturating_add(1);
+                let k = self.config.failsafe.gate_warn_samples.max(1);
+                if self.faults.gate_run >= k && !self.faults.gate_warned {
+                    self.faults.gate_warned = true;
+                    self.supervisor.set_odometry_fault(Some("gated"));
+                    tracing::warn!(
+                        "position jump: {k} samples gated in a row; holding on the prediction"
+                    );
+                    out.push(GcsOut::StatusText {
+                        severity: Severity::Warning,
+                        text: format!("Position jump: {k} gated, holding on prediction"),
+                    });
+                }
+            }
+            Err(_) => {}
+        }
+    }
+
+    /// A ground station was heard: the link-loss timer restarts.
+    fn gcs_heard(&mut self, now: Instant, out: &mut Vec<(Route, GcsOut)>) {
+        self.faults.last_gcs = Some(now);
+        if self.faults.gcs_lost {
+            self.faults.gcs_lost = false;
+            tracing::info!("GCS link regained");
+            out.push((
+                Route::All,
+                GcsOut::StatusText {
+                    severity: Severity::Notice,
+                    text: "GCS link regained".to_string(),
+                },
+            ));
+        }
+    }
+
+    /// GCS link loss: armed, a GCS heard once, none for `failsafe.gcs_timeout_s` (0 = off):
+    /// one STATUSTEXT and `failsafe.gcs_action` (warn; poshold: MANUAL -> POSHOLD, the position
+    /// modes keep their targets; surface: the failsafe SURFACE). Once per loss.
+    fn check_gcs(&mut self, now: Instant, out: &mut Vec<GcsOut>) {
+        let fs = &self.config.failsafe;
+        if fs.gcs_timeout_s <= 0.0 || self.faults.gcs_lost || !self.supervisor.armed() {
+            return;
+        }
+        let Some(last) = self.faults.last_gcs else {
+            return;
+        };
+        let age = now.saturating_duration_since(last);
+        if age.as_secs_f64() < fs.gcs_timeout_s {
+            return;
+        }
+        let action = fs.gcs_action;
+        self.faults.gcs_lost = true;
+        tracing::warn!("no GCS message for {age:?}: {}", action.name());
+        out.push(GcsOut::StatusText {
+            severity: Severity::Warning,
+            text: format!("GCS lost {:.1} s: {}", age.as_secs_f64(), action.name()),
+        });
+        let t = self.t(now);
+        let event = match action {
+            crate::config::GcsAction::Warn => None,
+            crate::config::GcsAction::PosHold => self.supervisor.gcs_lost_hold(t),
+            crate::config::GcsAction::Surface => self
+                .supervisor
+                .enter_failsafe(FailsafeReason::GcsLost { age }),
+        };
+        if let Some(e) = event {
+            out.push(event_text(&e));
+        }
+    }
+
+    /// Armed with thrusters that cannot produce the controlled DOFs: the failsafe SURFACE.
+    fn check_thrusters(&mut self, out: &mut Vec<GcsOut>) {
+        if let Some(reason) = &self.faults.thrusters_insufficient
+            && let Some(e) = self.supervisor.enter_failsafe(FailsafeReason::Thrusters)
+        {
+            tracing::error!("{reason}");
+            out.push(event_text(&e));
+        }
+    }
+
+    /// The STATUSTEXT after a THR<i>_HEALTHY change.
+    fn health_text(&self, o: &mut Outputs, name: &str) {
+        let healthy = self.allocator.healthy().iter().filter(|&&h| h).count();
+        let marked = self
+            .config
+            .vehicle
+            .thrusters
+            .iter()
+            .filter(|t| t.healthy)
+            .count();
+        if self.faults.thrusters_insufficient.is_some() {
+            Self::text(
+                o,
+                Severity::Critical,
+                format!("{name}: {marked} thrusters cannot hold, SURFACE"),
+            );
+        } else {
+            Self::text(
+                o,
+                Severity::Warning,
+                format!("{name}: allocating over {healthy} thrusters"),
+            );
+        }
     }
 
     fn refusal_text(&mut self, now: Instant, reason: &str, out: &mut Vec<GcsOut>) {
@@ -721,9 +976,13 @@ impl Core {
         self.saturated = alloc.saturated_dofs.clone();
         self.tau_applied = alloc.achieved_tau.clone();
         let mut controls = [0.0f32; 8];
-        for (c, v) in controls.iter_mut().zip(alloc.commands.iter()) {
+        let healthy = self.config.vehicle.thrusters.iter().map(|t| t.healthy);
+        for ((c, v), ok) in controls.iter_mut().zip(alloc.commands.iter()).zip(healthy) {
             // Allocation keeps commands finite and in [-1, 1]; the clamp is a last guard.
-            *c = if v.is_finite() {
+            // A thruster marked dead gets 0 even when the rest could not take over.
+            *c = if !ok {
+                0.0
+            } else if v.is_finite() {
                 v.clamp(-1.0, 1.0) as f32
             } else {
                 0.0
@@ -747,6 +1006,7 @@ impl Core {
     ) -> Outputs {
         let t = self.t(now);
         let mut o = Outputs::default();
+        self.gcs_heard(now, &mut o.out);
         let acker = |o: &mut Outputs, command: u16, result: CommandResult| {
             o.out.push((
                 Route::Sender,
@@ -1029,6 +1289,9 @@ impl Core {
                 } else if outcome.changed() {
                     tracing::info!("{name} {} -> {}", outcome.old, outcome.new);
                     self.params_dirty = true;
+                    if name.ends_with("_HEALTHY") {
+                        self.health_text(o, name);
+                    }
                     if name == "CTRL_MODE" {
                         let m = self.controller.mode();
                         Self::text(
@@ -1059,7 +1322,8 @@ impl Core {
             Controller::new(&cfg.controller, self.gains.clone()).map_err(|e| e.to_string())?;
         let mut reference =
             ReferenceModel::new(&cfg.controller.reference, dofs).map_err(|e| e.to_string())?;
-        let allocator = Allocator::new(&cfg.vehicle, dofs).map_err(|e| e.to_string())?;
+        let (allocator, thrusters_insufficient) =
+            healthy_allocator(&cfg, dofs).map_err(|e| e.to_string())?;
         let state = self.reference.state();
         let target = self.reference.target();
         if self.reference_live {
@@ -1076,6 +1340,7 @@ impl Core {
         self.filter
             .set_gate_sigma(cfg.estimator.innovation_gate_sigma);
         self.supervisor.set_failsafe(&cfg.failsafe);
+        self.faults.thrusters_insufficient = thrusters_insufficient;
         self.config = cfg;
         Ok(())
     }
@@ -1172,6 +1437,8 @@ impl Core {
             }
             tick.out.push(event_text(&e));
         }
+        self.check_gcs(now, &mut tick.out);
+        self.check_thrusters(&mut tick.out);
         if !was_failsafe && self.supervisor.failsafe().is_some() {
             // The vehicle may have gone silent: stop the thrusters now, do not wait for a sample.
             tick.command = Some(self.zero_command());
@@ -1260,6 +1527,12 @@ impl Core {
             push("HDG_PRED", h);
         }
         push("HDG_MEAS", self.measured_ms.1.sqrt());
+        // Refused odometry by cause, counts since start.
+        let r = self.filter.rejects();
+        push("ODOM_OOO", r.out_of_order as f64);
+        push("ODOM_NAN", r.non_finite as f64);
+        push("ODOM_GATE", r.gate as f64);
+        push("ODOM_FRZ", self.faults.frozen_refused as f64);
     }
 
     /// HOME_POSITION for the GCS, once there is a home.
