@@ -211,6 +211,10 @@ struct FaultWatch {
     frozen: bool,
     /// Samples refused as frozen so far.
     frozen_refused: u64,
+    /// Samples refused before the filter (non-finite fields, undecodable), so far.
+    link_refused: u64,
+    /// Samples refused by the stage-1 fixed gate, so far.
+    stage1_refused: u64,
     /// Consecutive samples refused by the innovation gate.
     gate_run: u32,
     /// Stage 1 of the position-jump failsafe was announced (until a sample is fused).
@@ -552,6 +556,8 @@ impl Core {
         let mut out = Vec::new();
         let result = if self.check_frozen(o, &mut out) {
             Err(None)
+        } else if let Some(e) = self.stage1_gate(&meas) {
+            Err(Some(e))
         } else {
             self.filter.step(&meas, &self.tau_applied).map_err(Some)
         };
@@ -594,6 +600,7 @@ impl Core {
     pub fn on_refused(&mut self, now: Instant, time_usec: Option<u64>, reason: &str) -> Step {
         let t = self.t(now);
         self.supervisor.odometry_refused(t, reason);
+        self.faults.link_refused += 1;
         let mut out = Vec::new();
         self.refusal_text(now, reason, &mut out);
         let command = time_usec.map(|ts| self.control(now, ts, None, self.dt_s));
@@ -704,6 +711,45 @@ impl Core {
             }
             Err(_) => {}
         }
+    }
+
+    /// Stage 1 of the position-jump failsafe holds a fixed gate: the filter's own gate widens
+    /// as its covariance grows on prediction alone and would soon let the jumped fix in (the
+    /// estimate would step by the jump and the vehicle follow it). While stage 1 holds, a
+    /// sample farther from the prediction than `gate_sigma` x 2 x the configured measurement
+    /// noise on any axis is refused here (as gated, counted); one inside is left to the filter
+    /// and, if fused, ends the episode.
+    fn stage1_gate(&mut self, meas: &Measurement) -> Option<RejectReason> {
+        if !self.faults.gate_warned || !self.filter.is_initialized() {
+            return None;
+        }
+        let pose = self.filter.pose_ned();
+        let gate = self.config.estimator.innovation_gate_sigma;
+        for (i, d) in self.dofs.iter().enumerate() {
+            let mut r = meas.y.get(i).copied()? - pose[i];
+            if *d == Dof::Yaw {
+                r = (r + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                    - std::f64::consts::PI;
+            }
+            let std = self
+                .config
+                .estimator
+                .measurement_noise_std
+                .get(i)
+                .copied()
+                .unwrap_or(0.0);
+            let limit = gate * 2.0 * std;
+            if !r.is_finite() || r.abs() <= limit {
+                continue;
+            }
+            self.faults.stage1_refused += 1;
+            return Some(RejectReason::Gate {
+                axis: i,
+                normalized: r.abs() / (2.0 * std).max(f64::MIN_POSITIVE),
+                gate_sigma: gate,
+            });
+        }
+        None
     }
 
     /// A ground station was heard: the link-loss timer restarts.
@@ -1527,11 +1573,12 @@ impl Core {
             push("HDG_PRED", h);
         }
         push("HDG_MEAS", self.measured_ms.1.sqrt());
-        // Refused odometry by cause, counts since start.
+        // Refused odometry by cause, counts since start: out of order (incl. duplicates),
+        // non-finite or undecodable (at the link or in the filter), gated, frozen.
         let r = self.filter.rejects();
         push("ODOM_OOO", r.out_of_order as f64);
-        push("ODOM_NAN", r.non_finite as f64);
-        push("ODOM_GATE", r.gate as f64);
+        push("ODOM_NAN", (r.non_finite + self.faults.link_refused) as f64);
+        push("ODOM_GATE", (r.gate + self.faults.stage1_refused) as f64);
         push("ODOM_FRZ", self.faults.frozen_refused as f64);
     }
 

@@ -1,0 +1,433 @@
+//! Sensor, link and actuator faults injected in the SITL (`[sitl.faults]`, dropouts) with the
+//! real daemon over loopback, and the expected reaction asserted: on the ground truth, on the
+//! daemon's STATUSTEXT / HEARTBEAT, on its refusal counts (NAMED_VALUE_FLOAT ODOM_*) and on the
+//! SITL's own exit summary. Each run is a few simulated tens of seconds at `SPEED` x.
+//!
+//! Time: the failsafe timers (odometry 1 s, GCS link) run on the daemon's wall clock, the
+//! faults on simulated time; at `SPEED` = 20 one wall second is 20 simulated seconds.
+
+mod common;
+
+use std::collections::HashMap;
+use std::io::Read;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::*;
+use mavlink::dialects::common::*;
+
+const SPEED: f64 = 20.0;
+const GUIDED: u32 = 4;
+const POSHOLD: u32 = 16;
+const MANUAL: u32 = 19;
+const SURFACE: u32 = 9;
+
+struct Stack {
+    gcs: Gcs,
+    _daemon: ChildGuard,
+    sitl: ChildGuard,
+    truth: std::path::PathBuf,
+    /// Latest NAMED_VALUE_FLOAT per name.
+    named: HashMap<String, f32>,
+    /// custom_mode of every daemon HEARTBEAT seen while pumping.
+    modes: Vec<u32>,
+}
+
+fn config_file(dir: &std::path::Path, edits: &[(&str, &str)]) -> std::path::PathBuf {
+    let mut text = holdfast::config::DEFAULT_TOML.to_string();
+    for (from, to) in edits {
+        assert!(text.contains(from), "config edit target `{from}` not found");
+        text = text.replacen(from, to, 1);
+    }
+    let path = dir.join("config.toml");
+    std::fs::write(&path, text).expect("write config");
+    path
+}
+
+fn start(tag: &str, edits: &[(&str, &str)], duration_s: f64, current: Option<(f64, f64)>) -> Stack {
+    let dir = temp_dir(tag);
+    let config = config_file(&dir, edits);
+    let truth = dir.join("truth.csv");
+    let vport = free_udp_port();
+    let mut gcs = Gcs::new();
+    let daemon = start_daemon(
+        &mut gcs,
+        vport,
+        &dir,
+        &["--config".as_ref(), config.as_os_str()],
+    );
+    let mut cmd = Command::new(sitl_bin());
+    cmd.arg("--autopilot")
+        .arg(format!("udpout:127.0.0.1:{vport}"))
+        .arg("--config")
+        .arg(&config)
+        .args(["--speed", &SPEED.to_string(), "--seed", "7"])
+        .arg("--duration")
+        .arg(duration_s.to_string())
+        .arg("--truth")
+        .arg(&truth)
+        .stdout(Stdio::piped())
+        .env("RUST_LOG", "warn");
+    if let Some((speed, dir_deg)) = current {
+        cmd.arg("--current-speed")
+            .arg(speed.to_string())
+            .arg("--current-dir")
+            .arg(dir_deg.to_string());
+    }
+    let sitl = ChildGuard::spawn("holdfast-sitl", cmd);
+    gcs.wait_estimate(Duration::from_secs(20));
+    Stack {
+        gcs,
+        _daemon: daemon,
+        sitl,
+        truth,
+        named: HashMap::new(),
+        modes: Vec::new(),
+    }
+}
+
+impl Stack {
+    /// Arms, GUIDED, setpoint (0, 0, 0): the station to keep.
+    fn hold_origin(&mut self) {
+        assert_eq!(self.gcs.arm(), MavResult::MAV_RESULT_ACCEPTED, "arm");
+        assert_eq!(self.gcs.set_mode(GUIDED), MavResult::MAV_RESULT_ACCEPTED);
+        self.gcs.setpoint(0.0, 0.0, 0.0);
+    }
+
+    /// Reads the daemon's traffic for `d`, keeping NAMED_VALUE_FLOATs and modes.
+    fn pump(&mut self, d: Duration) {
+        let named = &mut self.named;
+        let modes = &mut self.modes;
+        let _: Option<()> = self.gcs.try_wait_for(d, |h, m| {
+            match m {
+                MavMessage::NAMED_VALUE_FLOAT(v) => {
+                    let name = v.name.to_str().unwrap_or("?").to_string();
+                    named.insert(name, v.value);
+                }
+                MavMessage::HEARTBEAT(hb) if h.system_id == 1 && h.component_id == 1 => {
+                    modes.push(hb.custom_mode)
+                }
+                _ => {}
+            }
+            None
+        });
+    }
+
+    /// Pumps until the SITL exits; its exit summary (`key=value` lines).
+    fn finish(&mut self, duration_s: f64) -> HashMap<String, f64> {
+        let budget = Duration::from_secs_f64(duration_s / SPEED * 4.0 + 30.0);
+        let deadline = Instant::now() + budget;
+        loop {
+            self.pump(Duration::from_millis(100));
+            let c = self.sitl.child.as_mut().expect("sitl");
+            if let Some(status) = c.try_wait().expect("try_wait") {
+                assert!(status.success(), "holdfast-sitl failed: {status}");
+                break;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "SITL did not finish in {budget:?}"
+            );
+        }
+        let mut out = String::new();
+        if let Some(mut so) = self.sitl.child.as_mut().and_then(|c| c.stdout.take()) {
+            so.read_to_string(&mut out).expect("read summary");
+        }
+        out.lines()
+            .filter_map(|l| l.split_once('='))
+            .filter_map(|(k, v)| Some((k.to_string(), v.parse().ok()?)))
+            .collect()
+    }
+
+    /// The daemon's refusal count `name` after the run: waits for the next 1 Hz report.
+    fn final_count(&mut self, name: &str) -> f32 {
+        self.named.remove(name);
+        self.pump(Duration::from_millis(1300));
+        *self
+            .named
+            .get(name)
+            .unwrap_or_else(|| panic!("no NAMED_VALUE_FLOAT {name}: {:?}", self.named))
+    }
+
+    fn rows(&self) -> Vec<TruthRow> {
+        read_truth(&self.truth)
+    }
+
+    fn text(&self, needle: &str) -> bool {
+        self.gcs.statustexts.iter().any(|t| t.contains(needle))
+    }
+
+    fn wait_mode(&mut self, mode: u32, timeout: Duration) -> HEARTBEAT_DATA {
+        self.gcs
+            .wait_for(timeout, &format!("HEARTBEAT mode {mode}"), |h, m| match m {
+                MavMessage::HEARTBEAT(d)
+                    if h.system_id == 1 && h.component_id == 1 && d.custom_mode == mode =>
+                {
+                    Some(d.clone())
+                }
+                _ => None,
+            })
+    }
+
+    fn wait_text(&mut self, needle: &str, timeout: Duration) {
+        if self.text(needle) {
+            return;
+        }
+        let n = needle.to_string();
+        self.gcs.wait_for(timeout, needle, |_, m| match m {
+            MavMessage::STATUSTEXT(d) if d.text.to_str().unwrap_or("").contains(&n) => Some(()),
+            _ => None,
+        });
+    }
+}
+
+/// 30 % of the samples lost at random: station kept within 10 cm RMS (design: 4.2 cm
+/// with every sample; the filter bridges the gaps on its prediction).
+#[test]
+fn dropouts_of_30_percent_still_hold_station() {
+    let d = 50.0;
+    let mut s = start(
+        "drop30",
+        &[("dropout_probability = 0.0", "dropout_probability = 0.3")],
+        d,
+        None,
+    );
+    s.hold_origin();
+    let summary = s.finish(d);
+    let sent = summary["samples_sent"];
+    let dropped = summary["samples_dropped"];
+    let rate = dropped / (sent + dropped);
+    assert!((0.25..0.35).contains(&rate), "dropout rate {rate}");
+    let (_, rms, max) = offset_stats(&s.rows(), 0.0, 0.0, 15.0, d);
+    eprintln!("30 % dropouts: rms {rms:.4} m, max {max:.4} m");
+    assert!(rms < 0.10, "rms {rms}");
+    assert!(s.modes.iter().all(|&m| m != SURFACE), "no failsafe");
+}
+
+/// Duplicated (same time_usec) and re-sent older samples are refused as out of order,
+/// counted one for one, and the station is kept.
+#[test]
+fn duplicated_and_out_of_order_samples_are_dropped_and_counted() {
+    let d = 40.0;
+    let mut s = start(
+        "dupreorder",
+        &[
+            ("duplicate_probability = 0.0", "duplicate_probability = 0.2"),
+            ("reorder_probability = 0.0", "reorder_probability = 0.2"),
+        ],
+        d,
+        None,
+    );
+    s.hold_origin();
+    let summary = s.finish(d);
+    let injected = summary["samples_duplicated"] + summary["samples_reordered"];
+    assert!(injected > 500.0, "{summary:?}");
+    let counted = f64::from(s.final_count("ODOM_OOO"));
+    eprintln!("injected {injected}, refused out of order {counted}");
+    assert_eq!(
+        counted, injected,
+        "every duplicate and stale sample refused"
+    );
+    let (_, rms, _) = offset_stats(&s.rows(), 0.0, 0.0, 15.0, d);
+    eprintln!("dup/reorder: rms {rms:.4} m");
+    assert!(rms < 0.10, "rms {rms}");
+}
+
+/// A stuck sensor (same values, new time stamps) is detected: STATUSTEXT once, samples
+/// refused, and after FS_ODOM_TMO the failsafe SURFACE naming the cause.
+#[test]
+fn frozen_odometry_is_detected_and_surfaces_after_the_timeout() {
+    let d = 120.0;
+    let mut s = start(
+        "frozen",
+        &[
+            ("freeze_at_s = -1.0", "freeze_at_s = 20.0"),
+            ("freeze_for_s = 0.0", "freeze_for_s = 1000.0"),
+        ],
+        d,
+        None,
+    );
+    s.hold_origin();
+    s.wait_text("Odometry frozen", Duration::from_secs(10));
+    let hb = s.wait_mode(SURFACE, Duration::from_secs(10));
+    assert_eq!(hb.system_status, MavState::MAV_STATE_CRITICAL);
+    assert!(s.text("odometry frozen"), "{:?}", s.gcs.statustexts);
+    let frozen_texts = s
+        .gcs
+        .statustexts
+        .iter()
+        .filter(|t| t.starts_with("Odometry frozen"))
+        .count();
+    assert_eq!(frozen_texts, 1, "announced once: {:?}", s.gcs.statustexts);
+}
+
+/// NaN position fields: refused and counted, the commands stay finite, no failsafe for a
+/// short burst.
+#[test]
+fn nan_fields_are_refused_and_commands_stay_finite() {
+    let d = 40.0;
+    let mut s = start(
+        "nan",
+        &[
+            ("nan_at_s = -1.0", "nan_at_s = 20.0"),
+            ("nan_for_s = 0.0", "nan_for_s = 0.5"),
+        ],
+        d,
+        None,
+    );
+    s.hold_origin();
+    let summary = s.finish(d);
+    assert!(s.modes.iter().all(|&m| m != SURFACE), "no failsafe");
+    assert_eq!(summary["samples_nan"], 25.0, "{summary:?}");
+    assert_eq!(summary["non_finite_commands"], 0.0, "{summary:?}");
+    assert_eq!(f64::from(s.final_count("ODOM_NAN")), summary["samples_nan"]);
+    let (_, rms, _) = offset_stats(&s.rows(), 0.0, 0.0, 15.0, d);
+    assert!(rms < 0.10, "rms {rms}");
+}
+
+/// A short position jump beyond the innovation gate: refused, counted, station kept, no
+/// failsafe.
+#[test]
+fn a_short_position_jump_is_gated_and_counted() {
+    let d = 40.0;
+    let mut s = start(
+        "jumpshort",
+        &[
+            ("jump_at_s = -1.0", "jump_at_s = 20.0"),
+            ("jump_for_s = 0.0", "jump_for_s = 0.1"),
+            ("jump_m = [0.0, 0.0, 0.0]", "jump_m = [3.0, 0.0, 0.0]"),
+        ],
+        d,
+        None,
+    );
+    s.hold_origin();
+    let summary = s.finish(d);
+    assert!(s.modes.iter().all(|&m| m != SURFACE), "no failsafe");
+    assert!(!s.text("Position jump"), "below the stage-1 count");
+    assert_eq!(summary["samples_jumped"], 5.0, "{summary:?}");
+    assert_eq!(f64::from(s.final_count("ODOM_GATE")), 5.0);
+    let (_, rms, max) = offset_stats(&s.rows(), 0.0, 0.0, 15.0, d);
+    eprintln!("short jump: rms {rms:.4} m, max {max:.4} m");
+    assert!(rms < 0.10 && max < 0.3, "rms {rms} max {max}");
+}
+
+/// A persistent jump: stage 1 (STATUSTEXT, hold on the prediction) after FS_GATE_CNT
+/// refusals, stage 2 (SURFACE, CRITICAL, quoting "gated") after FS_ODOM_TMO.
+#[test]
+fn a_persistent_position_jump_triggers_the_staged_failsafe() {
+    let d = 120.0;
+    let mut s = start(
+        "jumplong",
+        &[
+            ("jump_at_s = -1.0", "jump_at_s = 20.0"),
+            ("jump_for_s = 0.0", "jump_for_s = 1000.0"),
+            ("jump_m = [0.0, 0.0, 0.0]", "jump_m = [3.0, 0.0, 0.0]"),
+        ],
+        d,
+        None,
+    );
+    s.hold_origin();
+    s.wait_text("Position jump", Duration::from_secs(10));
+    let t1 = Instant::now();
+    let hb = s.wait_mode(SURFACE, Duration::from_secs(10));
+    assert!(
+        t1.elapsed() > Duration::from_millis(500),
+        "stage 2 waits for the timeout"
+    );
+    assert_eq!(hb.system_status, MavState::MAV_STATE_CRITICAL);
+    s.wait_text("odometry gated", Duration::from_secs(2));
+    assert!(
+        !s.text("accepted again"),
+        "the jumped fix must not be let in as the filter's covariance grows: {:?}",
+        s.gcs.statustexts
+    );
+}
+
+/// GCS silent for FS_GCS_TMO with the surface action: STATUSTEXT and the failsafe SURFACE;
+/// a GCS message again says the link is back.
+#[test]
+fn gcs_link_loss_runs_the_configured_surface_action() {
+    let d = 200.0;
+    let mut s = start(
+        "gcssurface",
+        &[
+            ("gcs_timeout_s = 5.0", "gcs_timeout_s = 1.0"),
+            ("gcs_action = \"poshold\"", "gcs_action = \"surface\""),
+        ],
+        d,
+        None,
+    );
+    s.hold_origin();
+    // The station goes silent (it only listens from now on).
+    let t0 = Instant::now();
+    let hb = s.wait_mode(SURFACE, Duration::from_secs(5));
+    assert!(
+        t0.elapsed() >= Duration::from_millis(800),
+        "{:?}",
+        t0.elapsed()
+    );
+    assert_eq!(hb.system_status, MavState::MAV_STATE_CRITICAL);
+    assert!(s.text("GCS lost"), "{:?}", s.gcs.statustexts);
+    s.gcs.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_GCS,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    }));
+    s.wait_text("GCS link regained", Duration::from_secs(3));
+}
+
+/// The default action (poshold): a pilot in MANUAL who loses the link gets POSHOLD.
+#[test]
+fn gcs_link_loss_in_manual_keeps_station_by_default() {
+    let d = 200.0;
+    let mut s = start(
+        "gcsposhold",
+        &[("gcs_timeout_s = 5.0", "gcs_timeout_s = 1.0")],
+        d,
+        None,
+    );
+    assert_eq!(s.gcs.arm(), MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(s.gcs.set_mode(MANUAL), MavResult::MAV_RESULT_ACCEPTED);
+    let hb = s.wait_mode(POSHOLD, Duration::from_secs(5));
+    assert_eq!(hb.system_status, MavState::MAV_STATE_ACTIVE);
+    assert!(s.text("GCS lost"), "{:?}", s.gcs.statustexts);
+}
+
+/// Thruster 2 dies at 10 s in a 0.2 m/s current. Told (PARAM_SET THR2_HEALTHY 0), the
+/// allocator redistributes over the other three and the station is kept; untold, the
+/// daemon keeps commanding the dead one and holds worse.
+#[test]
+fn a_dead_thruster_told_to_the_daemon_is_allocated_around() {
+    let d = 60.0;
+    let edits = [
+        ("dead_thruster = 0", "dead_thruster = 2"),
+        ("dead_at_s = 0.0", "dead_at_s = 10.0"),
+    ];
+    let fly = |tell: bool| {
+        let mut s = start(
+            if tell { "deadtold" } else { "deaduntold" },
+            &edits,
+            d,
+            Some((0.2, 45.0)),
+        );
+        s.hold_origin();
+        if tell {
+            assert_eq!(s.gcs.param_set("THR2_HEALTHY", 0.0), 0.0);
+            s.wait_text("allocating over 3", Duration::from_secs(3));
+        }
+        s.finish(d);
+        assert!(s.modes.iter().all(|&m| m != SURFACE), "no failsafe");
+        let rows = s.rows();
+        offset_stats(&rows, 0.0, 0.0, 15.0, d)
+    };
+    let (_, told, told_max) = fly(true);
+    let (_, untold, untold_max) = fly(false);
+    eprintln!(
+        "dead thruster: told rms {told:.4} m (max {told_max:.3}), untold rms {untold:.4} m (max {untold_max:.3})"
+    );
+    assert!(told < 0.10, "told rms {told}");
+    assert!(told < untold, "told {told} vs untold {untold}");
+}
