@@ -431,3 +431,60 @@ fn a_dead_thruster_told_to_the_daemon_is_allocated_around() {
     assert!(told < 0.10, "told rms {told}");
     assert!(told < untold, "told {told} vs untold {untold}");
 }
+
+/// In process: two of the paper AUV's four thrusters marked dead leave x, y, yaw
+/// uncontrollable, so the armed core enters the failsafe SURFACE (CRITICAL) with a STATUSTEXT,
+/// and the dead thrusters' commands are 0.
+#[test]
+fn thrusters_that_cannot_hold_the_dofs_surface() {
+    use holdfast::daemon::core::{Core, Sender};
+    use holdfast::types::{GcsOut, GcsRequest, Mode, Odometry, SystemStatus};
+    use nalgebra::Vector3;
+    let mut config = holdfast::config::Config::builtin_default().expect("default");
+    config.vehicle.thrusters[0].healthy = false;
+    config.vehicle.thrusters[1].healthy = false;
+    let mut core = Core::new(config, &Default::default()).expect("core");
+    let t0 = Instant::now();
+    let odo = |k: u64| Odometry {
+        time_usec: 20_000 * k,
+        position_ned_m: Vector3::new(0.01 * (k % 3) as f64, 0.0, 0.0),
+        roll_rad: 0.0,
+        pitch_rad: 0.0,
+        yaw_rad: 0.0,
+        velocity_body_mps: Vector3::zeros(),
+        rates_body_radps: Vector3::zeros(),
+        position_variance_m2: Some(Vector3::repeat(0.0025)),
+        yaw_variance_rad2: Some(0.0004),
+        velocity_variance: None,
+    };
+    for k in 1..5 {
+        core.on_odometry(t0 + Duration::from_millis(20 * k), &odo(k));
+    }
+    let sender = Sender {
+        system: 255,
+        component: 190,
+    };
+    let now = t0 + Duration::from_millis(100);
+    core.on_gcs(now, sender, GcsRequest::Arm { force: false }, Some(400));
+    let tick = core.tick(now, 0, &Default::default(), 0);
+    let texts: Vec<String> = tick
+        .out
+        .iter()
+        .filter_map(|o| match o {
+            GcsOut::StatusText { text, .. } => Some(text.clone()),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        texts.iter().any(|t| t.contains("thrusters insufficient")),
+        "{texts:?}"
+    );
+    let step = core.on_odometry(now + Duration::from_millis(20), &odo(6));
+    let cmd = step.command.expect("answered");
+    assert_eq!(cmd.controls[0], 0.0);
+    assert_eq!(cmd.controls[1], 0.0);
+    let tick = core.tick(now + Duration::from_secs(1), 0, &Default::default(), 0);
+    let hb = tick.heartbeat.expect("heartbeat");
+    assert_eq!(hb.mode, Mode::Surface);
+    assert_eq!(hb.system_status, SystemStatus::Critical);
+}
