@@ -107,3 +107,103 @@ impl FaultInjector {
             .then(|| self.cfg.dead_thruster - 1)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+    use rand::SeedableRng;
+
+    fn none() -> Faults {
+        Faults {
+            duplicate_probability: 0.0,
+            reorder_probability: 0.0,
+            freeze_at_s: -1.0,
+            freeze_for_s: 0.0,
+            nan_at_s: -1.0,
+            nan_for_s: 0.0,
+            jump_at_s: -1.0,
+            jump_for_s: 0.0,
+            jump_m: Vector3::zeros(),
+            dead_thruster: 0,
+            dead_at_s: 0.0,
+        }
+    }
+
+    fn sample(k: u64) -> SensorSample {
+        SensorSample {
+            time_usec: k * 20_000,
+            position_ned_m: [k as f64, 0.0, 0.0],
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+            yaw_rad: 0.0,
+            velocity_body_mps: [0.0; 3],
+            rates_body_radps: [0.0; 3],
+            position_var_m2: 0.0025,
+            roll_pitch_var_rad2: 0.0,
+            yaw_var_rad2: 0.0,
+            velocity_var_m2ps2: 0.0,
+            rate_var_rad2ps2: 0.0,
+        }
+    }
+
+    fn injector(f: Faults) -> FaultInjector {
+        FaultInjector::new(f, ChaCha8Rng::seed_from_u64(1))
+    }
+
+    #[test]
+    fn no_faults_pass_samples_through_unchanged() {
+        let mut f = injector(none());
+        for k in 0..100 {
+            assert_eq!(f.deliver(sample(k)), vec![sample(k)]);
+        }
+        assert_eq!(f.stats(), FaultStats::default());
+        assert_eq!(f.dead_thruster(1e6), None);
+    }
+
+    #[test]
+    fn duplicates_repeat_the_stamp_and_reorders_resend_the_previous() {
+        let mut f = injector(Faults {
+            duplicate_probability: 0.99,
+            reorder_probability: 0.99,
+            ..none()
+        });
+        f.deliver(sample(0));
+        let out = f.deliver(sample(1));
+        assert_eq!(out[0], sample(1));
+        assert!(out[1..].contains(&sample(1)), "duplicate: {out:?}");
+        assert!(out[1..].contains(&sample(0)), "stale re-send: {out:?}");
+    }
+
+    #[test]
+    fn frozen_repeats_values_with_new_stamps_nan_and_jump_apply_in_window() {
+        let mut f = injector(Faults {
+            freeze_at_s: 0.1,
+            freeze_for_s: 0.1,
+            jump_at_s: 0.3,
+            jump_for_s: 0.04,
+            jump_m: Vector3::new(5.0, 0.0, 0.0),
+            nan_at_s: 0.5,
+            nan_for_s: 0.02,
+            dead_thruster: 2,
+            dead_at_s: 1.0,
+            ..none()
+        });
+        let out: Vec<SensorSample> = (0..30).map(|k| f.deliver(sample(k))[0]).collect();
+        // 0.1 s = sample 5: stuck at sample 4's values until 0.2 s.
+        for s in &out[5..10] {
+            assert_eq!(s.position_ned_m, sample(4).position_ned_m);
+        }
+        assert_eq!(out[7].time_usec, sample(7).time_usec);
+        assert_eq!(out[10], sample(10));
+        assert_eq!(out[15].position_ned_m[0], 20.0);
+        assert_eq!(out[16].position_ned_m[0], 21.0);
+        assert_eq!(out[17], sample(17));
+        assert!(out[25].position_ned_m[0].is_nan());
+        assert_eq!(out[26], sample(26));
+        let st = f.stats();
+        assert_eq!((st.frozen, st.jumped, st.nan), (5, 2, 1));
+        assert_eq!(f.dead_thruster(0.99), None);
+        assert_eq!(f.dead_thruster(1.0), Some(1));
+    }
+}
