@@ -482,8 +482,12 @@ impl FakeVehicle {
         self.sock.send_to(bytes, self.to).expect("send");
     }
 
-    /// ODOMETRY at (x, y, 0) NED, heading `yaw`, at rest, with `time_usec`.
+    /// ODOMETRY at (x, y, 0) NED, heading `yaw`, at rest, with `time_usec`, plus a sub-mm
+    /// deterministic jitter: a real sensor never repeats itself exactly, and the daemon
+    /// treats a stream of identical values as a frozen sensor.
     pub fn odometry(&mut self, time_usec: u64, x: f32, y: f32, yaw: f32) {
+        let jitter = ((time_usec / 20_000) % 7) as f32 * 1e-4;
+        let (x, y, yaw) = (x + jitter, y - jitter, yaw + jitter * 0.1);
         let (s, c) = ((yaw / 2.0).sin(), (yaw / 2.0).cos());
         let msg = MavMessage::ODOMETRY(ODOMETRY_DATA {
             time_usec,
