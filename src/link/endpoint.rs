@@ -181,6 +181,9 @@ impl PeerTable {
     }
 }
 
+/// Requested socket receive buffer, bytes (Linux default 208 KiB holds ~250 datagrams).
+pub const RECV_BUFFER_BYTES: usize = 4 << 20;
+
 /// One UDP endpoint: its socket, its peers, and its send error counter.
 pub struct Endpoint {
     url: EndpointUrl,
@@ -227,6 +230,12 @@ impl Endpoint {
                 )
             }
         };
+        // A larger receive buffer rides out bursts (a junk flood, a GCS burst) without the
+        // kernel dropping the odometry sample that must be answered. Best effort: the kernel
+        // caps it at net.core.rmem_max.
+        if let Err(e) = socket2::SockRef::from(&socket).set_recv_buffer_size(RECV_BUFFER_BYTES) {
+            tracing::debug!("{url}: cannot enlarge the receive buffer: {e}");
+        }
         Ok(Endpoint {
             url: url.clone(),
             socket,
