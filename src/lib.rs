@@ -24,8 +24,10 @@
 //! | [`types`] | domain types shared by the link and the core (SI units, NED/body frames; no MAVLink) |
 //! | [`link`] | UDP endpoints, peer table, MAVLink codec; `link::convert` is the only place MAVLink types meet domain types |
 //! | [`daemon`] | composition root: the synchronous core step and the async tasks around it |
+//! | [`scenario`] | headless lockstep runs of `daemon::core::Core` against the SITL in one process (paper sec. 4.1/4.2) |
+//! | [`evidence`] | Monte Carlo, sweeps, figures and tables behind `holdfast scenario evidence` |
 //!
-//! The math core (`model`, `design`, `estimator`, `control`, `allocation`, `supervisor`) has no
+//! The math core (`model`, `design`, `estimator`, `control`, `allocation`, `supervisor`, `mission`) has no
 //! tokio, no sockets and no clock: time is an input.
 
 pub use holdfast_config as config;
