@@ -18,6 +18,17 @@ pub struct Config {
     pub failsafe: Failsafe,
     pub sitl: Sitl,
     pub signing: Signing,
+    /// Geodetic anchor of the local NED frame for global-frame mission items (`[origin]`;
+    /// SET_GPS_GLOBAL_ORIGIN replaces it at run time).
+    pub origin: Option<Origin>,
+}
+
+/// A point on WGS-84: degrees, and metres above mean sea level.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Origin {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub alt_m: f64,
 }
 
 /// Rigid body, hydrodynamics and thrusters (Fossen 2021, ch. 3 and 6). Body frame FRD with
@@ -531,6 +542,14 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
     };
     let sitl = validate_sitl(ctx, raw.sitl, vehicle.thrusters.len())?;
     let signing = validate_signing(ctx, raw.signing)?;
+    let origin = match raw.origin {
+        Some(o) => Some(Origin {
+            lat_deg: ctx.range("origin.lat_deg", o.lat_deg, -85.0, 85.0)?,
+            lon_deg: ctx.range("origin.lon_deg", o.lon_deg, -180.0, 180.0)?,
+            alt_m: ctx.range("origin.alt_m", o.alt_m, -12_000.0, 10_000.0)?,
+        }),
+        None => None,
+    };
     Ok(Config {
         source: ctx.file.clone(),
         vehicle,
@@ -539,6 +558,7 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
         failsafe,
         sitl,
         signing,
+        origin,
     })
 }
 

@@ -18,6 +18,16 @@ pub struct FileToml {
     pub sitl: SitlToml,
     #[serde(default)]
     pub signing: SigningToml,
+    pub origin: Option<OriginToml>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OriginToml {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    #[serde(default)]
+    pub alt_m: f64,
 }
 
 #[derive(Debug, Deserialize)]

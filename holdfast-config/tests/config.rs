@@ -227,3 +227,17 @@ fn sensor_period_must_be_whole_physics_steps() {
     let e = with("physics_step_s = 0.005", "physics_step_s = 0.0015").unwrap_err();
     assert_eq!(e.key, "sitl.physics_step_s", "{e}");
 }
+
+#[test]
+fn an_optional_origin_anchors_global_mission_items() {
+    let c = Config::builtin_default().unwrap();
+    assert!(c.origin.is_none(), "no origin by default");
+    let text =
+        format!("{DEFAULT_TOML}\n[origin]\nlat_deg = 47.3977\nlon_deg = 8.5456\nalt_m = 400.0\n");
+    let c = Config::from_toml_str(&text, "o.toml").expect("parses");
+    let o = c.origin.expect("origin");
+    assert_eq!((o.lat_deg, o.lon_deg, o.alt_m), (47.3977, 8.5456, 400.0));
+    let bad = format!("{DEFAULT_TOML}\n[origin]\nlat_deg = 91.0\nlon_deg = 0.0\n");
+    let e = Config::from_toml_str(&bad, "o.toml").unwrap_err();
+    assert_eq!(e.key, "origin.lat_deg", "{e}");
+}

@@ -293,6 +293,11 @@ impl Core {
         let reference = ReferenceModel::new(&config.controller.reference, &dofs)?;
         let (allocator, thrusters_insufficient) = healthy_allocator(&config, &dofs)?;
         let depth_controlled = dofs.contains(&Dof::Z);
+        let config_origin = config.origin.map(|o| crate::types::GlobalOrigin {
+            lat_deg: o.lat_deg,
+            lon_deg: o.lon_deg,
+            alt_m: o.alt_m,
+        });
         let supervisor = Supervisor::new(&config.failsafe, depth_controlled);
         let thruster_count = config.vehicle.thrusters.len();
         Ok(Core {
@@ -326,7 +331,7 @@ impl Core {
             refused_since_text: 0,
             allocation_faults: 0,
             params_dirty: false,
-            origin: None,
+            origin: config_origin,
             home: None,
             measured_ms: (0.0, 0.0),
             manual_lost_reported: false,
@@ -337,10 +342,14 @@ impl Core {
             },
             redesign_in_flight: false,
             redesign_queue: std::collections::VecDeque::new(),
-            mission: Mission::new(MissionConfig {
-                depth_controlled,
-                ..Default::default()
-            }),
+            mission: {
+                let mut m = Mission::new(MissionConfig {
+                    depth_controlled,
+                    ..Default::default()
+                });
+                m.set_origin(config_origin);
+                m
+            },
             mission_running: false,
             mission_dirty: false,
         })
@@ -348,13 +357,14 @@ impl Core {
 
     /// Restores the mission and origin saved in `--state-dir`.
     pub fn restore_mission(&mut self, saved: SavedMission) {
-        self.origin = saved.origin;
+        // An origin set over MAVLink and saved wins over the configuration's.
+        self.origin = saved.origin.or(self.origin);
         let cfg = MissionConfig {
             depth_controlled: self.dofs.contains(&Dof::Z),
             ..Default::default()
         };
         self.mission = Mission::with_items(cfg, saved.items);
-        self.mission.set_origin(saved.origin);
+        self.mission.set_origin(self.origin);
     }
 
     /// The mission and origin to persist, once after each change.
