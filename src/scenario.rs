@@ -13,12 +13,12 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::time::{Duration, Instant};
 
-use nalgebra::{DVector, Vector3};
+use nalgebra::DVector;
 
 use crate::config::{Config, ControlMode};
 use crate::daemon::core::{Core, Sender};
 use crate::link::LinkStats;
-use crate::types::{CommandResult, GcsOut, GcsRequest, Mode, Odometry, Setpoint};
+use crate::types::{CommandResult, GcsOut, GcsRequest, Mode, Setpoint};
 
 /// The paper's experiments, by name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -178,22 +178,7 @@ pub fn scenario_config(base: &Config, s: &Scenario) -> Config {
     c
 }
 
-/// The simulator's sample as the domain's odometry (the twin of `daemon::vehicle::from_sim`).
-fn odometry(s: &holdfast_sitl::SensorSample) -> Odometry {
-    let positive = |v: f64| (v > 0.0).then_some(v);
-    Odometry {
-        time_usec: s.time_usec,
-        position_ned_m: Vector3::from(s.position_ned_m),
-        roll_rad: s.roll_rad,
-        pitch_rad: s.pitch_rad,
-        yaw_rad: s.yaw_rad,
-        velocity_body_mps: Vector3::from(s.velocity_body_mps),
-        rates_body_radps: Vector3::from(s.rates_body_radps),
-        position_variance_m2: positive(s.position_var_m2).map(Vector3::repeat),
-        yaw_variance_rad2: positive(s.yaw_var_rad2),
-        velocity_variance: positive(s.velocity_var_m2ps2).map(Vector3::repeat),
-    }
-}
+use crate::daemon::vehicle::from_sim as odometry;
 
 /// Sends one GCS request and insists it is accepted (a scenario that cannot arm is an error,
 /// not a figure). A weight change is designed on the spot (off the control path in the

@@ -269,8 +269,8 @@ async fn sim_task(
 }
 
 /// The simulator's sample as the domain's odometry (the in-process twin of
-/// `link::convert::odometry_from`).
-fn from_sim(s: &holdfast_sitl::SensorSample) -> Odometry {
+/// `link::convert::odometry_from`); also used by the headless scenario runner.
+pub(crate) fn from_sim(s: &holdfast_sitl::SensorSample) -> Odometry {
     // A variance of 0 (a --calm run) means "no noise added", not "infinitely precise".
     let positive = |v: f64| (v > 0.0).then_some(v);
     Odometry {
