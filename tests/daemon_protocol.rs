@@ -28,6 +28,18 @@ fn acks_within(gcs: &mut Gcs, command: MavCmd, d: Duration) -> Vec<MavResult> {
     got
 }
 
+/// A daemon with this test as its ground station and as its vehicle, after `samples`
+/// answered odometry samples: (daemon, station, vehicle, last time_usec).
+fn rig(tag: &str, samples: u64) -> (ChildGuard, Gcs, FakeVehicle, u64) {
+    let dir = temp_dir(tag);
+    let vport = free_udp_port();
+    let mut gcs = Gcs::new();
+    let daemon = start_daemon(&mut gcs, vport, &dir, &[]);
+    let mut v = FakeVehicle::new(vport);
+    let t = feed(&mut v, 0, samples);
+    (daemon, gcs, v, t)
+}
+
 /// Feeds `n` odometry samples at the origin, each answered.
 fn feed(v: &mut FakeVehicle, from_usec: u64, n: u64) -> u64 {
     let mut t = from_usec;
@@ -180,12 +192,7 @@ fn set_mode_message_is_acknowledged_like_do_set_mode() {
 
 #[test]
 fn non_finite_odometry_is_refused_and_still_answered_with_a_safe_command() {
-    let dir = temp_dir("nan");
-    let vport = free_udp_port();
-    let mut gcs = Gcs::new();
-    let _d = start_daemon(&mut gcs, vport, &dir, &[]);
-    let mut v = FakeVehicle::new(vport);
-    let t = feed(&mut v, 0, 50);
+    let (_d, mut gcs, mut v, t) = rig("nan", 50);
     assert_eq!(gcs.arm(), MavResult::MAV_RESULT_ACCEPTED);
     assert_eq!(gcs.set_mode(16), MavResult::MAV_RESULT_ACCEPTED);
     let t = feed(&mut v, t, 20);
@@ -344,12 +351,7 @@ fn two_ground_stations_are_served_at_once_and_a_mavlink1_heartbeat_is_understood
 #[test]
 #[allow(deprecated)] // MAV_CMD_GET_HOME_POSITION: superseded, but MAVProxy still polls it
 fn ground_station_services_timesync_home_intervals_modes_and_performance() {
-    let dir = temp_dir("services");
-    let vport = free_udp_port();
-    let mut gcs = Gcs::new();
-    let _d = start_daemon(&mut gcs, vport, &dir, &[]);
-    let mut v = FakeVehicle::new(vport);
-    let mut t = feed(&mut v, 0, 60);
+    let (_d, mut gcs, mut v, mut t) = rig("services", 60);
     // TIMESYNC: a request (tc1 = 0) is answered with our time and the same ts1.
     gcs.send(&MavMessage::TIMESYNC(TIMESYNC_DATA {
         tc1: 0,
@@ -432,12 +434,7 @@ fn ground_station_services_timesync_home_intervals_modes_and_performance() {
 
 #[test]
 fn a_weight_change_is_redesigned_live_and_a_bad_one_refused_with_the_old_value() {
-    let dir = temp_dir("redesign");
-    let vport = free_udp_port();
-    let mut gcs = Gcs::new();
-    let _d = start_daemon(&mut gcs, vport, &dir, &[]);
-    let mut v = FakeVehicle::new(vport);
-    let t = feed(&mut v, 0, 50);
+    let (_d, mut gcs, mut v, t) = rig("redesign", 50);
     assert_eq!(gcs.arm(), MavResult::MAV_RESULT_ACCEPTED);
     assert_eq!(gcs.set_mode(16), MavResult::MAV_RESULT_ACCEPTED);
     let t = feed(&mut v, t, 50);
@@ -486,12 +483,7 @@ fn a_weight_change_is_redesigned_live_and_a_bad_one_refused_with_the_old_value()
 
 #[test]
 fn manual_sticks_drive_the_thrusters_and_their_loss_stops_them() {
-    let dir = temp_dir("manual");
-    let vport = free_udp_port();
-    let mut gcs = Gcs::new();
-    let _d = start_daemon(&mut gcs, vport, &dir, &[]);
-    let mut v = FakeVehicle::new(vport);
-    let mut t = feed(&mut v, 0, 20);
+    let (_d, mut gcs, mut v, mut t) = rig("manual", 20);
     assert_eq!(gcs.arm(), MavResult::MAV_RESULT_ACCEPTED);
     assert_eq!(gcs.set_mode(19), MavResult::MAV_RESULT_ACCEPTED, "MANUAL");
     let sticks = MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
