@@ -363,26 +363,8 @@ fn solve_care(
         }
         (x, res, relative) = (xn, rn, reln);
     }
-    if relative.is_nan() || relative > RICCATI_RESIDUAL_TOL {
-        return Err(RiccatiError::Residual { relative });
-    }
     let k = chk.chol_r.solve(&(b.transpose() * &x));
-    let acl = a - b * &k;
-    let ev = eigenvalues(&acl).ok_or(RiccatiError::NoConvergence {
-        iterations: 0,
-        relative_change: f64::NAN,
-    })?;
-    let margin = spectral_abscissa(&ev);
-    if margin.is_nan() || margin >= 0.0 {
-        return Err(RiccatiError::NotStabilizing { margin });
-    }
-    Ok(RiccatiSolution {
-        x,
-        k,
-        poles: poles_list(&ev),
-        relative_residual: relative,
-        iterations,
-    })
+    accept(a, b, x, k, relative, iterations, Time::Continuous)
 }
 
 /// Solves the DARE A^T X A - X - A^T X B (R + B^T X B)^-1 B^T X A + Q = 0 for the stabilizing X.
@@ -427,6 +409,29 @@ fn solve_dare(
         }
         (x, k, res, relative) = (xn, kn, rn, reln);
     }
+    accept(a, b, x, k, relative, iterations, Time::Discrete)
+}
+
+/// Which stability region the closed loop must lie in.
+#[derive(Clone, Copy)]
+enum Time {
+    /// Re(s) < 0.
+    Continuous,
+    /// |z| < 1.
+    Discrete,
+}
+
+/// The checks every Riccati solution passes before it is returned: relative residual within
+/// [`RICCATI_RESIDUAL_TOL`] and a stable closed loop A - B K (the stabilizing solution).
+fn accept(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    x: DMatrix<f64>,
+    k: DMatrix<f64>,
+    relative: f64,
+    iterations: usize,
+    time: Time,
+) -> Result<RiccatiSolution, RiccatiError> {
     if relative.is_nan() || relative > RICCATI_RESIDUAL_TOL {
         return Err(RiccatiError::Residual { relative });
     }
@@ -435,8 +440,11 @@ fn solve_dare(
         iterations: 0,
         relative_change: f64::NAN,
     })?;
-    let margin = spectral_radius(&ev);
-    if margin.is_nan() || margin >= 1.0 {
+    let (margin, limit) = match time {
+        Time::Continuous => (spectral_abscissa(&ev), 0.0),
+        Time::Discrete => (spectral_radius(&ev), 1.0),
+    };
+    if margin.is_nan() || margin >= limit {
         return Err(RiccatiError::NotStabilizing { margin });
     }
     Ok(RiccatiSolution {
