@@ -35,17 +35,6 @@ struct Outcome {
     t_setpoint_s: f64,
 }
 
-fn config_file(dir: &std::path::Path, edits: &[(&str, &str)]) -> std::path::PathBuf {
-    let mut text = holdfast::config::DEFAULT_TOML.to_string();
-    for (from, to) in edits {
-        assert!(text.contains(from), "config edit target `{from}` not found");
-        text = text.replacen(from, to, 1);
-    }
-    let path = dir.join("config.toml");
-    std::fs::write(&path, text).expect("write config");
-    path
-}
-
 fn run(s: &Scenario) -> Outcome {
     let dir = temp_dir(s.tag);
     let config = config_file(&dir, s.config_edits);

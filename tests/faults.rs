@@ -33,17 +33,6 @@ struct Stack {
     modes: Vec<u32>,
 }
 
-fn config_file(dir: &std::path::Path, edits: &[(&str, &str)]) -> std::path::PathBuf {
-    let mut text = holdfast::config::DEFAULT_TOML.to_string();
-    for (from, to) in edits {
-        assert!(text.contains(from), "config edit target `{from}` not found");
-        text = text.replacen(from, to, 1);
-    }
-    let path = dir.join("config.toml");
-    std::fs::write(&path, text).expect("write config");
-    path
-}
-
 fn start(tag: &str, edits: &[(&str, &str)], duration_s: f64, current: Option<(f64, f64)>) -> Stack {
     let dir = temp_dir(tag);
     let config = config_file(&dir, edits);

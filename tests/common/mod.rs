@@ -106,6 +106,18 @@ pub fn start_daemon(
     guard
 }
 
+/// config/default.toml with each `(from, to)` replaced once, written to `dir/config.toml`.
+pub fn config_file(dir: &Path, edits: &[(&str, &str)]) -> PathBuf {
+    let mut text = holdfast::config::DEFAULT_TOML.to_string();
+    for (from, to) in edits {
+        assert!(text.contains(from), "config edit target `{from}` not found");
+        text = text.replacen(from, to, 1);
+    }
+    let path = dir.join("config.toml");
+    std::fs::write(&path, text).expect("write config");
+    path
+}
+
 pub fn holdfast_bin() -> &'static str {
     env!("CARGO_BIN_EXE_holdfast")
 }
