@@ -7,7 +7,9 @@
 use std::sync::Arc;
 
 use mavlink::dialects::common::{MavMessage, MavResult};
-use mavlink::{MAVLinkV2MessageRaw, MavlinkVersion, Message, calculate_crc};
+use mavlink::{MAVLinkV2MessageRaw, MavlinkVersion, Message};
+
+use super::crc::frame_crc;
 
 use super::signing::{SignatureFault, Signing};
 
@@ -396,8 +398,7 @@ fn decode_v2(buf: &[u8], verify: Option<&Signing>) -> (Result<Frame, FrameError>
 
 fn header_known_and_crc_ok(header: &FrameHeader, crc_input: &[u8], crc_bytes: &[u8]) -> bool {
     MavMessage::default_message_from_id(header.message_id).is_some()
-        && crc_bytes
-            == calculate_crc(crc_input, MavMessage::extra_crc(header.message_id)).to_le_bytes()
+        && crc_bytes == frame_crc(crc_input, MavMessage::extra_crc(header.message_id)).to_le_bytes()
 }
 
 fn check_and_parse(
@@ -411,7 +412,7 @@ fn check_and_parse(
     if MavMessage::default_message_from_id(id).is_none() {
         return Err(FrameError::UnknownMessageId { header });
     }
-    if calculate_crc(crc_input, MavMessage::extra_crc(id)) != u16::from_le_bytes(crc_bytes) {
+    if frame_crc(crc_input, MavMessage::extra_crc(id)) != u16::from_le_bytes(crc_bytes) {
         return Err(FrameError::BadCrc { header });
     }
     let version = match header.version {
@@ -621,7 +622,7 @@ impl Encoder {
         ]);
         buf[V2_HEADER_LEN..V2_HEADER_LEN + n].copy_from_slice(&payload[..n]);
         let crc_at = V2_HEADER_LEN + n;
-        let crc = calculate_crc(&buf[1..crc_at], crc_extra);
+        let crc = frame_crc(&buf[1..crc_at], crc_extra);
         buf[crc_at..crc_at + CRC_LEN].copy_from_slice(&crc.to_le_bytes());
         self.seq = self.seq.wrapping_add(1);
         match &self.signing {
@@ -745,7 +746,7 @@ pub fn raw_mission_items(datagram: &[u8]) -> Vec<(FrameHeader, RawMissionItem)> 
             },
         };
         let crc_at = header_len + payload_len;
-        let crc_ok = calculate_crc(&rest[1..crc_at], MISSION_ITEM_INT_CRC_EXTRA)
+        let crc_ok = frame_crc(&rest[1..crc_at], MISSION_ITEM_INT_CRC_EXTRA)
             == u16::from_le_bytes([rest[crc_at], rest[crc_at + 1]]);
         if header.message_id == MISSION_ITEM_INT_ID && crc_ok {
             if let Some(item) = raw_mission_item(header.message_id, &rest[header_len..crc_at]) {
@@ -951,7 +952,7 @@ mod tests {
         let payload = [19, 0, 0, 0, 6, 8, 0x01, 4, 3];
         let mut bytes = vec![STX_V1, payload.len() as u8, 7, 255, 190, 0];
         bytes.extend_from_slice(&payload);
-        let crc = calculate_crc(&bytes[1..], 50); // HEARTBEAT crc_extra = 50
+        let crc = frame_crc(&bytes[1..], 50); // HEARTBEAT crc_extra = 50
         bytes.extend_from_slice(&crc.to_le_bytes());
 
         let mut raw = MAVLinkV1MessageRaw::new();

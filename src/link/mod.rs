@@ -4,6 +4,7 @@
 
 pub mod codec;
 pub mod convert;
+pub mod crc;
 pub mod endpoint;
 pub mod signing;
 pub mod tlog;
