@@ -1,9 +1,12 @@
 //! Composition root: [`core::Core`] is the synchronous, deterministic autopilot step
-//! (estimator -> control -> allocation, supervisor, parameters); [`shell`] is the thin async
-//! shell that moves datagrams to and from it; [`vehicle`] is the one small interface to the
-//! vehicle side (MAVLink ODOMETRY in / SET_ACTUATOR_CONTROL_TARGET out, or the in-process
-//! simulator), so other backends can be added without touching the loop.
+//! (estimator -> control -> allocation, supervisor, parameters); [`control_thread`] runs the
+//! vehicle side of it (odometry in -> core -> command out) on its own OS thread with a
+//! blocking socket; [`shell`] is the thin async shell for the ground stations, the tick and
+//! the shutdown; [`vehicle`] is the one small interface to the vehicle side (MAVLink ODOMETRY
+//! in / SET_ACTUATOR_CONTROL_TARGET out, or the in-process simulator), so other backends can
+//! be added without touching the loop.
 
+pub mod control_thread;
 pub mod core;
 pub mod shell;
 pub mod vehicle;

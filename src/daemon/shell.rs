@@ -1,7 +1,9 @@
-//! The async shell around [`Core`]: one task owns the core and `select!`s over the vehicle,
-//! the GCS datagrams, a 10 Hz tick and the shutdown signal (house style: receive -> core ->
-//! send, no mutex on the control path). Each GCS endpoint has a reader task that only moves
-//! datagrams into a bounded channel; a full channel drops and counts, it never blocks.
+//! The async shell around [`Core`]: one task `select!`s over the GCS datagrams, the texts the
+//! control thread raised, finished re-designs, a 10 Hz tick and the shutdown signal. The
+//! vehicle side (odometry in, command out) runs on its own thread (`control_thread`); both
+//! reach the core through one lock held for a single synchronous call. Each GCS endpoint has
+//! a reader task that only moves datagrams into a bounded channel; a full channel drops and
+//! counts, it never blocks.
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -13,8 +15,9 @@ use mavlink::Message as _;
 use tokio::sync::mpsc;
 
 use super::Options;
+use super::control_thread::{self, Shared};
 use super::core::{Core, CoreError, Outputs, Route, STREAMED, Sender};
-use super::vehicle::{Vehicle, VehicleInput};
+use super::vehicle::{self, VehicleTx};
 use crate::config::Config;
 use crate::link::codec::{Decoder, Encoder, FrameError, Signature};
 use crate::link::convert;
@@ -25,6 +28,10 @@ use crate::types::{GcsOut, Severity};
 
 /// Period of the housekeeping tick (heartbeat, telemetry, failsafe checks).
 const TICK: Duration = Duration::from_millis(100);
+/// Longest the control thread blocks in a receive before it checks for a stop.
+const VEHICLE_POLL: Duration = Duration::from_millis(100);
+/// Batches of texts the control thread may queue for the ground stations.
+const TEXT_QUEUE: usize = 256;
 /// Datagrams queued between the GCS readers and the core before new ones are dropped.
 const GCS_QUEUE: usize = 1024;
 /// Most peers with their own message intervals per GCS endpoint (the schedule is per-peer
@@ -277,8 +284,13 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         .as_ref()
         .filter(|s| s.vehicle_link)
         .map(|s| s.signing.clone());
-    let mut vehicle =
-        Vehicle::open(&options.vehicle, &config, tlog.clone(), vehicle_signing).await?;
+    let (vehicle_rx, vehicle) = vehicle::open(
+        &options.vehicle,
+        &config,
+        tlog.clone(),
+        vehicle_signing,
+        VEHICLE_POLL,
+    )?;
     if let Some(s) = &signing_setup {
         tracing::info!(
             "MAVLink 2 signing on: GCS frames act only if verified (unsigned allowed: {:?}), vehicle link {}",
@@ -303,6 +315,17 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
     );
 
     let dropped = Arc::new(AtomicU64::new(0));
+    let core = Shared::new(core);
+    let (text_tx, mut text_rx) = mpsc::channel::<Vec<GcsOut>>(TEXT_QUEUE);
+    let control = control_thread::spawn(
+        core.clone(),
+        vehicle_rx,
+        vehicle.clone(),
+        text_tx,
+        dropped.clone(),
+    )
+    .map_err(|e| anyhow::anyhow!("cannot start the control thread: {e}"))?;
+    let mut failure = None;
     let (tx, mut rx) = mpsc::channel::<(usize, SocketAddr, Vec<u8>)>(GCS_QUEUE);
     for (i, g) in gcs.iter().enumerate() {
         tokio::spawn(read_gcs(i, g.endpoint.clone(), tx.clone(), dropped.clone()));
@@ -326,17 +349,13 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         // (junk on the vehicle port, say) cannot starve the GCS, the tick or the shutdown.
         tokio::select! {
             _ = &mut shutdown => break,
-            input = vehicle.recv() => {
-                let now = Instant::now();
-                let step = match input {
-                    VehicleInput::Odometry(o) => core.on_odometry(now, &o),
-                    VehicleInput::Refused { time_usec, reason } => core.on_refused(now, time_usec, &reason),
-                };
-                if let Some(cmd) = step.command {
-                    vehicle.send_command(&cmd).await;
+            texts = text_rx.recv() => match texts {
+                Some(texts) => broadcast(&mut gcs, &texts).await,
+                None => {
+                    failure = Some(anyhow::anyhow!("the control thread ended: no vehicle input is being answered"));
+                    break;
                 }
-                broadcast(&mut gcs, &step.out).await;
-            }
+            },
             Some((i, from, bytes)) = rx.recv() => {
                 let now = Instant::now();
                 let frames = gcs[i].decoder.decode(&bytes);
@@ -355,8 +374,8 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                             }
                             let sender = Sender { system: frame.system_id, component: frame.component_id };
                             if let Some(input) = convert::mission_from_gcs(&frame, links.id(i, from)) {
-                                let outputs = core.on_mission(now, input);
-                                deliver(outputs, &mut gcs, Some((i, from)), &links, &mut vehicle, &redesign_tx).await;
+                                let outputs = on_core(&core, &vehicle, |c| c.on_mission(now, input));
+                                deliver(outputs, &mut gcs, Some((i, from)), &links, &redesign_tx).await;
                                 continue;
                             }
                             match convert::from_gcs(&frame) {
@@ -390,8 +409,8 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                                 if h == header
                                     && let Some(input) = convert::mission_from_raw_item(&raw, h.system_id, h.component_id, link)
                                 {
-                                    let outputs = core.on_mission(now, input);
-                                    deliver(outputs, &mut gcs, Some((i, from)), &links, &mut vehicle, &redesign_tx).await;
+                                    let outputs = on_core(&core, &vehicle, |c| c.on_mission(now, input));
+                                    deliver(outputs, &mut gcs, Some((i, from)), &links, &redesign_tx).await;
                                 }
                             }
                             continue;
@@ -401,18 +420,18 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                             continue;
                         }
                     };
-                    let outputs = core.on_gcs(now, sender, request, ack);
+                    let outputs = on_core(&core, &vehicle, |c| c.on_gcs(now, sender, request, ack));
                     for (message_id, interval_us) in &outputs.intervals {
                         gcs[i].set_interval(from, *message_id, *interval_us);
                     }
-                    deliver(outputs, &mut gcs, Some((i, from)), &links, &mut vehicle, &redesign_tx).await;
+                    deliver(outputs, &mut gcs, Some((i, from)), &links, &redesign_tx).await;
                 }
-                persist(&mut core, &state);
+                persist(&core, &state);
             }
             Some((proposal, result)) = redesign_rx.recv() => {
-                let outputs = core.finish_redesign(proposal, result);
-                deliver(outputs, &mut gcs, None, &links, &mut vehicle, &redesign_tx).await;
-                persist(&mut core, &state);
+                let outputs = on_core(&core, &vehicle, |c| c.finish_redesign(proposal, result));
+                deliver(outputs, &mut gcs, None, &links, &redesign_tx).await;
+                persist(&core, &state);
             }
             _ = tick.tick() => {
                 let now = Instant::now();
@@ -423,16 +442,19 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 let unix_usec = std::time::SystemTime::now()
                     .duration_since(std::time::UNIX_EPOCH)
                     .map_or(0, |d| d.as_micros() as u64);
-                let mut tick_out = core.tick(now, unix_usec, &stats, dropped.load(Ordering::Relaxed));
+                let mut tick_out = core.with(|c| {
+                    let mut t = c.tick(now, unix_usec, &stats, dropped.load(Ordering::Relaxed));
+                    if let Some(cmd) = t.command.take() {
+                        vehicle.send_command(&cmd);
+                    }
+                    t
+                });
                 if let Some(s) = &signing_setup {
                     tick_out.out.extend(signing_report.due(now, &stats));
                     persist_signing_clock(&s.signing, &state);
                 }
-                if let Some(cmd) = tick_out.command {
-                    vehicle.send_command(&cmd).await;
-                }
                 if let Some(status) = tick_out.heartbeat {
-                    vehicle.send_heartbeat(&status).await;
+                    vehicle.send_heartbeat(&status);
                 }
                 broadcast(&mut gcs, &tick_out.out).await;
                 for m in &tick_out.mission {
@@ -445,12 +467,15 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         }
     }
 
-    let stop = core.zero_command();
-    vehicle.send_command(&stop).await;
-    if let Some(params) = core.take_dirty_params() {
+    let (params, mission) = core.stop(&vehicle);
+    // The thread sees the stop within one poll period (or has already ended).
+    if control.join().is_err() {
+        tracing::error!("the control thread panicked");
+    }
+    if let Some(params) = params {
         state.save_params(&params)?;
     }
-    if let Some(mission) = core.take_dirty_mission() {
+    if let Some(mission) = mission {
         state.save_mission(&mission)?;
     }
     if let Some(s) = &signing_setup {
@@ -461,26 +486,39 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         t.flush();
         tracing::info!("telemetry log {}", t.path());
     }
-    tracing::info!("stopped: zero thrust sent, state flushed");
-    Ok(())
+    match failure {
+        Some(e) => Err(e),
+        None => {
+            tracing::info!("stopped: zero thrust sent, state flushed");
+            Ok(())
+        }
+    }
 }
 
-/// Sends what the core produced: the thruster command, replies to the asking peer (or to
-/// all when there is none), broadcasts, and starts a re-design on a blocking thread.
+/// One core call from the shell; the vehicle command it produced is sent under the same lock.
+fn on_core(core: &Shared, vehicle: &VehicleTx, f: impl FnOnce(&mut Core) -> Outputs) -> Outputs {
+    core.with(|c| {
+        let mut outputs = f(c);
+        if let Some(cmd) = outputs.command.take() {
+            vehicle.send_command(&cmd);
+        }
+        outputs
+    })
+}
+
+/// Sends what the core produced for the ground stations (the thruster command went out in
+/// [`on_core`]): replies to the asking peer (or to all when there is none), broadcasts, and
+/// starts a re-design on a blocking thread.
 async fn deliver(
     outputs: Outputs,
     gcs: &mut [Gcs],
     asker: Option<(usize, SocketAddr)>,
     links: &Links,
-    vehicle: &mut Vehicle,
     redesign_tx: &mpsc::Sender<(
         crate::params::Proposal,
         Result<crate::design::Design, crate::design::DesignError>,
     )>,
 ) {
-    if let Some(cmd) = outputs.command {
-        vehicle.send_command(&cmd).await;
-    }
     for (route, out) in outputs.out {
         match (route, asker) {
             (Route::Sender, Some((i, from))) => send_to(&mut gcs[i], from, &out).await,
@@ -500,13 +538,15 @@ async fn deliver(
 }
 
 /// Writes what changed to `--state-dir` (atomically); a failure is logged, never fatal.
-fn persist(core: &mut Core, state: &StateDir) {
-    if let Some(params) = core.take_dirty_params()
+fn persist(core: &Shared, state: &StateDir) {
+    // Taken under the lock, written after it: the control thread never waits on a disk.
+    let (params, mission) = core.with(|c| (c.take_dirty_params(), c.take_dirty_mission()));
+    if let Some(params) = params
         && let Err(e) = state.save_params(&params)
     {
         tracing::error!("{e}");
     }
-    if let Some(mission) = core.take_dirty_mission()
+    if let Some(mission) = mission
         && let Err(e) = state.save_mission(&mission)
     {
         tracing::error!("{e}");

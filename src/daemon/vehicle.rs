@@ -1,20 +1,26 @@
 //! The vehicle side behind one small interface: odometry in, thruster commands out.
-//! [`Vehicle::Mavlink`] speaks ODOMETRY (or LOCAL_POSITION_NED + ATTITUDE) and
-//! SET_ACTUATOR_CONTROL_TARGET over UDP; [`Vehicle::Sim`] runs the SITL library in-process,
-//! paced in real time. The loop in `shell` sees only [`VehicleInput`] and [`ThrusterCommand`].
+//! The MAVLink backend speaks ODOMETRY (or LOCAL_POSITION_NED + ATTITUDE) and
+//! SET_ACTUATOR_CONTROL_TARGET over UDP; the simulator backend runs the SITL library
+//! in-process on its own thread, paced in real time. The loop sees only [`VehicleInput`] from
+//! a [`VehicleRx`] (blocking, owned by the control thread: `daemon::control_thread`) and
+//! sends through a [`VehicleTx`] (shared, usable from any thread).
 
 use std::collections::VecDeque;
 use std::net::SocketAddr;
-use std::time::Duration;
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
-use tokio::sync::{mpsc, watch};
 
 use crate::config::Config;
 use crate::link::codec::{Decoder, Encoder, Signature};
 use crate::link::convert::{self, OdometryAssembler, VehicleFrame};
-use crate::link::{Endpoint, EndpointUrl, LinkStats};
+use crate::link::{BlockingEndpoint, EndpointUrl, LinkStats};
 use crate::types::{Odometry, ThrusterCommand, VehicleStatus};
+
+/// Samples the simulator thread may queue ahead of the control thread.
+const SIM_QUEUE: usize = 64;
 
 /// What the vehicle side delivers.
 #[derive(Debug, Clone)]
@@ -29,241 +35,278 @@ pub enum VehicleInput {
     },
 }
 
-/// The vehicle backend.
-pub enum Vehicle {
-    Mavlink(Box<MavlinkVehicle>),
-    Sim(SimVehicle),
+/// Builds both halves for `--vehicle URL|sim`; `poll` bounds how long
+/// [`VehicleRx::recv`] blocks, so its thread notices a stop request.
+pub fn open(
+    spec: &str,
+    config: &Config,
+    tlog: Option<Arc<crate::link::tlog::Tlog>>,
+    signing: Option<Arc<crate::link::signing::Signing>>,
+    poll: Duration,
+) -> anyhow::Result<(VehicleRx, VehicleTx)> {
+    if spec == "sim" {
+        let (rx, tx) = start_sim(config)?;
+        return Ok((VehicleRx::Sim { samples: rx, poll }, tx));
+    }
+    let url = EndpointUrl::parse(spec).map_err(|e| anyhow::anyhow!("--vehicle {spec}: {e}"))?;
+    let mut endpoint = BlockingEndpoint::bind(&url, poll)
+        .map_err(|e| anyhow::anyhow!("--vehicle {spec}: cannot bind: {e}"))?;
+    if let Some(t) = tlog {
+        endpoint.set_tap(t);
+    }
+    let (decoder, encoder) = match signing {
+        Some(s) => (
+            Decoder::with_signing(s.clone()),
+            Encoder::autopilot().with_signing(s, super::shell::VEHICLE_LINK_ID),
+        ),
+        None => (Decoder::new(), Encoder::autopilot()),
+    };
+    let link = Arc::new(MavlinkLink {
+        endpoint,
+        encoder: Mutex::new(encoder),
+        source: Mutex::new(None),
+        stats: Mutex::new(LinkStats::default()),
+    });
+    let rx = MavlinkRx {
+        link: link.clone(),
+        decoder,
+        assembler: OdometryAssembler::new(50),
+        pending: VecDeque::new(),
+        buf: vec![0u8; 65536],
+    };
+    Ok((VehicleRx::Mavlink(Box::new(rx)), VehicleTx::Mavlink(link)))
 }
 
-impl Vehicle {
-    /// Builds the backend for `--vehicle URL|sim`.
-    pub async fn open(
-        spec: &str,
-        config: &Config,
-        tlog: Option<std::sync::Arc<crate::link::tlog::Tlog>>,
-        signing: Option<std::sync::Arc<crate::link::signing::Signing>>,
-    ) -> anyhow::Result<Vehicle> {
-        if spec == "sim" {
-            Ok(Vehicle::Sim(SimVehicle::start(config)?))
-        } else {
-            let url =
-                EndpointUrl::parse(spec).map_err(|e| anyhow::anyhow!("--vehicle {spec}: {e}"))?;
-            let mut endpoint = Endpoint::bind(&url)
-                .await
-                .map_err(|e| anyhow::anyhow!("--vehicle {spec}: cannot bind: {e}"))?;
-            if let Some(t) = tlog {
-                endpoint.set_tap(t);
-            }
-            Ok(Vehicle::Mavlink(Box::new(MavlinkVehicle::new(
-                endpoint, signing,
-            ))))
+/// The receiving half, owned by the control thread.
+pub enum VehicleRx {
+    Mavlink(Box<MavlinkRx>),
+    Sim {
+        samples: Receiver<Odometry>,
+        poll: Duration,
+    },
+}
+
+/// Why [`VehicleRx::recv`] returned without an input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Idle {
+    /// Nothing within the poll period; ask again.
+    Timeout,
+    /// The backend ended (the simulator thread is gone): nothing more will come.
+    Closed,
+}
+
+impl VehicleRx {
+    /// The next input, waiting at most the poll period.
+    pub fn recv(&mut self) -> Result<VehicleInput, Idle> {
+        match self {
+            VehicleRx::Mavlink(v) => v.recv().ok_or(Idle::Timeout),
+            VehicleRx::Sim { samples, poll } => match samples.recv_timeout(*poll) {
+                Ok(o) => Ok(VehicleInput::Odometry(o)),
+                Err(RecvTimeoutError::Timeout) => Err(Idle::Timeout),
+                Err(RecvTimeoutError::Disconnected) => Err(Idle::Closed),
+            },
         }
     }
+}
 
+/// The sending half: thruster commands and heartbeats, from the control thread and from the
+/// async shell alike.
+#[derive(Clone)]
+pub enum VehicleTx {
+    Mavlink(Arc<MavlinkLink>),
+    Sim(Arc<Mutex<Vec<f64>>>),
+}
+
+impl VehicleTx {
     /// Human-readable description for the start-up log.
     pub fn describe(&self) -> String {
         match self {
-            Vehicle::Mavlink(v) => match v.endpoint.local_addr() {
+            VehicleTx::Mavlink(v) => match v.endpoint.local_addr() {
                 Ok(a) => format!("{} (bound {a})", v.endpoint.url()),
                 Err(_) => v.endpoint.url().to_string(),
             },
-            Vehicle::Sim(_) => "built-in simulator (real time)".to_string(),
+            VehicleTx::Sim(_) => "built-in simulator (real time)".to_string(),
         }
     }
 
-    /// The next input. Cancel-safe: nothing is lost when another `select!` branch wins.
-    pub async fn recv(&mut self) -> VehicleInput {
+    /// Sends one thruster command (to whoever sent the last odometry, addressed to its ids).
+    pub fn send_command(&self, cmd: &ThrusterCommand) {
         match self {
-            Vehicle::Mavlink(v) => v.recv().await,
-            Vehicle::Sim(v) => v.recv().await,
-        }
-    }
-
-    /// Sends one thruster command.
-    pub async fn send_command(&mut self, cmd: &ThrusterCommand) {
-        match self {
-            Vehicle::Mavlink(v) => v.send_command(cmd).await,
-            Vehicle::Sim(v) => v.send_command(cmd),
+            VehicleTx::Mavlink(v) => v.send_command(cmd),
+            VehicleTx::Sim(latest) => {
+                let mut held = lock(latest);
+                let n = held.len().min(cmd.controls.len());
+                for (h, c) in held.iter_mut().zip(&cmd.controls[..n]) {
+                    *h = f64::from(*c);
+                }
+            }
         }
     }
 
     /// HEARTBEAT on the vehicle link (every endpoint gets one at 1 Hz).
-    pub async fn send_heartbeat(&mut self, status: &VehicleStatus) {
-        if let Vehicle::Mavlink(v) = self {
-            let bytes = v.encoder.encode(&convert::heartbeat(status));
-            v.endpoint.send_all(&bytes).await;
+    pub fn send_heartbeat(&self, status: &VehicleStatus) {
+        if let VehicleTx::Mavlink(v) = self {
+            let bytes = lock(&v.encoder).encode(&convert::heartbeat(status));
+            v.endpoint.send_all(&bytes);
         }
     }
 
     /// Receive counters of the vehicle link (zero for the simulator).
     pub fn stats(&self) -> LinkStats {
         match self {
-            Vehicle::Mavlink(v) => *v.decoder.stats(),
-            Vehicle::Sim(_) => LinkStats::default(),
+            VehicleTx::Mavlink(v) => *lock(&v.stats),
+            VehicleTx::Sim(_) => LinkStats::default(),
         }
     }
 }
 
-/// ODOMETRY in / SET_ACTUATOR_CONTROL_TARGET out over one UDP endpoint.
-pub struct MavlinkVehicle {
-    endpoint: Endpoint,
-    decoder: Decoder,
-    encoder: Encoder,
-    assembler: OdometryAssembler,
-    pending: VecDeque<VehicleInput>,
+/// A lock whose data is valid whatever a panicking holder was doing (plain values, each
+/// written whole).
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The MAVLink link both halves share: the socket, the encoder (sequence numbers and
+/// signing state are per link), who the vehicle is, and the receive counters.
+pub struct MavlinkLink {
+    endpoint: BlockingEndpoint,
+    encoder: Mutex<Encoder>,
     /// Who sent the last odometry: commands go back there, addressed to its ids.
-    source: Option<(SocketAddr, u8, u8)>,
-    buf: Vec<u8>,
+    source: Mutex<Option<(SocketAddr, u8, u8)>>,
+    /// The decoder's counters as of the last datagram.
+    stats: Mutex<LinkStats>,
 }
 
-impl MavlinkVehicle {
-    /// With `signing` (`[signing] vehicle_link = true`), every frame sent is signed and only
-    /// verified frames are acted on; unsigned ones are counted and dropped.
-    fn new(
-        endpoint: Endpoint,
-        signing: Option<std::sync::Arc<crate::link::signing::Signing>>,
-    ) -> Self {
-        let (decoder, encoder) = match signing {
-            Some(s) => (
-                Decoder::with_signing(s.clone()),
-                Encoder::autopilot().with_signing(s, super::shell::VEHICLE_LINK_ID),
-            ),
-            None => (Decoder::new(), Encoder::autopilot()),
-        };
-        MavlinkVehicle {
-            endpoint,
-            decoder,
-            encoder,
-            assembler: OdometryAssembler::new(50),
-            pending: VecDeque::new(),
-            source: None,
-            buf: vec![0u8; 65536],
-        }
-    }
-
-    async fn recv(&mut self) -> VehicleInput {
-        loop {
-            if let Some(x) = self.pending.pop_front() {
-                return x;
-            }
-            let (n, from) = match self.endpoint.recv(&mut self.buf).await {
-                Ok(x) => x,
-                Err(e) => {
-                    // ICMP port-unreachable from a vanished peer surfaces here; keep going.
-                    tracing::debug!("vehicle link receive error: {e}");
-                    tokio::time::sleep(Duration::from_millis(1)).await;
-                    continue;
-                }
-            };
-            let datagram = &self.buf[..n];
-            let verifies = self.decoder.verifies();
-            for frame in self.decoder.decode(datagram).into_iter().flatten() {
-                if verifies && !matches!(frame.signature, Signature::Verified { .. }) {
-                    self.decoder.refuse_unsigned();
-                    continue;
-                }
-                let input = match convert::vehicle_frame(&frame) {
-                    VehicleFrame::Odometry(r) => {
-                        self.source = Some((from, frame.system_id, frame.component_id));
-                        match r {
-                            Ok(o) => VehicleInput::Odometry(o),
-                            Err((time_usec, e)) => VehicleInput::Refused {
-                                time_usec: Some(time_usec),
-                                reason: e.to_string(),
-                            },
-                        }
-                    }
-                    VehicleFrame::SplitOdometry => {
-                        self.source = Some((from, frame.system_id, frame.component_id));
-                        match self.assembler.push(&frame) {
-                            Some(Ok(o)) => VehicleInput::Odometry(o),
-                            Some(Err(e)) => VehicleInput::Refused {
-                                time_usec: None,
-                                reason: e.to_string(),
-                            },
-                            None => continue,
-                        }
-                    }
-                    VehicleFrame::Other => continue,
-                };
-                self.pending.push_back(input);
-            }
-        }
-    }
-
-    async fn send_command(&mut self, cmd: &ThrusterCommand) {
-        let Some((addr, sys, comp)) = self.source else {
+impl MavlinkLink {
+    fn send_command(&self, cmd: &ThrusterCommand) {
+        let Some((addr, sys, comp)) = *lock(&self.source) else {
             return;
         };
         match convert::set_actuator_control_target(cmd, sys, comp) {
             Ok(msg) => {
-                let bytes = self.encoder.encode(&msg);
-                let _ = self.endpoint.send_to(&bytes, addr).await;
+                let bytes = lock(&self.encoder).encode(&msg);
+                let _ = self.endpoint.send_to(&bytes, addr);
             }
             Err(e) => tracing::error!("refusing to send a thruster command: {e}"),
         }
     }
 }
 
-/// The SITL library run in-process by a task paced in real time.
-pub struct SimVehicle {
-    samples: mpsc::Receiver<Odometry>,
-    commands: watch::Sender<Vec<f64>>,
-    count: usize,
+/// ODOMETRY in over the vehicle endpoint, decoded on the control thread.
+pub struct MavlinkRx {
+    link: Arc<MavlinkLink>,
+    decoder: Decoder,
+    assembler: OdometryAssembler,
+    pending: VecDeque<VehicleInput>,
+    buf: Vec<u8>,
 }
 
-impl SimVehicle {
-    fn start(config: &Config) -> anyhow::Result<SimVehicle> {
-        let sim = holdfast_sitl::Simulator::new(config, holdfast_sitl::SimOptions::default())
-            .map_err(|e| anyhow::anyhow!("built-in simulator: {e}"))?;
-        let count = config.vehicle.thrusters.len();
-        let (tx, rx) = mpsc::channel(64);
-        let (ctx, crx) = watch::channel(vec![0.0; count]);
-        tokio::spawn(sim_task(sim, tx, crx));
-        Ok(SimVehicle {
-            samples: rx,
-            commands: ctx,
-            count,
-        })
-    }
-
-    async fn recv(&mut self) -> VehicleInput {
-        match self.samples.recv().await {
-            Some(o) => VehicleInput::Odometry(o),
-            // The task ended: nothing more will come; park this branch.
-            None => std::future::pending().await,
+impl MavlinkRx {
+    /// The next input, or `None` after the endpoint's read timeout without one.
+    fn recv(&mut self) -> Option<VehicleInput> {
+        let deadline = Instant::now() + self.link.endpoint.read_timeout();
+        loop {
+            if let Some(x) = self.pending.pop_front() {
+                return Some(x);
+            }
+            if Instant::now() >= deadline {
+                return None;
+            }
+            let (n, from) = match self.link.endpoint.recv(&mut self.buf) {
+                Ok(Some(x)) => x,
+                Ok(None) => return None,
+                Err(e) => {
+                    // ICMP port-unreachable from a vanished peer surfaces here; keep going.
+                    tracing::debug!("vehicle link receive error: {e}");
+                    std::thread::sleep(Duration::from_millis(1));
+                    continue;
+                }
+            };
+            self.decode(n, from);
         }
     }
 
-    fn send_command(&mut self, cmd: &ThrusterCommand) {
-        let n = self.count.min(cmd.controls.len());
-        let v: Vec<f64> = cmd.controls[..n].iter().map(|c| f64::from(*c)).collect();
-        let _ = self.commands.send(v);
+    fn decode(&mut self, n: usize, from: SocketAddr) {
+        let datagram = &self.buf[..n];
+        let verifies = self.decoder.verifies();
+        for frame in self.decoder.decode(datagram).into_iter().flatten() {
+            if verifies && !matches!(frame.signature, Signature::Verified { .. }) {
+                self.decoder.refuse_unsigned();
+                continue;
+            }
+            let input = match convert::vehicle_frame(&frame) {
+                VehicleFrame::Odometry(r) => {
+                    *lock(&self.link.source) = Some((from, frame.system_id, frame.component_id));
+                    match r {
+                        Ok(o) => VehicleInput::Odometry(o),
+                        Err((time_usec, e)) => VehicleInput::Refused {
+                            time_usec: Some(time_usec),
+                            reason: e.to_string(),
+                        },
+                    }
+                }
+                VehicleFrame::SplitOdometry => {
+                    *lock(&self.link.source) = Some((from, frame.system_id, frame.component_id));
+                    match self.assembler.push(&frame) {
+                        Some(Ok(o)) => VehicleInput::Odometry(o),
+                        Some(Err(e)) => VehicleInput::Refused {
+                            time_usec: None,
+                            reason: e.to_string(),
+                        },
+                        None => continue,
+                    }
+                }
+                VehicleFrame::Other => continue,
+            };
+            self.pending.push_back(input);
+        }
+        *lock(&self.link.stats) = *self.decoder.stats();
     }
 }
 
-/// Advances the simulator one sensor period per wall-clock period and hands over the
-/// samples; the latest command applies over the next period (a zero-order hold, as on a real
-/// vehicle).
-async fn sim_task(
+/// Starts the simulator thread: it advances one sensor period per wall-clock period and
+/// queues the samples; the latest command applies over the next period (a zero-order hold,
+/// as on a real vehicle). The thread ends when the receiver is dropped.
+fn start_sim(config: &Config) -> anyhow::Result<(Receiver<Odometry>, VehicleTx)> {
+    let sim = holdfast_sitl::Simulator::new(config, holdfast_sitl::SimOptions::default())
+        .map_err(|e| anyhow::anyhow!("built-in simulator: {e}"))?;
+    let latest = Arc::new(Mutex::new(vec![0.0; config.vehicle.thrusters.len()]));
+    let (tx, rx) = std::sync::mpsc::sync_channel(SIM_QUEUE);
+    let held = latest.clone();
+    std::thread::Builder::new()
+        .name("holdfast-sim".into())
+        .spawn(move || sim_thread(sim, tx, &held))
+        .map_err(|e| anyhow::anyhow!("built-in simulator: cannot start its thread: {e}"))?;
+    Ok((rx, VehicleTx::Sim(latest)))
+}
+
+fn sim_thread(
     mut sim: holdfast_sitl::Simulator,
-    samples: mpsc::Sender<Odometry>,
-    mut commands: watch::Receiver<Vec<f64>>,
+    samples: SyncSender<Odometry>,
+    held: &Mutex<Vec<f64>>,
 ) {
     let period = Duration::from_secs_f64(sim.period_s());
-    let mut tick = tokio::time::interval(period);
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut controls = commands.borrow().clone();
+    let mut next = Instant::now();
     loop {
-        tick.tick().await;
-        if commands.has_changed().unwrap_or(false) {
-            controls = commands.borrow_and_update().clone();
+        next += period;
+        let now = Instant::now();
+        match next.checked_duration_since(now) {
+            Some(wait) => std::thread::sleep(wait),
+            // Late (a suspended process, a loaded machine): no burst to catch up.
+            None => next = now,
         }
+        let controls = lock(held).clone();
         sim.advance(&controls);
-        if let Some(s) = sim.sample()
-            && samples.send(from_sim(&s)).await.is_err()
-        {
-            return;
+        if let Some(s) = sim.sample() {
+            match samples.try_send(from_sim(&s)) {
+                Ok(()) => {}
+                // The control thread is behind: this sample is dropped, as a real sensor
+                // link would, and the estimator predicts through the gap.
+                Err(TrySendError::Full(_)) => {
+                    tracing::debug!("built-in simulator: sample dropped, queue full")
+                }
+                Err(TrySendError::Disconnected(_)) => return,
+            }
         }
     }
 }

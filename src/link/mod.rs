@@ -10,7 +10,7 @@ pub mod signing;
 pub mod tlog;
 
 pub use codec::{Decoder, Encoder, Frame, FrameError, LinkStats, Outgoing, RawCommand, Version};
-pub use endpoint::{Endpoint, EndpointUrl, PeerTable, UdpMode, UrlError};
+pub use endpoint::{BlockingEndpoint, Endpoint, EndpointUrl, PeerTable, UdpMode, UrlError};
 
 /// The daemon's MAVLink system id.
 pub const OUR_SYSTEM_ID: u8 = 1;
