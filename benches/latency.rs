@@ -6,10 +6,10 @@
 //! one ODOMETRY out, wait for the SET_ACTUATOR_CONTROL_TARGET carrying the same `time_usec`,
 //! round trip timed with `Instant` from just before `send_to` to just after the matching
 //! `recv_from` returns. The echo baseline is a second process (this binary re-executed with
-//! `HOLDFAST_ECHO=1`): a blocking UDP echo server, sent an ODOMETRY-size datagram. A third
-//! process (`HOLDFAST_ECHO=tokio`) is a tokio echo shaped like the daemon's loop (current-thread
-//! runtime, one task `select!`ing over the socket and a 10 Hz interval); it splits the daemon's
-//! overhead into runtime + epoll and the daemon's own work. All three are measured in
+//! `HOLDFAST_ECHO=1`): a blocking UDP echo server, sent an ODOMETRY-size datagram, the shape
+//! of the daemon's vehicle link (a thread blocked in `recvfrom`). A third process
+//! (`HOLDFAST_ECHO=tokio`) is a tokio echo (current-thread runtime, one task `select!`ing over
+//! the socket and a 10 Hz interval): what an async runtime in the path would cost. All three are measured in
 //! alternating blocks (default 1000 samples each) so machine drift hits them alike. By default
 //! the daemon is armed in POSHOLD through a GCS socket the bench binds and drains, so the full
 //! estimator -> integral LQG -> allocation path runs. At the end the same path is timed
@@ -758,12 +758,11 @@ fn run(opts: &Options) {
         d.p99 - e.p99
     );
     println!(
-        "of which tokio runtime + epoll (tokio echo - echo): p50 +{:.1} us, p99 +{:.1} us; \
-         the daemon's own work (daemon - tokio echo): p50 +{:.1} us, p99 +{:.1} us",
+        "an epoll runtime in the path (tokio echo - echo) would add p50 +{:.1} us, p99 +{:.1} us; \
+         the daemon's vehicle link is a blocking thread, so its overhead is its work \
+         (decode + core + encode, in-process figures below) and locking",
         te.p50 - e.p50,
         te.p99 - e.p99,
-        d.p50 - te.p50,
-        d.p99 - te.p99
     );
     let per = |c: ProcCpu, n: usize| c.run_ns as f64 / 1e3 / n.max(1) as f64;
     println!(
