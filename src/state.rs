@@ -24,6 +24,15 @@ pub struct StateDir {
     dir: PathBuf,
 }
 
+/// Lock file: held (flock) by the daemon that owns the directory; holds its pid.
+pub const LOCK_FILE: &str = "lock";
+
+/// The claim on a state directory ([`StateDir::claim`]); released on drop.
+#[derive(Debug)]
+pub struct StateLock {
+    _file: fs::File,
+}
+
 /// File holding the parameter values that differ from the configuration.
 pub const PARAMS_FILE: &str = "params.toml";
 /// File holding the uploaded mission and the local origin.
@@ -59,6 +68,62 @@ impl StateDir {
         Ok(StateDir {
             dir: dir.to_path_buf(),
         })
+    }
+
+    /// Claims the directory for this process until the returned guard is dropped (or the
+    /// process ends, however it ends: the kernel releases the lock), so two daemons never
+    /// overwrite each other's parameters, mission or signing clock. With the claim held,
+    /// temp files a killed writer left behind (`.NAME.tmp-PID`) are removed.
+    pub fn claim(&self) -> Result<StateLock, StateError> {
+        let path = self.dir.join(LOCK_FILE);
+        let io = |reason: String| StateError::Io {
+            path: path.clone(),
+            reason,
+        };
+        let mut file = fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|e| io(format!("cannot open the lock file: {e}")))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(fs::TryLockError::WouldBlock) => {
+                let mut holder = String::new();
+                let _ = std::io::Read::read_to_string(&mut file, &mut holder);
+                let holder = holder.trim();
+                return Err(io(format!(
+                    "the state directory is in use by another holdfast ({}); give this one its own --state-dir",
+                    if holder.is_empty() {
+                        "pid unknown".to_string()
+                    } else {
+                        format!("pid {holder}")
+                    }
+                )));
+            }
+            Err(fs::TryLockError::Error(e)) => return Err(io(format!("cannot lock: {e}"))),
+        }
+        let pid = std::process::id().to_string();
+        // Best effort: the pid is only for the message a second daemon prints.
+        let _ = file
+            .set_len(0)
+            .and_then(|()| std::io::Write::write_all(&mut file, pid.as_bytes()));
+        if let Ok(entries) = fs::read_dir(&self.dir) {
+            for entry in entries.flatten() {
+                let name = entry.file_name().to_string_lossy().into_owned();
+                if name.starts_with('.') && name.contains(".tmp-") {
+                    match fs::remove_file(entry.path()) {
+                        Ok(()) => tracing::info!(
+                            "removed {}: left by a writer that was killed mid-write",
+                            entry.path().display()
+                        ),
+                        Err(e) => tracing::warn!("cannot remove {}: {e}", entry.path().display()),
+                    }
+                }
+            }
+        }
+        Ok(StateLock { _file: file })
     }
 
     /// The default: `$XDG_STATE_HOME/holdfast`, else `$HOME/.local/state/holdfast`, else
@@ -322,5 +387,25 @@ mod tests {
         fs::write(d.join(PARAMS_FILE), "CTRL_MODE = \"x\"").unwrap();
         assert!(s.load_params().is_err());
         let _ = fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn a_claimed_directory_refuses_a_second_claim_until_released() {
+        let d = tmpdir("claim");
+        let s = StateDir::open(&d).unwrap();
+        std::fs::write(d.join(".mission.json.tmp-4242"), "half").unwrap();
+        let held = s.claim().expect("first claim");
+        assert!(
+            !d.join(".mission.json.tmp-4242").exists(),
+            "a killed writer's temp file is removed by the claimant"
+        );
+        let e = StateDir::open(&d).unwrap().claim().unwrap_err().to_string();
+        assert!(
+            e.contains("in use by another holdfast")
+                && e.contains(&format!("pid {}", std::process::id())),
+            "{e}"
+        );
+        drop(held);
+        assert!(s.claim().is_ok(), "released on drop");
     }
 }

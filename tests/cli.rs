@@ -263,3 +263,39 @@ fn no_arguments_flies_the_built_in_vehicle_from_udp_14550() {
     let status = daemon.wait(Duration::from_secs(10));
     assert!(status.success(), "SIGTERM must exit 0, got {status}");
 }
+
+#[test]
+fn a_second_daemon_on_the_same_state_dir_is_refused_and_names_the_first() {
+    let dir = temp_dir("cli-lock");
+    let mut gcs = Gcs::new();
+    let first = start_daemon(&mut gcs, free_udp_port(), &dir, &[]);
+    // A killed writer's leftover is removed by the daemon that claims the directory.
+    let leftover = dir.join("state").join(".params.toml.tmp-999999");
+    std::fs::write(&leftover, "partial").expect("plant a leftover");
+    let out = Command::new(holdfast_bin())
+        .args(["run", "--vehicle", "udpin:127.0.0.1:0", "--gcs"])
+        .arg(format!("udpout:127.0.0.1:{}", free_udp_port()))
+        .arg("--state-dir")
+        .arg(dir.join("state"))
+        .stdin(Stdio::null())
+        .output()
+        .expect("run a second holdfast");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("in use by another holdfast")
+            && err.contains(&format!(
+                "pid {}",
+                first.child.as_ref().expect("running").id()
+            )),
+        "the refusal names the directory's owner: {err}"
+    );
+    assert!(leftover.exists(), "the refused daemon touched nothing");
+    drop(first);
+    let mut gcs = Gcs::new();
+    let _second = start_daemon(&mut gcs, free_udp_port(), &dir, &[]);
+    assert!(
+        !leftover.exists(),
+        "the new owner removed the leftover temp file"
+    );
+}

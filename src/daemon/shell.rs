@@ -223,6 +223,7 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(StateDir::default_path);
     let state = StateDir::open(&state_path)?;
+    let _claim = state.claim()?;
     let signing_setup = match &options.signing_key {
         Some(key_file) => Some(SigningSetup::open(key_file, &config, &state)?),
         None => None,
