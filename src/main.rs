@@ -51,8 +51,8 @@ struct RunArgs {
     /// for holdfast-sitl --autopilot udpout:127.0.0.1:14560).
     #[arg(long, value_name = "URL|sim", default_value = "sim")]
     vehicle: String,
-    /// Where parameter changes persist (atomic writes). Default: $XDG_STATE_HOME/holdfast,
-    /// or ~/.local/state/holdfast.
+    /// Where parameter changes and the mission persist (atomic writes); one daemon per
+    /// directory. Default: $XDG_STATE_HOME/holdfast, or ~/.local/state/holdfast.
     #[arg(long, value_name = "DIR")]
     state_dir: Option<PathBuf>,
     /// Write every MAVLink frame in and out (all links) to FILE as a telemetry log
