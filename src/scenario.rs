@@ -393,6 +393,11 @@ pub struct Metrics {
     pub rms_heading_rad: f64,
     /// Largest radial error over the steady window, m (stability check).
     pub max_radial_m: f64,
+    /// Largest |heading error| over the steady window, rad.
+    pub max_heading_rad: f64,
+    /// RMS radial error over the first and the second half of the steady window, m: a loop
+    /// that is stable shows the same figure twice, a growing oscillation a larger second one.
+    pub rms_radial_halves_m: [f64; 2],
     /// RMS of estimate minus truth (position, radial) over the steady window, m.
     pub rms_estimate_m: f64,
     pub rms_estimate_heading_rad: f64,
@@ -454,6 +459,8 @@ pub fn metrics(trace: &Trace) -> Metrics {
     let (mut sf, mut sm) = (0.0, 0.0);
     let mut sat = 0usize;
     let mut thr = 0usize;
+    let mid_s = 0.5 * (s.steady_from_s + s.duration_s);
+    let (mut nh, mut sh2) = ([0usize; 2], [0.0f64; 2]);
     for r in rows {
         let e = err(r);
         let fxy = r.tau[0].hypot(r.tau[1]);
@@ -478,6 +485,10 @@ pub fn metrics(trace: &Trace) -> Metrics {
             sy += e[1];
             spsi += e[2];
             m.max_radial_m = m.max_radial_m.max(rad2.sqrt());
+            m.max_heading_rad = m.max_heading_rad.max(e[2].abs());
+            let half = usize::from(r.t_s >= mid_s);
+            nh[half] += 1;
+            sh2[half] += rad2;
             thr += usize::from(r.thruster_at_limit);
             sf += fxy * fxy;
             sm += r.tau[2] * r.tau[2];
@@ -493,6 +504,7 @@ pub fn metrics(trace: &Trace) -> Metrics {
     m.mean_heading_error_rad = spsi / nf;
     m.rms_radial_m = (se / nf).sqrt();
     m.rms_heading_rad = (sh / nf).sqrt();
+    m.rms_radial_halves_m = [0, 1].map(|i| (sh2[i] / nh[i].max(1) as f64).sqrt());
     m.rms_force_n = (sf / nf).sqrt();
     m.rms_moment_nm = (sm / nf).sqrt();
     let nef = ne.max(1) as f64;

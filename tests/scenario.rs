@@ -107,3 +107,71 @@ fn mismatch_corners_hold() {
         );
     }
 }
+
+#[test]
+fn every_mismatch_case_is_stable_without_current() {
+    // The noise-only corners, damping x4 included (thrust-limited in the sec. 4.2 current).
+    let c = config();
+    for (ms, ds) in [(0.7, 4.0), (1.3, 4.0), (0.7, 0.25), (1.3, 0.25)] {
+        let mut s = Kind::Sec41.scenario(ControlMode::Ilqg, 2);
+        (s.duration_s, s.steady_from_s) = holdfast::evidence::MISMATCH_NOISE_RUN_S;
+        s.mass_scale = ms;
+        s.damping_scale = ds;
+        let m = scenario::metrics(&scenario::run(&c, &s).expect("run"));
+        let sum = holdfast::evidence::summarize(&[m]);
+        assert!(
+            sum.stable() && m.max_heading_rad < 0.3,
+            "mass x{ms} damping x{ds}: max radial {:.3} m, growth {:.3}, max heading {:.3} rad",
+            m.max_radial_m,
+            sum.growth,
+            m.max_heading_rad
+        );
+        assert_eq!(sum.verdict(0.0), "yes");
+    }
+}
+
+#[test]
+fn hold_demand_tells_thrust_limited_from_unstable() {
+    let c = config();
+    let demand = |ds: f64, current: (f64, f64)| {
+        let mut s = Kind::Sec42.scenario(ControlMode::Ilqg, 1);
+        s.damping_scale = ds;
+        s.current = current;
+        holdfast::evidence::hold_demand(&c, &s).expect("demand")
+    };
+    // Nominal sec. 4.2 needs well under the thrust; damping x4 more than the thrusters have.
+    assert!(demand(1.0, (0.5, 45.0)) < 0.8);
+    assert!(demand(4.0, (0.5, 45.0)) > 1.0);
+    // Still water needs nothing; a 0.5 m/s head current a fraction.
+    assert_eq!(demand(1.0, (0.0, 0.0)), 0.0);
+    assert!(demand(1.0, (0.5, 0.0)) < 0.5);
+    // Damping x4 in the current drifts off with thrusters at their limit: thrust-limited.
+    let mut s = Kind::Sec42.scenario(ControlMode::Ilqg, 1);
+    s.damping_scale = 4.0;
+    let m = scenario::metrics(&scenario::run(&c, &s).expect("run"));
+    let sum = holdfast::evidence::summarize(&[m]);
+    assert!(!sum.stable());
+    assert_eq!(sum.verdict(demand(4.0, (0.5, 45.0))), "thrust-limited");
+}
+
+#[test]
+fn head_current_heading_loss_is_the_munk_moment() {
+    // 0.5 m/s along the body x axis: integral LQG loses the heading with the thrusters far
+    // from their limit; without added mass in the truth (no Munk moment) it holds, and so it
+    // does with a yaw gain well above the Munk stiffness (Y_v' - X_u') U^2 = 323 N m/rad.
+    let heading_rms = |c: &Config| {
+        let mut s = Kind::Sec42.scenario(ControlMode::Ilqg, 1);
+        s.current = (0.5, 0.0);
+        let m = scenario::metrics(&scenario::run(c, &s).expect("run"));
+        assert!(m.thruster_limited_fraction < 0.01, "not thrust-limited");
+        m.rms_heading_rad
+    };
+    let nominal = config();
+    assert!(heading_rms(&nominal) > 0.3);
+    let mut no_munk = config();
+    no_munk.sitl.truth.added_mass_scale = 0.0;
+    assert!(heading_rms(&no_munk) < 0.1);
+    let mut stiff = config();
+    stiff.controller.q_position[2] *= 16.0;
+    assert!(heading_rms(&stiff) < 0.1);
+}

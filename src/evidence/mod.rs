@@ -113,6 +113,12 @@ pub struct Summary {
     pub rms_radial_m: (f64, f64),
     pub rms_heading_rad: (f64, f64),
     pub max_radial_m: f64,
+    /// Largest |heading error| over the steady windows, rad.
+    pub max_heading_rad: f64,
+    /// Growth of the radial error inside the steady window: the RMS over the second half
+    /// divided by the RMS over the first half, pooled over the seeds (about 1 for a
+    /// stationary loop, below 1 while it still converges, above 1 when it grows).
+    pub growth: f64,
     pub rms_estimate_m: f64,
     pub rms_estimate_heading_rad: f64,
     /// Mean settling time of the runs that settle, and how many never do.
@@ -147,6 +153,9 @@ pub fn summarize(ms: &[Metrics]) -> Summary {
         rms_radial_m: mean_sd(&col(&|m| m.rms_radial_m)),
         rms_heading_rad: mean_sd(&col(&|m| m.rms_heading_rad)),
         max_radial_m: ms.iter().map(|m| m.max_radial_m).fold(0.0, f64::max),
+        max_heading_rad: ms.iter().map(|m| m.max_heading_rad).fold(0.0, f64::max),
+        growth: rms_mean(&|m| m.rms_radial_halves_m[1])
+            / rms_mean(&|m| m.rms_radial_halves_m[0]).max(1e-12),
         rms_estimate_m: rms_mean(&|m| m.rms_estimate_m),
         rms_estimate_heading_rad: rms_mean(&|m| m.rms_estimate_heading_rad),
         settling_s: (!settled.is_empty()).then(|| mean_sd(&settled).0),
@@ -164,26 +173,62 @@ pub fn summarize(ms: &[Metrics]) -> Summary {
     }
 }
 
-/// Stable: finite and the steady-window radial error never beyond this, m.
+/// Stable: finite, the steady-window radial error never beyond this, m, ...
 pub const STABLE_MAX_RADIAL_M: f64 = 0.5;
+/// ... and not growing: second-half RMS at most this times the first-half RMS ([`Summary::growth`]).
+pub const STABLE_MAX_GROWTH: f64 = 1.5;
+/// Heading lost: the steady-window heading RMS beyond this, rad (a held heading is ~0.04 rad).
+pub const HEADING_LOST_RMS_RAD: f64 = 0.2;
 
 impl Summary {
     pub fn stable(&self) -> bool {
-        self.all_finite && self.max_radial_m < STABLE_MAX_RADIAL_M
+        self.all_finite
+            && self.max_radial_m < STABLE_MAX_RADIAL_M
+            && self.growth <= STABLE_MAX_GROWTH
     }
 
-    /// "yes", or why not: the thrusters at their limit most of the steady window means the
-    /// environment asks for more thrust than the vehicle has (no law can hold), not a loop
-    /// instability.
-    pub fn verdict(&self) -> &'static str {
+    /// "yes", or why not. `demand` is what holding the setpoint needs from the strongest-loaded
+    /// thruster, as a fraction of its limit ([`hold_demand`]): beyond 1 the environment asks
+    /// for more thrust than the vehicle has (no law holds there), and so it does when some
+    /// thruster sits at its limit most of the steady window; neither is a loop instability.
+    pub fn verdict(&self, demand: f64) -> &'static str {
         if self.stable() {
             "yes"
-        } else if self.all_finite && self.thruster_limited_pct > 50.0 {
+        } else if self.all_finite && (demand > 1.0 || self.thruster_limited_pct > 50.0) {
             "thrust-limited"
+        } else if self.rms_heading_rad.0 > HEADING_LOST_RMS_RAD {
+            "**no** (heading lost)"
         } else {
             "**no**"
         }
     }
+}
+
+/// What holding the scenario's setpoint at rest needs from the thrusters: the current's
+/// steady load on the truth vehicle (damping D(ν_r) ν_r plus the Munk terms C_A(ν_r) ν_r at
+/// ν = 0, ν_r = −ν_c, at the setpoint heading) allocated on the controlled DOFs as the daemon
+/// allocates (weighted pseudo-inverse), as a fraction of the most loaded thruster's limit
+/// (> 1: cannot be held). From the configuration alone, no simulation.
+pub fn hold_demand(base: &Config, s: &Scenario) -> anyhow::Result<f64> {
+    use holdfast_sitl::dynamics::{Model, hydro};
+    use nalgebra::{DVector, Vector6};
+    let c = scenario::scenario_config(base, s);
+    let model = Model::truth(&c.vehicle, &c.sitl.truth)?;
+    let (v, dir) = (s.current.0, s.current.1.to_radians());
+    let (vn, ve) = (v * dir.cos(), v * dir.sin());
+    let (sp, cp) = s.setpoint[2].sin_cos();
+    // ν_c = [R(ψ)ᵀ v_c; 0], ν_r = −ν_c.
+    let nu_r = -Vector6::new(cp * vn + sp * ve, -sp * vn + cp * ve, 0.0, 0.0, 0.0, 0.0);
+    let load = hydro::c_a_times(&model.added_mass, &nu_r)
+        + hydro::damping_times(&model.damping_linear, &model.damping_quadratic, &nu_r);
+    let dofs = &c.controller.dofs;
+    let tau = DVector::from_iterator(dofs.len(), dofs.iter().map(|d| load[d.index()]));
+    let a = crate::allocation::Allocator::new(&c.vehicle, dofs)?.allocate(&tau);
+    Ok(if a.scale < 1.0 {
+        1.0 / a.scale.max(1e-12)
+    } else {
+        a.commands.iter().fold(0.0, |m, x| m.max(x.abs()))
+    })
 }
 
 /// The design's predicted stationary RMS (position m, heading rad) for a law; None for PID
@@ -300,17 +345,30 @@ pub fn effort_table(cells: &Cells) -> String {
 pub const MASS_SCALES: [f64; 3] = [0.7, 1.0, 1.3];
 pub const DAMPING_SCALES: [f64; 3] = [0.25, 1.0, 4.0];
 
-/// Integral LQG in the sec. 4.2 current with the truth model's mass and damping scaled.
+/// Duration and steady-window start of the noise-only mismatch runs, s: the sec. 4.1 step
+/// held twice as long, so the window (150-300 s) has two 75 s halves to compare.
+pub const MISMATCH_NOISE_RUN_S: (f64, f64) = (300.0, 150.0);
+
+/// One mismatch cell: mass scale, damping scale, the ensemble, and [`hold_demand`].
+pub type MismatchRow = (f64, f64, Summary, f64);
+
+/// Integral LQG with the truth model's mass and damping scaled, the controller designed on
+/// the nominal vehicle: `Kind::Sec42` in its current, or `Kind::Sec41` (noise only, no
+/// current) run for [`MISMATCH_NOISE_RUN_S`].
 pub fn mismatch(
     config: &Config,
+    kind: Kind,
     seeds: u64,
     jobs: usize,
-) -> anyhow::Result<Vec<(f64, f64, Summary)>> {
+) -> anyhow::Result<Vec<MismatchRow>> {
     let mut list = Vec::new();
     for &ms in &MASS_SCALES {
         for &ds in &DAMPING_SCALES {
             for seed in 1..=seeds {
-                let mut s = Kind::Sec42.scenario(ControlMode::Ilqg, seed);
+                let mut s = kind.scenario(ControlMode::Ilqg, seed);
+                if kind == Kind::Sec41 {
+                    (s.duration_s, s.steady_from_s) = MISMATCH_NOISE_RUN_S;
+                }
                 s.mass_scale = ms;
                 s.damping_scale = ds;
                 list.push(s);
@@ -318,26 +376,32 @@ pub fn mismatch(
         }
     }
     let res = run_all(config, &list, jobs)?;
-    Ok(res
-        .chunks(seeds.max(1) as usize)
+    let per = seeds.max(1) as usize;
+    res.chunks(per)
         .enumerate()
         .map(|(i, c)| {
-            let s = &list[i * seeds.max(1) as usize];
+            let s = &list[i * per];
             let ms: Vec<Metrics> = c.iter().map(|r| r.0).collect();
-            (s.mass_scale, s.damping_scale, summarize(&ms))
+            Ok((
+                s.mass_scale,
+                s.damping_scale,
+                summarize(&ms),
+                hold_demand(config, s)?,
+            ))
         })
-        .collect())
+        .collect()
 }
 
-pub fn mismatch_table(rows: &[(f64, f64, Summary)]) -> String {
+/// The sec. 4.2 mismatch table: accuracy, and for the cells that do not hold, why.
+pub fn mismatch_table(rows: &[MismatchRow]) -> String {
     let mut t = String::from(
-        "| mass × | damping × | N | bias, mm | RMS radial, m | max radial (steady), m | RMS heading, rad | settling, s (never) | peak X/Y, N | thruster at limit, % | holds (max < 0.5 m) |\n\
-         |---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
+        "| mass × | damping × | N | bias, mm | RMS radial, m | max radial (steady), m | RMS heading, rad | settling, s (never) | peak X/Y, N | hold needs, % of thrust | thruster at limit, % | holds |\n\
+         |---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
     );
-    for (ms, ds, s) in rows {
+    for (ms, ds, s, demand) in rows {
         let _ = writeln!(
             t,
-            "| {ms} | {ds} | {} | {:.2} | {:.4} | {:.4} | {:.4} | {} ({}) | {:.0} | {:.1} | {} |",
+            "| {ms} | {ds} | {} | {:.2} | {:.4} | {:.4} | {:.4} | {} ({}) | {:.0} | {:.0} | {:.1} | {} |",
             s.n,
             1e3 * s.bias_m,
             s.rms_radial_m.0,
@@ -346,8 +410,35 @@ pub fn mismatch_table(rows: &[(f64, f64, Summary)]) -> String {
             opt(s.settling_s, 1),
             s.never_settled,
             s.peak_force_n,
+            100.0 * demand,
             s.thruster_limited_pct,
-            s.verdict()
+            s.verdict(*demand)
+        );
+    }
+    t
+}
+
+/// The noise-only mismatch table: bounded, converged and not growing in every cell?
+pub fn mismatch_noise_table(rows: &[MismatchRow]) -> String {
+    let mut t = String::from(
+        "| mass × | damping × | N | bias, mm | per-run offset, mm | RMS radial, m | RMS heading, rad | max radial (steady), m | max \\|heading error\\| (steady), rad | growth (RMS 2nd / 1st half) | settling, s (never) | stable |\n\
+         |---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
+    );
+    for (ms, ds, s, demand) in rows {
+        let _ = writeln!(
+            t,
+            "| {ms} | {ds} | {} | {:.2} | {:.2} | {:.4} | {:.4} | {:.4} | {:.4} | {:.3} | {} ({}) | {} |",
+            s.n,
+            1e3 * s.bias_m,
+            1e3 * s.run_offset_m,
+            s.rms_radial_m.0,
+            s.rms_heading_rad.0,
+            s.max_radial_m,
+            s.max_heading_rad,
+            s.growth,
+            opt(s.settling_s, 1),
+            s.never_settled,
+            s.verdict(*demand)
         );
     }
     t
@@ -356,8 +447,8 @@ pub fn mismatch_table(rows: &[(f64, f64, Summary)]) -> String {
 pub const CURRENT_SPEEDS: [f64; 5] = [0.0, 0.25, 0.5, 0.75, 1.0];
 pub const CURRENT_DIRS: [f64; 8] = [0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0];
 
-/// (law, speed, per-direction summaries).
-pub type CurrentRows = Vec<(ControlMode, f64, Vec<Summary>)>;
+/// (law, speed, per direction: the ensemble and [`hold_demand`]).
+pub type CurrentRows = Vec<(ControlMode, f64, Vec<(Summary, f64)>)>;
 
 /// Holding (0, 0, 0) in a current of each speed and direction, integral and plain LQG.
 pub fn current_sweep(config: &Config, seeds: u64, jobs: usize) -> anyhow::Result<CurrentRows> {
@@ -376,10 +467,14 @@ pub fn current_sweep(config: &Config, seeds: u64, jobs: usize) -> anyhow::Result
     }
     let res = run_all(config, &list, jobs)?;
     let per = seeds.max(1) as usize;
-    let sums: Vec<Summary> = res
+    let sums: Vec<(Summary, f64)> = res
         .chunks(per)
-        .map(|c| summarize(&c.iter().map(|r| r.0).collect::<Vec<_>>()))
-        .collect();
+        .enumerate()
+        .map(|(i, c)| {
+            let ms: Vec<Metrics> = c.iter().map(|r| r.0).collect();
+            Ok((summarize(&ms), hold_demand(config, &list[i * per])?))
+        })
+        .collect::<anyhow::Result<_>>()?;
     let mut out = Vec::new();
     let mut it = sums.into_iter();
     for &m in &laws {
@@ -392,25 +487,27 @@ pub fn current_sweep(config: &Config, seeds: u64, jobs: usize) -> anyhow::Result
 
 pub fn current_table(rows: &CurrentRows) -> String {
     let mut t = String::from(
-        "| law | current, m/s | N per direction | bias, mm (worst direction) | RMS radial, m (mean / worst) | RMS heading, rad (worst) | peak X/Y, N | thruster at limit, % (worst) | holds in all 8 directions (max < 0.5 m) |\n\
-         |---|---:|---:|---:|---:|---:|---:|---:|---|\n",
+        "| law | current, m/s | N per direction | bias, mm (worst direction) | RMS radial, m (mean / worst) | RMS heading, rad (worst) | peak X/Y, N | hold needs, % of thrust (worst) | thruster at limit, % (worst) | holds in all 8 directions |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
     );
     for (m, v, dirs) in rows {
-        let worst = |f: &dyn Fn(&Summary) -> f64| dirs.iter().map(f).fold(0.0, f64::max);
+        let worst = |f: &dyn Fn(&Summary) -> f64| dirs.iter().map(|d| f(&d.0)).fold(0.0, f64::max);
         let mean_rms =
-            dirs.iter().map(|s| s.rms_radial_m.0).sum::<f64>() / dirs.len().max(1) as f64;
+            dirs.iter().map(|d| d.0.rms_radial_m.0).sum::<f64>() / dirs.len().max(1) as f64;
+        let demand = dirs.iter().map(|d| d.1).fold(0.0, f64::max);
         let _ = writeln!(
             t,
-            "| {} | {v:.2} | {} | {:.2} | {:.4} / {:.4} | {:.4} | {:.0} | {:.2} | {} |",
+            "| {} | {v:.2} | {} | {:.2} | {:.4} / {:.4} | {:.4} | {:.0} | {:.0} | {:.2} | {} |",
             mode_title(*m),
-            dirs.first().map_or(0, |s| s.n),
+            dirs.first().map_or(0, |d| d.0.n),
             1e3 * worst(&|s| s.bias_m),
             mean_rms,
             worst(&|s| s.rms_radial_m.0),
             worst(&|s| s.rms_heading_rad.0),
             worst(&|s| s.peak_force_n),
+            100.0 * demand,
             worst(&|s| s.thruster_limited_pct),
-            if matches!(m, ControlMode::Lqg) && dirs.iter().all(|s| s.all_finite) {
+            if matches!(m, ControlMode::Lqg) && dirs.iter().all(|d| d.0.all_finite) {
                 "finite; off target by design".to_string()
             } else {
                 verdicts(dirs)
@@ -421,18 +518,126 @@ pub fn current_table(rows: &CurrentRows) -> String {
 }
 
 /// "yes" if every direction holds, else the directions that do not and why.
-fn verdicts(dirs: &[Summary]) -> String {
+fn verdicts(dirs: &[(Summary, f64)]) -> String {
     let bad: Vec<String> = dirs
         .iter()
         .zip(CURRENT_DIRS.iter())
-        .filter(|(s, _)| !s.stable())
-        .map(|(s, d)| format!("{d:.0}°: {}", s.verdict()))
+        .filter(|((s, _), _)| !s.stable())
+        .map(|((s, demand), d)| format!("{d:.0}°: {}", s.verdict(*demand)))
         .collect();
     if bad.is_empty() {
         "yes".to_string()
     } else {
         bad.join(", ")
     }
+}
+
+/// Head/tail current speeds of the Munk-moment sweep, m/s (current along the body x axis).
+pub const HEAD_SPEEDS: [f64; 8] = [0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6];
+/// Yaw position weights (q_position of the yaw DOF) of the Munk sweep.
+pub const YAW_WEIGHTS: [f64; 3] = [1.0, 4.0, 16.0];
+
+/// One variant of the Munk sweep: its label, the yaw proportional gain of the discrete design
+/// (N m/rad), the truth's Munk coefficient Y_v̇ − X_u̇ (kg), and per head-current speed the
+/// worse of the 0° and 180° ensembles with the [`hold_demand`] there.
+pub type MunkRow = (String, f64, f64, Vec<(Summary, f64)>);
+
+/// The heading in a current along the body x axis (0° and 180°, vehicle heading north), per
+/// speed, for the yaw weights of [`YAW_WEIGHTS`] and once with no added mass in the truth
+/// (which removes the Munk moment (Y_v̇ − X_u̇) u_r v_r and nothing else the loop sees but
+/// the inertia). Empty if the configuration does not control x, y and yaw.
+pub fn munk(config: &Config, seeds: u64, jobs: usize) -> anyhow::Result<Vec<MunkRow>> {
+    use crate::config::Dof;
+    let dofs = &config.controller.dofs;
+    let (Some(iyaw), true) = (
+        dofs.iter().position(|d| *d == Dof::Yaw),
+        dofs.contains(&Dof::X) && dofs.contains(&Dof::Y),
+    ) else {
+        return Ok(Vec::new());
+    };
+    let mut variants: Vec<(String, Config)> = Vec::new();
+    for &q in &YAW_WEIGHTS {
+        let mut c = config.clone();
+        c.controller.q_position[iyaw] *= q;
+        variants.push((format!("yaw weight × {q}"), c));
+    }
+    let mut c = config.clone();
+    c.sitl.truth.added_mass_scale = 0.0;
+    variants.push((
+        "yaw weight × 1, truth without added mass (no Munk moment)".into(),
+        c,
+    ));
+    let dirs = [0.0, 180.0];
+    let mut out = Vec::new();
+    for (label, c) in variants {
+        let kp = crate::plan::design(&c)?.discrete.k[(iyaw, iyaw)];
+        let am = c.vehicle.added_mass * c.sitl.truth.added_mass_scale;
+        let mut list = Vec::new();
+        for &v in &HEAD_SPEEDS {
+            for &d in &dirs {
+                for seed in 1..=seeds {
+                    let mut s = Kind::Sec42.scenario(ControlMode::Ilqg, seed);
+                    s.current = (v, d);
+                    list.push(s);
+                }
+            }
+        }
+        let res = run_all(&c, &list, jobs)?;
+        let per = seeds.max(1) as usize;
+        let mut cells = Vec::new();
+        for (i, pair) in res.chunks(2 * per).enumerate() {
+            let s = &list[i * 2 * per];
+            let worse = pair
+                .chunks(per)
+                .map(|ch| summarize(&ch.iter().map(|r| r.0).collect::<Vec<_>>()))
+                .max_by(|a, b| a.rms_heading_rad.0.total_cmp(&b.rms_heading_rad.0));
+            if let Some(w) = worse {
+                cells.push((w, hold_demand(&c, s)?));
+            }
+        }
+        out.push((label, kp, am[1] - am[0], cells));
+    }
+    Ok(out)
+}
+
+pub fn munk_table(rows: &[MunkRow]) -> String {
+    let mut t = String::from("| integral LQG | yaw Kp, N m/rad |");
+    for v in HEAD_SPEEDS {
+        let _ = write!(t, " {v:.2} m/s |");
+    }
+    t.push_str(" heading lost from, m/s | Munk stiffness (Y_v̇ − X_u̇) U² there, N m/rad | stiffness / Kp | hold needs at 0.60 m/s, % of thrust |\n|---|---:|");
+    t.push_str(&"---:|".repeat(HEAD_SPEEDS.len() + 4));
+    t.push('\n');
+    for (label, kp, munk, cells) in rows {
+        let _ = write!(t, "| {label} | {kp:.1} |");
+        for (s, _) in cells {
+            let _ = write!(t, " {:.3} |", s.rms_heading_rad.0);
+        }
+        let lost = HEAD_SPEEDS
+            .iter()
+            .zip(cells)
+            .find(|(_, (s, _))| s.rms_heading_rad.0 > HEADING_LOST_RMS_RAD)
+            .map(|(v, _)| *v);
+        let _ = match lost {
+            Some(u) => write!(
+                t,
+                " {u:.2} | {:.0} | {:.2} |",
+                munk * u * u,
+                munk * u * u / kp
+            ),
+            None => write!(
+                t,
+                " not up to {:.2} | - | - |",
+                HEAD_SPEEDS[HEAD_SPEEDS.len() - 1]
+            ),
+        };
+        let _ = writeln!(
+            t,
+            " {:.0} |",
+            100.0 * cells.last().map_or(f64::NAN, |c| c.1)
+        );
+    }
+    t
 }
 
 pub fn design_table(design: &Design) -> String {
@@ -524,15 +729,19 @@ pub fn tables(
 ) -> anyhow::Result<(Vec<NamedTable>, f64, f64)> {
     let design = crate::plan::design(config)?;
     let (cells, sim_s, wall_s) = monte_carlo(config, seeds, jobs)?;
-    let mis = mismatch(config, sweep_seeds, jobs)?;
+    let mis_noise = mismatch(config, Kind::Sec41, sweep_seeds, jobs)?;
+    let mis = mismatch(config, Kind::Sec42, sweep_seeds, jobs)?;
     let cur = current_sweep(config, sweep_seeds, jobs)?;
+    let munk_rows = munk(config, sweep_seeds, jobs)?;
     Ok((
         vec![
             ("design", design_table(&design)),
             ("accuracy", accuracy_table(&cells, &design)),
             ("effort", effort_table(&cells)),
+            ("mismatch-noise", mismatch_noise_table(&mis_noise)),
             ("mismatch", mismatch_table(&mis)),
             ("current", current_table(&cur)),
+            ("munk", munk_table(&munk_rows)),
         ],
         sim_s,
         wall_s,
