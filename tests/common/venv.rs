@@ -1,10 +1,13 @@
-//! The Python virtual environment the interop tests run third-party MAVLink clients from:
-//! `target/interop-venv`, built once per clean `target/` with `python3 -m venv` and pip from
-//! PyPI, reused while its stamp file matches the pinned requirement list.
+//! The Python virtual environments the project installs for itself under `target/`: the one
+//! the interop tests run third-party MAVLink clients from (`target/interop-venv`, [`venv`]),
+//! and the one `benches/design_vs_python.rs` times python-control and scipy in
+//! (`target/design-bench-venv`, [`DESIGN_BENCH`]). Each is built once per clean `target/`
+//! with `python3 -m venv` and pip from PyPI, and reused while its stamp file matches its
+//! pinned requirement list.
 //!
 //! Never skipped: a missing `python3`, a `python3` without the `venv` module, or a failed pip
 //! install panics with what to install. Parallel test binaries are serialised by a lock
-//! directory, `target/interop-venv.lock` (mkdir is atomic; it holds the owner's pid, and a
+//! directory, `target/<tag>-venv.lock` (mkdir is atomic; it holds the owner's pid, and a
 //! dead owner's lock is taken over); the stamp is written last (atomically, by rename), so a
 //! venv whose build was interrupted has no stamp and is rebuilt from scratch. (A venv cannot
 //! be built elsewhere and renamed into place: its scripts carry absolute shebang paths.)
@@ -41,6 +44,46 @@ const IMPORT_CHECK: &str = "import pymavlink.mavutil, serial, MAVProxy, mavsdk_g
      p = os.path.join(os.path.dirname(mavsdk_grpc.__file__), 'bin', 'mavsdk_server'); \
      assert os.access(p, os.X_OK), 'no executable mavsdk_server at ' + p; print(p)";
 
+/// What one venv is: `target/<tag>-venv`, its pinned pip invocations, and a Python snippet
+/// that must run in it (its stdout is handed back).
+#[derive(Debug, Clone, Copy)]
+pub struct Spec {
+    pub tag: &'static str,
+    pub pip_installs: &'static [&'static [&'static str]],
+    pub import_check: &'static str,
+}
+
+/// The interop tests' MAVLink clients.
+pub const INTEROP: Spec = Spec {
+    tag: "interop",
+    pip_installs: PIP_INSTALLS,
+    import_check: IMPORT_CHECK,
+};
+
+/// python-control with the slycot back-end, and scipy, for the design benchmark. The
+/// versions the hand-run comparison of docs/benchmarks.md used; the transitive dependencies
+/// (python-control pulls in matplotlib) are pinned too. slycot 0.7.1 has a manylinux wheel.
+pub const DESIGN_BENCH: Spec = Spec {
+    tag: "design-bench",
+    pip_installs: &[&[
+        "control==0.10.2",
+        "slycot==0.7.1",
+        "numpy==2.4.6",
+        "scipy==1.17.1",
+        "matplotlib==3.11.2",
+        "contourpy==1.3.3",
+        "cycler==0.12.1",
+        "fonttools==4.69.1",
+        "kiwisolver==1.5.1",
+        "packaging==26.4",
+        "pillow==13.0.0",
+        "pyparsing==3.3.3",
+        "python-dateutil==4.0.0",
+        "tzdata==2026.6",
+    ]],
+    import_check: "import control, slycot, scipy, numpy; print(control.__version__)",
+};
+
 const LOCK_WAIT: Duration = Duration::from_secs(20 * 60);
 const STEP_TIMEOUT: Duration = Duration::from_secs(15 * 60);
 
@@ -60,14 +103,29 @@ pub fn target_dir() -> PathBuf {
         .to_path_buf()
 }
 
-/// The venv, built on first use in this process (and by the first process of all).
+/// The interop venv, built on first use in this process (and by the first process of all).
 /// Panics with the reason if it cannot be built.
 pub fn venv() -> Venv {
     static V: OnceLock<Result<Venv, String>> = OnceLock::new();
-    match V.get_or_init(|| build(&target_dir())) {
+    match V.get_or_init(|| {
+        build(&target_dir(), &INTEROP).map(|b| Venv {
+            dir: b.dir,
+            python: b.python,
+            mavsdk_server: PathBuf::from(b.check_output),
+        })
+    }) {
         Ok(v) => v.clone(),
         Err(e) => panic!("interop venv: {e}"),
     }
+}
+
+/// A built venv of any [`Spec`].
+#[derive(Debug, Clone)]
+pub struct Built {
+    pub dir: PathBuf,
+    pub python: PathBuf,
+    /// The trimmed stdout of the spec's import check.
+    pub check_output: String,
 }
 
 /// Written to stderr directly, not through the test harness's capture, so `cargo test` shows it.
@@ -127,9 +185,9 @@ impl Drop for DirLock {
     }
 }
 
-fn stamp_text(python_version: &str) -> String {
+fn stamp_text(python_version: &str, spec: &Spec) -> String {
     let mut s = format!("{python_version}\n");
-    for line in PIP_INSTALLS {
+    for line in spec.pip_installs {
         s.push_str(&line.join(" "));
         s.push('\n');
     }
@@ -184,11 +242,13 @@ fn tail(log: &Path) -> String {
     lines[lines.len().saturating_sub(40)..].join("\n")
 }
 
-fn build(target: &Path) -> Result<Venv, String> {
-    let dir = target.join("interop-venv");
+/// Builds (or reuses) the venv of `spec` under `target`; Err with what to install.
+pub fn build(target: &Path, spec: &Spec) -> Result<Built, String> {
+    let tag = spec.tag;
+    let dir = target.join(format!("{tag}-venv"));
     let python = dir.join("bin").join("python");
-    let stamp = dir.join("holdfast-interop.stamp");
-    let log = target.join("interop-venv.log");
+    let stamp = dir.join(format!("holdfast-{tag}.stamp"));
+    let log = target.join(format!("{tag}-venv.log"));
 
     // Which python3, and does it exist at all.
     let version = Command::new("python3")
@@ -197,9 +257,9 @@ fn build(target: &Path) -> Result<Venv, String> {
         .output()
         .map_err(|e| {
             format!(
-                "python3 is not runnable ({e}). The interop tests need python3 (>= 3.9) with \
+                "python3 is not runnable ({e}). The {tag} venv needs python3 (>= 3.9) with \
                  the venv module and network access to PyPI (Debian: apt-get install python3 \
-                 python3-venv). They are never skipped."
+                 python3-venv). What uses it is never skipped."
             )
         })?;
     if !version.status.success() {
@@ -207,44 +267,44 @@ fn build(target: &Path) -> Result<Venv, String> {
     }
     let python_version = String::from_utf8_lossy(&version.stdout).trim().to_string()
         + String::from_utf8_lossy(&version.stderr).trim();
-    let want = stamp_text(&python_version);
+    let want = stamp_text(&python_version, spec);
 
     fs::create_dir_all(target).map_err(|e| format!("create {}: {e}", target.display()))?;
-    let lock = DirLock::acquire(&target.join("interop-venv.lock"), LOCK_WAIT)?;
+    let lock = DirLock::acquire(&target.join(format!("{tag}-venv.lock")), LOCK_WAIT)?;
     // Held until `lock` drops at the end of this function.
 
-    let found = |python: &Path| -> Result<PathBuf, String> {
+    let found = |python: &Path| -> Result<String, String> {
         let out = Command::new(python)
-            .args(["-c", IMPORT_CHECK])
+            .args(["-c", spec.import_check])
             .stdin(Stdio::null())
             .output()
             .map_err(|e| format!("run {}: {e}", python.display()))?;
         if !out.status.success() {
             return Err(format!(
-                "the venv's clients do not import: {}",
+                "the {tag} venv's packages do not import: {}",
                 String::from_utf8_lossy(&out.stderr)
             ));
         }
-        Ok(PathBuf::from(String::from_utf8_lossy(&out.stdout).trim()))
+        Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
     };
 
     if fs::read_to_string(&stamp).ok().as_deref() == Some(want.as_str()) && python.exists() {
-        let mavsdk_server = found(&python)?;
+        let check_output = found(&python)?;
         say(&format!(
-            "interop venv: reusing {} ({})",
+            "{tag} venv: reusing {} ({})",
             dir.display(),
             python_version
         ));
-        return Ok(Venv {
+        return Ok(Built {
             dir,
             python,
-            mavsdk_server,
+            check_output,
         });
     }
 
     let t0 = Instant::now();
     say(&format!(
-        "interop venv: building {} with {python_version} from PyPI (log {})",
+        "{tag} venv: building {} with {python_version} from PyPI (log {})",
         dir.display(),
         log.display()
     ));
@@ -263,7 +323,7 @@ fn build(target: &Path) -> Result<Venv, String> {
     if !python.exists() {
         return Err(format!("python3 -m venv made no {}", python.display()));
     }
-    for args in PIP_INSTALLS {
+    for args in spec.pip_installs {
         let mut cmd = Command::new(&python);
         cmd.args([
             "-m",
@@ -283,23 +343,23 @@ fn build(target: &Path) -> Result<Venv, String> {
         )
         .map_err(|e| format!("{e}\n(pip needs network access to PyPI)"))?;
     }
-    let mavsdk_server = found(&python)?;
-    let tmp = dir.join("holdfast-interop.stamp.tmp");
+    let check_output = found(&python)?;
+    let tmp = dir.join(format!("holdfast-{tag}.stamp.tmp"));
     fs::write(&tmp, &want).map_err(|e| format!("write {}: {e}", tmp.display()))?;
     fs::rename(&tmp, &stamp).map_err(|e| format!("rename to {}: {e}", stamp.display()))?;
     say(&format!(
-        "interop venv: built in {:.1} s: {}",
+        "{tag} venv: built in {:.1} s: {}",
         t0.elapsed().as_secs_f64(),
-        PIP_INSTALLS
+        spec.pip_installs
             .iter()
             .map(|a| a.join(" "))
             .collect::<Vec<_>>()
             .join(" ; ")
     ));
     drop(lock);
-    Ok(Venv {
+    Ok(Built {
         dir,
         python,
-        mavsdk_server,
+        check_output,
     })
 }
