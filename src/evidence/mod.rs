@@ -187,17 +187,21 @@ impl Summary {
             && self.growth <= STABLE_MAX_GROWTH
     }
 
-    /// "yes", or why not. `demand` is what holding the setpoint needs from the strongest-loaded
+    /// "yes", or why not. `demand` is what holding the setpoint needs from the most loaded
     /// thruster, as a fraction of its limit ([`hold_demand`]): beyond 1 the environment asks
-    /// for more thrust than the vehicle has (no law holds there), and so it does when some
-    /// thruster sits at its limit most of the steady window; neither is a loop instability.
+    /// for more thrust than the vehicle has (no law holds there), which is not a loop
+    /// instability. Within the thrust, a lost heading comes first (a hull turned across the
+    /// flow may then saturate the thrusters as a consequence); thrusters at their limit most of
+    /// the steady window otherwise also count as thrust-limited.
     pub fn verdict(&self, demand: f64) -> &'static str {
         if self.stable() {
             "yes"
-        } else if self.all_finite && (demand > 1.0 || self.thruster_limited_pct > 50.0) {
+        } else if self.all_finite && demand > 1.0 {
             "thrust-limited"
         } else if self.rms_heading_rad.0 > HEADING_LOST_RMS_RAD {
             "**no** (heading lost)"
+        } else if self.all_finite && self.thruster_limited_pct > 50.0 {
+            "thrust-limited"
         } else {
             "**no**"
         }
