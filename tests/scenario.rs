@@ -175,3 +175,41 @@ fn head_current_heading_loss_is_the_munk_moment() {
     stiff.controller.q_position[2] *= 16.0;
     assert!(heading_rms(&stiff) < 0.1);
 }
+
+#[test]
+fn mismatch_scales_the_truth_as_documented() {
+    // mass x1.3, damping x4: rigid-body mass, inertia and added mass x1.3, both dampings x4,
+    // W - B kept at the nominal trim; the controller's vehicle untouched.
+    let c = config();
+    let mut s = Kind::Sec42.scenario(ControlMode::Ilqg, 1);
+    s.mass_scale = 1.3;
+    s.damping_scale = 4.0;
+    let sc = scenario::scenario_config(&c, &s);
+    assert_eq!(sc.vehicle.mass_kg, c.vehicle.mass_kg);
+    assert_eq!(sc.vehicle.damping_quadratic, c.vehicle.damping_quadratic);
+    let nominal = holdfast_sitl::dynamics::Model::nominal(&c.vehicle).expect("nominal");
+    let truth = holdfast_sitl::dynamics::Model::truth(&sc.vehicle, &sc.sitl.truth).expect("truth");
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
+    assert!(close(truth.mass_kg, 1.3 * nominal.mass_kg));
+    for i in 0..3 {
+        assert!(close(
+            truth.inertia_co[(i, i)],
+            1.3 * nominal.inertia_co[(i, i)]
+        ));
+    }
+    for i in 0..6 {
+        assert!(close(truth.added_mass[i], 1.3 * nominal.added_mass[i]));
+        assert!(close(
+            truth.damping_linear[i],
+            4.0 * nominal.damping_linear[i]
+        ));
+        assert!(close(
+            truth.damping_quadratic[i],
+            4.0 * nominal.damping_quadratic[i]
+        ));
+    }
+    assert!(close(
+        truth.weight_n - truth.buoyancy_n,
+        nominal.weight_n - nominal.buoyancy_n
+    ));
+}
