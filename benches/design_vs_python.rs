@@ -179,6 +179,9 @@ fn main() {
             " (check run, not a measurement: pass --bench)"
         }
     );
+    if cfg!(debug_assertions) {
+        println!("built with debug assertions: holdfast's figures are not the release ones");
+    }
     println!(
         "load average at start / end: {load_start} / {}; python environment: {}",
         load(),
