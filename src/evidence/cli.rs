@@ -19,8 +19,10 @@ pub enum ScenarioCommand {
     /// thrust per sensor period.
     Run(RunArgs),
     /// Everything docs/results.md shows: Monte Carlo per scenario and law, the model-mismatch
-    /// and current sweeps, the figures (PNG and SVG), the benchmark figures, and the tables
-    /// (written to OUT/tables.md and spliced into --results between its markers).
+    /// sweeps (noise only and in the sec. 4.2 current), the current sweep, the head-current
+    /// (Munk moment) sweep against the yaw gain, the figures (PNG and SVG), the benchmark
+    /// figures, and the tables (written to OUT/tables.md and spliced into --results between
+    /// its markers).
     Evidence(super::EvidenceArgs),
 }
 
