@@ -1,6 +1,6 @@
 //! Small dense helpers shared by the solvers: eigenvalues, pole lists, symmetrization.
 
-use nalgebra::{Complex, DMatrix, Schur};
+use nalgebra::{Complex, DMatrix, DMatrixView, Schur};
 
 /// Eigenvalues of a real square matrix (real Schur form); `None` if QR did not converge.
 pub(crate) fn eigenvalues(a: &DMatrix<f64>) -> Option<Vec<Complex<f64>>> {
@@ -79,15 +79,23 @@ fn simd() -> bool {
 }
 
 /// Runs `$body` (an expression using only safe code) through a copy compiled with AVX2+FMA
-/// when available.
+/// when available. Inside the body the constant `FUSED` tells which copy runs; pass it to
+/// [`madd`] so that the accelerated copy uses fused multiply-adds (Rust never contracts
+/// `x + y * z` on its own, and `mul_add` without hardware FMA is a slow library call).
 macro_rules! dispatch {
     ($name:ident ( $($arg:ident : $ty:ty),* ) -> $ret:ty $body:block) => {
         #[inline(always)]
-        fn portable($($arg: $ty),*) -> $ret $body
+        fn portable($($arg: $ty),*) -> $ret {
+            #[allow(dead_code)]
+            const FUSED: bool = false;
+            $body
+        }
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2,fma")]
         fn accelerated($($arg: $ty),*) -> $ret {
-            portable($($arg),*)
+            #[allow(dead_code)]
+            const FUSED: bool = true;
+            $body
         }
         #[cfg(target_arch = "x86_64")]
         if simd() {
@@ -96,6 +104,12 @@ macro_rules! dispatch {
         }
         return portable($($arg),*);
     };
+}
+
+/// x + y z: one fused multiply-add in the FMA build, a multiply and an add otherwise.
+#[inline(always)]
+fn madd<const FUSED: bool>(x: f64, y: f64, z: f64) -> f64 {
+    if FUSED { y.mul_add(z, x) } else { x + y * z }
 }
 
 /// `dst` = `src`^T without allocating.
@@ -179,7 +193,7 @@ fn lu_factor(s: &mut [f64], n: usize, piv: &mut [usize]) -> bool {
             for cj in right.chunks_exact_mut(n) {
                 let ukj = cj[k];
                 for (x, l) in cj[k + 1..].iter_mut().zip(lk) {
-                    *x -= l * ukj;
+                    *x = madd::<FUSED>(*x, -l, ukj);
                 }
             }
         }
@@ -207,7 +221,7 @@ fn lu_solve(f: &[f64], n: usize, piv: &[usize], b: &mut [f64]) {
             for x in b.chunks_exact_mut(n) {
                 let xk = x[k];
                 for (xi, l) in x[k + 1..].iter_mut().zip(lk) {
-                    *xi -= l * xk;
+                    *xi = madd::<FUSED>(*xi, -l, xk);
                 }
             }
         }
@@ -219,7 +233,7 @@ fn lu_solve(f: &[f64], n: usize, piv: &[usize], b: &mut [f64]) {
                 let xk = x[k] / ukk;
                 x[k] = xk;
                 for (xi, u) in x[..k].iter_mut().zip(uk) {
-                    *xi -= u * xk;
+                    *xi = madd::<FUSED>(*xi, -u, xk);
                 }
             }
         }
@@ -245,7 +259,7 @@ fn lu_solve_t(f: &[f64], n: usize, piv: &[usize], bt: &mut [f64], r: usize) {
             for (i, xi) in tail.chunks_exact_mut(r).enumerate() {
                 let l = f[k * n + k + 1 + i];
                 for (v, w) in xi.iter_mut().zip(xk) {
-                    *v -= l * w;
+                    *v = madd::<FUSED>(*v, -l, *w);
                 }
             }
         }
@@ -260,9 +274,229 @@ fn lu_solve_t(f: &[f64], n: usize, piv: &[usize], bt: &mut [f64], r: usize) {
             for (i, xi) in head.chunks_exact_mut(r).enumerate() {
                 let u = f[k * n + i];
                 for (v, w) in xi.iter_mut().zip(xk.iter()) {
-                    *v -= u * w;
+                    *v = madd::<FUSED>(*v, -u, *w);
                 }
             }
         }
     });
+}
+
+// ---------------------------------------------------------------------------------------
+// Small matrix products. `matrixmultiply` (behind nalgebra's `gemm` and `*`) packs both
+// operands into a freshly allocated, aligned buffer on every call; at n = 6..18 that
+// allocation and the packing cost more than the arithmetic. This kernel works on the
+// column-major storage in place: register tiles of 8 x 4 (then 4 x 4, 1 x 4, and single
+// columns), each accumulated over the whole inner dimension and written once.
+// ---------------------------------------------------------------------------------------
+
+/// A column-major block of contiguous columns: `cols` columns of `rows` entries, column j at
+/// `s[j * rows..]`.
+#[derive(Clone, Copy)]
+pub(crate) struct Cols<'a> {
+    s: &'a [f64],
+    rows: usize,
+    cols: usize,
+}
+
+impl<'a> Cols<'a> {
+    /// Columns `c0..c0 + w` of `x`.
+    pub(crate) fn of(x: &'a DMatrix<f64>, c0: usize, w: usize) -> Self {
+        let rows = x.nrows();
+        Self {
+            s: &x.as_slice()[c0 * rows..(c0 + w) * rows],
+            rows,
+            cols: w,
+        }
+    }
+}
+
+impl<'a> From<&'a DMatrix<f64>> for Cols<'a> {
+    fn from(x: &'a DMatrix<f64>) -> Self {
+        Self::of(x, 0, x.ncols())
+    }
+}
+
+/// C <- beta C + alpha A B with A m x k, B k x n, C m x n (all column-major, contiguous).
+/// `beta = 0` overwrites C (its old entries are not read).
+///
+/// Ragged edges (m or n not a multiple of the tile) are covered by one more full tile
+/// shifted back to end at the last row/column, which writes only the entries not yet done.
+fn gemm_raw(c: &mut [f64], alpha: f64, a: Cols<'_>, b: Cols<'_>, beta: f64) {
+    dispatch!(kernel(c: &mut [f64], alpha: f64, a: Cols<'_>, b: Cols<'_>, beta: f64) -> () {
+        let n = b.cols;
+        debug_assert_eq!(b.rows, a.cols);
+        debug_assert_eq!(c.len(), a.rows * n);
+        if n < 4 {
+            for j in 0..n {
+                column_block::<1, FUSED>(c, alpha, a, b, beta, j, 0);
+            }
+            return;
+        }
+        let mut j = 0;
+        while j + 4 <= n {
+            column_block::<4, FUSED>(c, alpha, a, b, beta, j, 0);
+            j += 4;
+        }
+        if j < n {
+            column_block::<4, FUSED>(c, alpha, a, b, beta, n - 4, j - (n - 4));
+        }
+    });
+}
+
+/// Rows of columns `j..j + NR`; only columns from `j + skip_cols` on are written.
+#[inline(always)]
+fn column_block<const NR: usize, const FUSED: bool>(
+    c: &mut [f64],
+    alpha: f64,
+    a: Cols<'_>,
+    b: Cols<'_>,
+    beta: f64,
+    j: usize,
+    skip_cols: usize,
+) {
+    let m = a.rows;
+    let at = Tile {
+        i: 0,
+        j,
+        skip_rows: 0,
+        skip_cols,
+    };
+    if m < 4 {
+        for i in 0..m {
+            tile::<1, NR, FUSED>(c, alpha, a, b, beta, Tile { i, ..at });
+        }
+        return;
+    }
+    let mut i = 0;
+    while i + 8 <= m {
+        tile::<8, NR, FUSED>(c, alpha, a, b, beta, Tile { i, ..at });
+        i += 8;
+    }
+    if i + 4 <= m {
+        tile::<4, NR, FUSED>(c, alpha, a, b, beta, Tile { i, ..at });
+        i += 4;
+    }
+    if i < m {
+        let skip_rows = i - (m - 4);
+        tile::<4, NR, FUSED>(
+            c,
+            alpha,
+            a,
+            b,
+            beta,
+            Tile {
+                i: m - 4,
+                skip_rows,
+                ..at
+            },
+        );
+    }
+}
+
+/// Where an MR x NR tile starts, and how many of its leading rows/columns are already done.
+#[derive(Clone, Copy)]
+struct Tile {
+    i: usize,
+    j: usize,
+    skip_rows: usize,
+    skip_cols: usize,
+}
+
+#[inline(always)]
+fn tile<const MR: usize, const NR: usize, const FUSED: bool>(
+    c: &mut [f64],
+    alpha: f64,
+    a: Cols<'_>,
+    b: Cols<'_>,
+    beta: f64,
+    t: Tile,
+) {
+    let (m, k) = (a.rows, a.cols);
+    let (i, j) = (t.i, t.j);
+    let mut acc = [[0.0f64; MR]; NR];
+    for p in 0..k {
+        let mut av = [0.0f64; MR];
+        av.copy_from_slice(&a.s[p * m + i..p * m + i + MR]);
+        for (jj, col) in acc.iter_mut().enumerate() {
+            let bv = b.s[(j + jj) * k + p];
+            for (x, y) in col.iter_mut().zip(av) {
+                *x = madd::<FUSED>(*x, y, bv);
+            }
+        }
+    }
+    for (jj, col) in acc.iter().enumerate().skip(t.skip_cols) {
+        let dst = &mut c[(j + jj) * m + i + t.skip_rows..(j + jj) * m + i + MR];
+        let src = &col[t.skip_rows..];
+        if beta == 0.0 {
+            for (d, x) in dst.iter_mut().zip(src) {
+                *d = alpha * x;
+            }
+        } else {
+            for (d, x) in dst.iter_mut().zip(src) {
+                *d = beta * *d + alpha * x;
+            }
+        }
+    }
+}
+
+/// From this many multiply-adds on, `matrixmultiply`'s packed AVX-512/AVX2 kernels win over
+/// the tile kernel despite their buffer allocation (measured: 18x18x18 about even, 15x15x30
+/// 25 % faster there, 9x9x18 20 % slower).
+const LARGE_PRODUCT: usize = 6000;
+
+/// `c` <- beta `c` + alpha A B for small matrices, without allocating (see above).
+pub(crate) fn gemm<'a, 'b>(
+    c: &mut DMatrix<f64>,
+    alpha: f64,
+    a: impl Into<Cols<'a>>,
+    b: impl Into<Cols<'b>>,
+    beta: f64,
+) {
+    let (a, b) = (a.into(), b.into());
+    assert!(
+        a.cols == b.rows && c.nrows() == a.rows && c.ncols() == b.cols,
+        "gemm: shape mismatch"
+    );
+    if a.rows * a.cols * b.cols >= LARGE_PRODUCT {
+        let av = DMatrixView::from_slice(a.s, a.rows, a.cols);
+        let bv = DMatrixView::from_slice(b.s, b.rows, b.cols);
+        c.gemm(alpha, &av, &bv, beta);
+        return;
+    }
+    gemm_raw(c.as_mut_slice(), alpha, a, b, beta);
+}
+
+/// A B into a new matrix.
+pub(crate) fn mul<'a, 'b>(a: impl Into<Cols<'a>>, b: impl Into<Cols<'b>>) -> DMatrix<f64> {
+    let (a, b) = (a.into(), b.into());
+    let mut c = DMatrix::zeros(a.rows, b.cols);
+    gemm(&mut c, 1.0, a, b, 0.0);
+    c
+}
+
+#[cfg(test)]
+mod kernel_tests {
+    use super::*;
+
+    #[test]
+    fn gemm_matches_nalgebra_for_every_tile_shape_and_the_large_path() {
+        for (m, k, n) in [
+            (1, 1, 1),
+            (3, 5, 2),
+            (8, 4, 4),
+            (9, 9, 9),
+            (13, 7, 18),
+            (15, 15, 6),
+            (18, 18, 20),
+        ] {
+            let a = DMatrix::from_fn(m, k, |r, c| (r as f64 * 0.7 - c as f64 * 0.3).sin());
+            let b = DMatrix::from_fn(k, n, |r, c| (r as f64 * 0.2 + c as f64 * 1.1).cos());
+            let c0 = DMatrix::from_fn(m, n, |r, c| (r + 2 * c) as f64);
+            let mut c = c0.clone();
+            gemm(&mut c, -0.5, &a, &b, 2.0);
+            let want = &c0 * 2.0 - (&a * &b) * 0.5;
+            assert!((c - &want).norm() <= 1e-13 * want.norm(), "{m}x{k}x{n}");
+            assert!((mul(&a, &b) - &a * &b).norm() <= 1e-13 * (&a * &b).norm());
+        }
+    }
 }

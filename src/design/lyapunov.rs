@@ -11,7 +11,7 @@ use nalgebra::{DMatrix, LU};
 use thiserror::Error;
 
 use super::linalg::{
-    add_identity, eigenvalues, spectral_abscissa, spectral_radius, transpose_into,
+    Cols, add_identity, eigenvalues, gemm, mul, spectral_abscissa, spectral_radius, transpose_into,
 };
 use crate::model::{MatrixError, check_square};
 
@@ -55,8 +55,8 @@ fn smith(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     for _ in 0..MAX_DOUBLING {
         transpose_into(&ak, &mut akt);
         // [A_j X_j, A_j^2]
-        prod.gemm(1.0, &ak, &xa, 0.0);
-        inc.gemm(1.0, &prod.columns(0, n), &akt, 0.0);
+        gemm(&mut prod, 1.0, &ak, &xa, 0.0);
+        gemm(&mut inc, 1.0, Cols::of(&prod, 0, n), &akt, 0.0);
         let mut x = xa.columns_mut(0, n);
         x += &inc;
         let (xn, dn) = (x.norm(), inc.norm());
@@ -109,7 +109,7 @@ pub fn dlyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, Lyapuno
             },
         )
     })?;
-    let axa = a * &x * a.transpose();
+    let axa = mul(&mul(a, &x), &a.transpose());
     let res = &axa - &x + q;
     let scale = axa.norm() + x.norm() + q.norm();
     let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
@@ -125,7 +125,7 @@ pub fn lyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, Lyapunov
     check_square("A", a, n)?;
     check_square("Q", q, n)?;
     let x = lyap_raw(a, q)?;
-    let ax = a * &x;
+    let ax = mul(a, &x);
     let res = &ax + ax.transpose() + q;
     let scale = 2.0 * ax.norm() + q.norm();
     let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };

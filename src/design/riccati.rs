@@ -14,8 +14,8 @@ use nalgebra::{Cholesky, Complex, DMatrix, Dyn, SVD};
 use thiserror::Error;
 
 use super::linalg::{
-    LuWork, add_identity, eigenvalues, poles_list, spectral_abscissa, spectral_radius, symmetrize,
-    transpose_into,
+    Cols, LuWork, add_identity, eigenvalues, gemm, poles_list, spectral_abscissa, spectral_radius,
+    symmetrize, transpose_into,
 };
 use super::lyapunov::{dlyap_raw, lyap_raw};
 use crate::model::{MatrixError, check_finite, check_psd, check_shape, check_spd, check_square};
@@ -141,7 +141,7 @@ fn sda(
     let mut lu = LuWork::new(n);
     let mut last = f64::INFINITY;
     for it in 1..=MAX_DOUBLING {
-        w.gemm(1.0, &g, &h, 0.0);
+        gemm(&mut w, 1.0, &g, &h, 0.0);
         add_identity(&mut w, 1.0);
         // [Y1 Y2] = W^-1 [A G], solved in transposed form (rows of [A G] contiguous)
         transpose_into(&a, &mut at);
@@ -155,12 +155,12 @@ fn sda(
         lu.solve_transposed_in_place(&w, &mut yt);
         yt.transpose_to(&mut y);
         // [A Y1, A Y2] = A [Y1 Y2] in one product
-        ay.gemm(1.0, &a, &y, 0.0);
+        gemm(&mut ay, 1.0, &a, &y, 0.0);
         // dH = A^T (H Y1)
-        t.gemm(1.0, &h, &y.columns(0, n), 0.0);
-        dh.gemm(1.0, &at, &t, 0.0);
+        gemm(&mut t, 1.0, &h, Cols::of(&y, 0, n), 0.0);
+        gemm(&mut dh, 1.0, &at, &t, 0.0);
         // G += (A Y2) A^T
-        g.gemm(1.0, &ay.columns(n, n), &at, 1.0);
+        gemm(&mut g, 1.0, Cols::of(&ay, n, n), &at, 1.0);
         // A <- A Y1
         a.copy_from(&ay.columns(0, n));
         h += &dh;
