@@ -1,7 +1,8 @@
 //! Algebraic Riccati equations by the structured doubling algorithm (SDA).
 //!
 //! * DARE A^T X A - X - A^T X B (R + B^T X B)^-1 B^T X A + Q = 0: SDA of Chu, Fan, Lin and
-//!   Wang (2004), started from (A, G = B R^-1 B^T, Q).
+//!   Wang (2004), started from (A, G = B R^-1 B^T, Q) after a Moebius shift of the pencil
+//!   (`dare_start`: the discrete counterpart of the CARE's Cayley shift).
 //! * CARE A^T X + X A - X B R^-1 B^T X + Q = 0: the Cayley transform of the Hamiltonian
 //!   (Chu, Fan and Lin 2005, SDA-1) gives a symplectic pencil in standard form, then the same
 //!   doubling.
@@ -367,6 +368,68 @@ fn solve_care(
     accept(a, b, x, k, relative, iterations, Time::Continuous)
 }
 
+/// Standard-form start of the DARE doubling after the Moebius map z -> (z - alpha) / (1 - alpha z)
+/// of the symplectic pencil (M, L) = ([A 0; -Q I], [I G; 0 A^T]).
+///
+/// The map keeps the unit circle, the pairing z <-> 1/z and the stable deflating subspace
+/// [I; X], so SDA on the new pencil converges to the same X; it is the discrete reading of
+/// the CARE's Cayley shift (s = (z - 1) / (z + 1), gamma = (1 - alpha) / (1 + alpha)), and
+/// moves poles near z = 1 (slow modes at a short step) inward, which cuts the doubling steps.
+/// With K = [I - alpha A, -alpha G; alpha Q, I - alpha A^T], the pencil (M - alpha L,
+/// L - alpha M) in standard form is K^-1 [A - alpha I, G; -Q, A^T - alpha I] =
+/// [A0, G0; -H0, A0^T]. Falls back to alpha = 0 (the plain pencil) when K is singular.
+fn dare_start(
+    a: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+    let n = a.nrows();
+    let plain = || (a.clone(), g.clone(), q.clone());
+    // gamma as for the CARE, in the units of s = (z - 1) / (z + 1) ~ (A - I) / 2
+    let mut ami = a.clone();
+    add_identity(&mut ami, -1.0);
+    let gamma = 0.5 * cayley_gamma(&ami, g, q);
+    if !(gamma > 0.0 && gamma < 1.0) {
+        return plain();
+    }
+    let alpha = (1.0 - gamma) / (1.0 + gamma);
+    let mut k = DMatrix::zeros(2 * n, 2 * n);
+    let mut rhs = DMatrix::zeros(2 * n, 2 * n);
+    for c in 0..n {
+        for r in 0..n {
+            let id = if r == c { 1.0 } else { 0.0 };
+            k[(r, c)] = id - alpha * a[(r, c)];
+            k[(r, n + c)] = -alpha * g[(r, c)];
+            k[(n + r, c)] = alpha * q[(r, c)];
+            k[(n + r, n + c)] = id - alpha * a[(c, r)];
+            rhs[(r, c)] = a[(r, c)] - alpha * id;
+            rhs[(r, n + c)] = g[(r, c)];
+            rhs[(n + r, c)] = -q[(r, c)];
+            rhs[(n + r, n + c)] = a[(c, r)] - alpha * id;
+        }
+    }
+    let mut lu = LuWork::new(2 * n);
+    if !lu.factor(&mut k) {
+        return plain();
+    }
+    lu.solve_in_place(&k, &mut rhs);
+    let a0 = rhs.view((0, 0), (n, n)).into_owned();
+    let mut g0 = rhs.view((0, n), (n, n)).into_owned();
+    let mut h0 = -rhs.view((n, 0), (n, n));
+    symmetrize(&mut g0);
+    symmetrize(&mut h0);
+    if a0
+        .iter()
+        .chain(g0.iter())
+        .chain(h0.iter())
+        .all(|v| v.is_finite())
+    {
+        (a0, g0, h0)
+    } else {
+        plain()
+    }
+}
+
 /// Solves the DARE A^T X A - X - A^T X B (R + B^T X B)^-1 B^T X A + Q = 0 for the stabilizing X.
 ///
 /// Returns X, K = (R + B^T X B)^-1 B^T X A and the poles of A - B K.
@@ -387,7 +450,8 @@ fn solve_dare(
     r: &DMatrix<f64>,
     chk: &Checked,
 ) -> Result<RiccatiSolution, RiccatiError> {
-    let (mut x, iterations) = sda(a.clone(), chk.g.clone(), q.clone())?;
+    let (a0, g0, h0) = dare_start(a, &chk.g, q);
+    let (mut x, iterations) = sda(a0, g0, h0)?;
     symmetrize(&mut x);
     let (mut k, mut res, mut relative) = dare_residual(a, b, q, r, &x)?;
     // Newton (Hewer) polish: Ac^T dX Ac - dX + Res(X) = 0 with Ac = A - B K.
