@@ -1,7 +1,8 @@
 //! Lyapunov equations for stable matrices (python-control's `lyap` and `dlyap` meanings).
 //!
 //! * `dlyap`: A X A^T - X + Q = 0 by the squared Smith iteration (doubling):
-//!   X = sum_k A^k Q (A^T)^k, summed 2^j terms at a time.
+//!   X = sum_k A^k Q (A^T)^k, summed 2^j terms at a time, on a Moebius-shifted equation
+//!   (`stein`) so that slow modes near z = 1 take fewer doublings.
 //! * `lyap`: A X + X A^T + Q = 0 through the Cayley transform
 //!   Ad = (A - g I)^-1 (A + g I), Qd = 2g (A - g I)^-1 Q (A - g I)^-T, then `dlyap`.
 //!
@@ -11,7 +12,8 @@ use nalgebra::{DMatrix, LU};
 use thiserror::Error;
 
 use super::linalg::{
-    Cols, add_identity, eigenvalues, gemm, mul, spectral_abscissa, spectral_radius, transpose_into,
+    Cols, LuWork, add_identity, eigenvalues, gemm, mul, spectral_abscissa, spectral_radius,
+    symmetrize, transpose_into,
 };
 use crate::model::{MatrixError, check_square};
 
@@ -72,6 +74,45 @@ fn smith(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     None
 }
 
+/// Smith on the Moebius-shifted Stein equation: with E = I - alpha A and
+/// Psi = (A - alpha I) E^-1, A X A^T - X + Q = 0 is Psi X Psi^T - X + (1 - alpha^2) E^-1 Q E^-T
+/// = 0 (expand (A - alpha I) X (A - alpha I)^T - E X E^T = (1 - alpha^2) (A X A^T - X)).
+/// Eigenvalues map by z -> (z - alpha) / (1 - alpha z), which keeps |z| < 1 and pulls slow
+/// modes (z near 1) inward: the doubling steps needed fall from log2(1 / (1 - rho)) to about
+/// that minus log2(1 / gamma). alpha = (1 - gamma) / (1 + gamma) with gamma the size of
+/// (A - I) / 2 (the continuous reading s = (z - 1) / (z + 1), as the CARE's Cayley shift).
+/// Plain Smith when the shift does not apply (gamma >= 1) or E is singular.
+fn stein(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let n = a.nrows();
+    let mut ami = a.clone();
+    add_identity(&mut ami, -1.0);
+    let gamma = 0.5 * ami.norm() / (n.max(1) as f64).sqrt();
+    if !(gamma > 1e-12 && gamma < 1.0) {
+        return smith(a, q);
+    }
+    let alpha = (1.0 - gamma) / (1.0 + gamma);
+    let mut e = a * -alpha;
+    add_identity(&mut e, 1.0);
+    let mut lu = LuWork::new(n);
+    let mut einv = DMatrix::zeros(n, n);
+    if !lu.factor(&mut e) {
+        return smith(a, q);
+    }
+    lu.inverse_into(&e, &mut einv);
+    let mut am = a.clone();
+    add_identity(&mut am, -alpha);
+    let psi = mul(&am, &einv);
+    let mut einv_t = DMatrix::zeros(n, n);
+    transpose_into(&einv, &mut einv_t);
+    let mut qs = mul(&mul(&einv, q), &einv_t);
+    qs *= 1.0 - alpha * alpha;
+    symmetrize(&mut qs);
+    if !psi.iter().chain(qs.iter()).all(|v| v.is_finite()) {
+        return smith(a, q);
+    }
+    smith(&psi, &qs)
+}
+
 fn not_stable_or(a: &DMatrix<f64>, discrete: bool, otherwise: LyapunovError) -> LyapunovError {
     match eigenvalues(a) {
         Some(ev) => {
@@ -100,7 +141,7 @@ pub fn dlyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, Lyapuno
     let n = a.nrows();
     check_square("A", a, n)?;
     check_square("Q", q, n)?;
-    let x = smith(a, q).ok_or_else(|| {
+    let x = stein(a, q).ok_or_else(|| {
         not_stable_or(
             a,
             true,
@@ -177,7 +218,7 @@ pub(crate) fn lyap_raw(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64
 /// The Smith solution of A X A^T - X + Q = 0 without the residual check (for Newton
 /// refinement, where the caller checks its own residual).
 pub(crate) fn dlyap_raw(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, LyapunovError> {
-    smith(a, q).ok_or(LyapunovError::NoConvergence {
+    stein(a, q).ok_or(LyapunovError::NoConvergence {
         iterations: MAX_DOUBLING,
     })
 }
