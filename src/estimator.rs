@@ -163,12 +163,23 @@ pub struct KalmanFilter {
 }
 
 /// Preallocated storage for [`KalmanFilter::predict`] (the body-frame state and covariance
-/// of one step) and the Joseph-form update.
+/// of one step) and the gain and Joseph-form update: a fused sample allocates only the two
+/// vectors it reports.
 #[derive(Debug, Clone)]
 struct Work {
     xb: DVector<f64>,
+    /// Bd tau (2n).
+    bu: DVector<f64>,
     pb: DMatrix<f64>,
     tmp: DMatrix<f64>,
+    /// NED measurement noise V (n x n).
+    v: DMatrix<f64>,
+    /// Innovation covariance S = C P C^T + V, then its Cholesky factor (n x n).
+    s: DMatrix<f64>,
+    /// K^T = S^-1 C P (n x 2n).
+    kt: DMatrix<f64>,
+    /// V K^T (n x 2n).
+    vkt: DMatrix<f64>,
 }
 
 /// Default restart threshold: a gap longer than this (s) restarts the filter.
@@ -218,8 +229,13 @@ impl KalmanFilter {
         let p = m.p0.clone();
         let work = Work {
             xb: DVector::zeros(2 * n),
+            bu: DVector::zeros(2 * n),
             pb: DMatrix::zeros(2 * n, 2 * n),
             tmp: DMatrix::zeros(2 * n, 2 * n),
+            v: DMatrix::zeros(n, n),
+            s: DMatrix::zeros(n, n),
+            kt: DMatrix::zeros(n, 2 * n),
+            vkt: DMatrix::zeros(n, 2 * n),
         };
         Ok(KalmanFilter {
             m,
@@ -336,7 +352,7 @@ impl KalmanFilter {
         {
             return;
         }
-        let bu = &self.m.bd * tau_body;
+        self.work.bu.gemv(1.0, &self.m.bd, tau_body, 0.0);
         for _ in 0..steps {
             // The frame rotation T_s only mixes the (x, y) pair: applied in place
             // (`rotate_state_*`) rather than as dense 2n x 2n products.
@@ -347,8 +363,8 @@ impl KalmanFilter {
             w.pb.copy_from(&self.p);
             self.layout.rotate_state_cov(&mut w.pb, psi, true);
             // x_b+ = Ad x_b + Bd tau
-            self.x.gemv(1.0, &self.m.ad, &w.xb, 0.0);
-            self.x += &bu;
+            self.x.copy_from(&w.bu);
+            self.x.gemv(1.0, &self.m.ad, &w.xb, 1.0);
             // P_b+ = Ad P_b Ad^T + Wd (a gemv/ger quadratic form; x_b is done, so its
             // buffer is the workspace; beats two gemm calls at these sizes)
             self.p.copy_from(&self.m.wd);
@@ -362,14 +378,10 @@ impl KalmanFilter {
 
     /// Measurement noise covariance in NED: diag(variance) if given, else T Vd T^T.
     fn noise_ned(&self, variance: Option<&DVector<f64>>) -> DMatrix<f64> {
-        match variance {
-            Some(v) => DMatrix::from_diagonal(v),
-            None => {
-                let mut v = self.m.vd.clone();
-                self.layout.rotate_cov(&mut v, self.psi(), false);
-                v
-            }
-        }
+        let n = self.n();
+        let mut v = DMatrix::zeros(n, n);
+        noise_ned_into(&self.m.vd, &self.layout, self.psi(), variance, &mut v);
+        v
     }
 
     /// The gain an update with the current P would use: K = P C^T (C P C^T + V)^-1 (NED,
@@ -411,9 +423,12 @@ impl KalmanFilter {
         check_values(y, variance, n)?;
         let mut nu = y - self.x.rows(0, n);
         self.layout.wrap_angles(&mut nu);
-        let v = self.noise_ned(variance);
-        let s = self.p.view((0, 0), (n, n)) + &v;
-        let normalized = DVector::from_fn(n, |i, _| nu[i].abs() / s[(i, i)].sqrt());
+        let psi = self.psi();
+        let w = &mut self.work;
+        noise_ned_into(&self.m.vd, &self.layout, psi, variance, &mut w.v);
+        w.s.copy_from(&self.p.view((0, 0), (n, n)));
+        w.s += &w.v;
+        let normalized = DVector::from_fn(n, |i, _| nu[i].abs() / w.s[(i, i)].sqrt());
         if let Some((axis, &z)) = normalized
             .iter()
             .enumerate()
@@ -425,19 +440,22 @@ impl KalmanFilter {
                 gate_sigma: self.gate_sigma,
             });
         }
-        let k = self.gain_with_noise(&v).ok_or(RejectReason::Singular)?;
-        self.x += &k * &nu;
-        // Joseph form: P = (I - K C) P (I - K C)^T + K V K^T. C = [I 0] (checked in `new`),
-        // so each factor I - K C is applied as a rank-n update: M (I - K C)^T = M - M C^T K^T
-        // with M C^T the first n columns of M (and likewise from the left).
-        let w = &mut self.work;
-        let kt = k.transpose();
+        // K^T = S^-1 C P with C P the first n rows of P (C = [I 0], checked in `new`).
+        if !cholesky_in_place(&mut w.s) {
+            return Err(RejectReason::Singular);
+        }
+        w.kt.copy_from(&self.p.rows(0, n));
+        cholesky_solve_in_place(&w.s, &mut w.kt);
+        self.x.gemv_tr(1.0, &w.kt, &nu, 1.0);
+        // Joseph form: P = (I - K C) P (I - K C)^T + K V K^T, each factor I - K C applied as
+        // a rank-n update: M (I - K C)^T = M - M C^T K^T with M C^T the first n columns of M
+        // (and likewise from the left).
         w.tmp.copy_from(&self.p);
-        w.tmp.gemm(-1.0, &k, &self.p.rows(0, n), 1.0);
+        w.tmp.gemm_tr(-1.0, &w.kt, &self.p.rows(0, n), 1.0);
         self.p.copy_from(&w.tmp);
-        self.p.gemm(-1.0, &w.tmp.columns(0, n), &kt, 1.0);
-        let kv = &k * v;
-        self.p.gemm(1.0, &kv, &kt, 1.0);
+        self.p.gemm(-1.0, &w.tmp.columns(0, n), &w.kt, 1.0);
+        w.vkt.gemm(1.0, &w.v, &w.kt, 0.0);
+        self.p.gemm_tr(1.0, &w.kt, &w.vkt, 1.0);
         symmetrize(&mut self.p);
         Ok(Innovation {
             innovation: nu,
@@ -512,6 +530,78 @@ impl KalmanFilter {
     }
 }
 
+/// [`KalmanFilter::noise_ned`] into `out` (n x n): diag(variance) if given, else T Vd T^T.
+fn noise_ned_into(
+    vd: &DMatrix<f64>,
+    layout: &DofLayout,
+    psi_rad: f64,
+    variance: Option<&DVector<f64>>,
+    out: &mut DMatrix<f64>,
+) {
+    match variance {
+        Some(v) => {
+            out.fill(0.0);
+            out.set_diagonal(v);
+        }
+        None => {
+            out.copy_from(vd);
+            layout.rotate_cov(out, psi_rad, false);
+        }
+    }
+}
+
+/// Cholesky factor L (S = L L^T) in the lower triangle of `s`, in place; false unless S is
+/// positive definite (a pivot <= 0 or NaN), as `nalgebra::Cholesky::new`. Column-oriented
+/// (left-looking) on the column-major storage.
+fn cholesky_in_place(s: &mut DMatrix<f64>) -> bool {
+    let n = s.nrows();
+    let a = s.as_mut_slice();
+    for j in 0..n {
+        // column j -= sum_k L[j, k] * column k (k < j), rows j..n
+        let (done, rest) = a.split_at_mut(j * n);
+        let col = &mut rest[j..n];
+        for lk in done.chunks_exact(n) {
+            let ljk = lk[j];
+            for (x, l) in col.iter_mut().zip(&lk[j..]) {
+                *x -= l * ljk;
+            }
+        }
+        let d = col[0];
+        if d.is_nan() || d <= 0.0 {
+            return false;
+        }
+        let ljj = d.sqrt();
+        col[0] = ljj;
+        for x in &mut col[1..] {
+            *x /= ljj;
+        }
+    }
+    true
+}
+
+/// Overwrites each column b of `x` with S^-1 b, L from [`cholesky_in_place`]:
+/// L y = b forward, then L^T x = y backward.
+fn cholesky_solve_in_place(l: &DMatrix<f64>, x: &mut DMatrix<f64>) {
+    let n = l.nrows();
+    let l = l.as_slice();
+    for col in x.as_mut_slice().chunks_exact_mut(n) {
+        for (k, lk) in l.chunks_exact(n).enumerate() {
+            let xk = col[k] / lk[k];
+            col[k] = xk;
+            for (xi, li) in col[k + 1..].iter_mut().zip(&lk[k + 1..]) {
+                *xi -= li * xk;
+            }
+        }
+        for (i, li) in l.chunks_exact(n).enumerate().rev() {
+            let mut v = col[i];
+            for (xk, lki) in col[i + 1..].iter().zip(&li[i + 1..]) {
+                v -= lki * xk;
+            }
+            col[i] = v / li[i];
+        }
+    }
+}
+
 /// P <- (P + P^T) / 2 in place (the diagonal is unchanged).
 fn symmetrize(p: &mut DMatrix<f64>) {
     let n = p.nrows();
@@ -559,6 +649,21 @@ mod tests {
 
     const DOFS: [Dof; 3] = [Dof::X, Dof::Y, Dof::Yaw];
     const DT_US: u64 = 20_000;
+
+    #[test]
+    fn in_place_cholesky_solve_matches_nalgebra_and_rejects_indefinite() {
+        let f = DMatrix::from_fn(4, 4, |r, c| ((r * 5 + c * 3) as f64).sin());
+        let s = &f * f.transpose() + DMatrix::identity(4, 4) * 0.3;
+        let b = DMatrix::from_fn(4, 7, |r, c| (r as f64 - 0.5 * c as f64).cos());
+        let mut l = s.clone();
+        assert!(cholesky_in_place(&mut l));
+        let mut x = b.clone();
+        cholesky_solve_in_place(&l, &mut x);
+        let want = s.clone().cholesky().unwrap().solve(&b);
+        assert!((&x - &want).norm() <= 1e-12 * want.norm());
+        let mut bad = s - DMatrix::identity(4, 4) * 100.0;
+        assert!(!cholesky_in_place(&mut bad));
+    }
 
     fn matrices(p0: DMatrix<f64>) -> KalmanMatrices {
         let (ad, bd) = paper::ad_bd();

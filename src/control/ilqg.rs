@@ -67,7 +67,11 @@ impl IlqgLaw {
 
     /// u = -Kx err - Ke e, with err = x - x_ref (2n) and e (n), both body-aligned.
     pub fn output(&self, err_body: &DVector<f64>, e_body: &DVector<f64>) -> DVector<f64> {
-        -(&self.kx * err_body) - &self.ke * e_body
+        // u = -Kx err - Ke e, accumulated in one vector
+        let mut u = DVector::zeros(self.kx.nrows());
+        u.gemv(-1.0, &self.kx, err_body, 0.0);
+        u.gemv(-1.0, &self.ke, e_body, 1.0);
+        u
     }
 
     /// Bumpless entry: the e with -Kx err - Ke e = u, i.e. -Ke e = u + Kx err. None when Ke is
@@ -108,7 +112,9 @@ impl LqgLaw {
 
     /// u = -K0 err, err = x - x_ref body-aligned (2n).
     pub fn output(&self, err_body: &DVector<f64>) -> DVector<f64> {
-        -(&self.k0 * err_body)
+        let mut u = DVector::zeros(self.k0.nrows());
+        u.gemv(-1.0, &self.k0, err_body, 0.0);
+        u
     }
 }
 

@@ -326,7 +326,8 @@ impl Controller {
         if let Some(y) = input.y_ned {
             let mut d = &input.reference.position - y;
             self.layout.wrap_angles(&mut d);
-            let inc_b = self.layout.ned_to_body(&d, psi) * input.dt_s;
+            let mut inc_b = self.layout.ned_to_body(&d, psi);
+            inc_b *= input.dt_s;
             let sat: Vec<bool> = (0..n)
                 .map(|i| clipped[i] || input.saturated.get(i).copied().unwrap_or(false))
                 .collect();
@@ -340,7 +341,11 @@ impl Controller {
             }
         }
 
-        self.last_tau = tau.clone();
+        if self.last_tau.len() == tau.len() {
+            self.last_tau.copy_from(&tau);
+        } else {
+            self.last_tau = tau.clone();
+        }
         Ok(ControlOutput {
             tau_body: tau,
             tau_demand_body: demand,

@@ -934,13 +934,12 @@ impl Core {
         dt_s: f64,
     ) -> ThrusterCommand {
         let n = self.dofs.len();
-        let zero = DVector::zeros(n);
         if !self.supervisor.thrust_allowed() || !self.filter.is_initialized() {
             // Disarmed: zero thrust, and the next arming starts the law afresh.
             self.controller.reset();
             self.reference_live = false;
             self.applied_epoch = None;
-            return self.finish(time_usec, &zero);
+            return self.finish(time_usec, &DVector::zeros(n));
         }
         self.apply_hold_request();
         if self.supervisor.mode() == crate::types::Mode::Auto && !self.mission.items().is_empty() {
@@ -1018,7 +1017,7 @@ impl Core {
                     }
                     Err(e) => {
                         tracing::error!("control step refused its inputs: {e}; zero thrust");
-                        zero.clone()
+                        DVector::zeros(n)
                     }
                 }
             }
@@ -1031,8 +1030,9 @@ impl Core {
         if alloc.fault.is_some() {
             self.allocation_faults += 1;
         }
-        self.saturated = alloc.saturated_dofs.clone();
-        self.tau_applied = alloc.achieved_tau.clone();
+        // moved, not cloned: `alloc` is used only for its commands below
+        self.saturated = alloc.saturated_dofs;
+        self.tau_applied = alloc.achieved_tau;
         let mut controls = [0.0f32; 8];
         let healthy = self.config.vehicle.thrusters.iter().map(|t| t.healthy);
         for ((c, v), ok) in controls.iter_mut().zip(alloc.commands.iter()).zip(healthy) {
