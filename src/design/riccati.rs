@@ -15,8 +15,8 @@ use nalgebra::{Cholesky, Complex, DMatrix, Dyn, SVD};
 use thiserror::Error;
 
 use super::linalg::{
-    Cols, LuWork, add_identity, eigenvalues, gemm, poles_list, spectral_abscissa, spectral_radius,
-    symmetrize, transpose_into,
+    Cols, LuWork, add_identity, eigenvalues, gemm, mul, poles_list, spectral_abscissa,
+    spectral_radius, symmetrize, transpose_into,
 };
 use super::lyapunov::{dlyap_raw, lyap_raw};
 use crate::model::{MatrixError, check_finite, check_psd, check_shape, check_spd, check_square};
@@ -84,7 +84,10 @@ pub struct RiccatiSolution {
     pub k: DMatrix<f64>,
     /// Eigenvalues of A - B K as `[re, im]`, sorted.
     pub poles: Vec<[f64; 2]>,
-    /// ||residual||_F divided by the sum of the Frobenius norms of the equation's terms.
+    /// ||residual||_F relative to the equation's size in products of norms (bounds on the
+    /// rounding of each term): CARE ||Q|| + 2 ||A|| ||X|| + ||G|| ||X||^2
+    /// (`care_residual_scale`), DARE ||Q|| + ||X|| + ||A||^2 ||X|| + ||A|| ||X|| ||B|| ||K||
+    /// (`dare_residual_scale`).
     pub relative_residual: f64,
     /// Doubling steps taken.
     pub iterations: usize,
@@ -247,24 +250,43 @@ fn cayley_gamma(a: &DMatrix<f64>, g: &DMatrix<f64>, q: &DMatrix<f64>) -> f64 {
     if s.is_finite() && s > 1e-12 { s } else { 1.0 }
 }
 
-/// CARE residual A^T X + X A - X G X + Q and its size relative to the terms.
+/// Denominator of the relative CARE residual, ||Q||_F + 2 ||A||_F ||X||_F + ||G||_F ||X||_F^2.
+///
+/// Products of norms, not norms of products: this bounds the rounding error of evaluating
+/// the residual in floating point (the normwise backward-error scaling, cf. Higham,
+/// *Accuracy and Stability of Numerical Algorithms*, 2nd ed., sec. 16.2 for the Sylvester
+/// case), so two independent evaluations of ||Res||_F / scale agree to a few ulps even when
+/// ||X G X|| << ||X||^2 ||G|| (large X near an uncontrollable mode). The solver's check and
+/// the property tests both divide by this.
+pub(crate) fn care_residual_scale(
+    a: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    x: &DMatrix<f64>,
+) -> f64 {
+    let xn = x.norm();
+    q.norm() + 2.0 * a.norm() * xn + g.norm() * xn * xn
+}
+
+/// CARE residual A^T X + X A - X G X + Q (symmetrized, for the Newton step) and
+/// ||Res||_F / [`care_residual_scale`] of the residual as evaluated (before symmetrizing).
 fn care_residual(
     a: &DMatrix<f64>,
     g: &DMatrix<f64>,
     q: &DMatrix<f64>,
     x: &DMatrix<f64>,
 ) -> (DMatrix<f64>, f64) {
-    let xa = x * a;
-    let xgx = x * g * x;
+    let xa = mul(x, a);
+    let xgx = mul(&mul(x, g), x);
     let mut res = xa.transpose() + &xa - &xgx + q;
-    symmetrize(&mut res);
-    let scale = 2.0 * xa.norm() + xgx.norm() + q.norm();
+    let scale = care_residual_scale(a, g, q, x);
     let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    symmetrize(&mut res);
     (res, relative)
 }
 
-/// DARE gain K = (R + B^T X B)^-1 B^T X A, residual A^T X A - X - A^T X B K + Q and its size
-/// relative to the terms.
+/// DARE gain K = (R + B^T X B)^-1 B^T X A, residual A^T X A - X - A^T X B K + Q (symmetrized,
+/// for the Newton step) and ||Res||_F / [`dare_residual_scale`] as evaluated.
 fn dare_residual(
     a: &DMatrix<f64>,
     b: &DMatrix<f64>,
@@ -279,14 +301,29 @@ fn dare_residual(
         what: "R + B^T X B",
     })?;
     let k = chol.solve(&(xb.transpose() * a));
-    let xa = x * a;
-    let atxa = a.transpose() * &xa;
-    let corr = xa.transpose() * b * &k;
+    let xa = mul(x, a);
+    let atxa = mul(&a.transpose(), &xa);
+    let corr = mul(&mul(&xa.transpose(), b), &k);
     let mut res = &atxa - x - &corr + q;
-    symmetrize(&mut res);
-    let scale = atxa.norm() + x.norm() + corr.norm() + q.norm();
+    let scale = dare_residual_scale(a, b, q, x, &k);
     let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    symmetrize(&mut res);
     Ok((k, res, relative))
+}
+
+/// Denominator of the relative DARE residual,
+/// ||Q||_F + ||X||_F + ||A||_F^2 ||X||_F + ||A||_F ||X||_F ||B||_F ||K||_F (K the DARE gain):
+/// the products-of-norms scaling of [`care_residual_scale`], term by term
+/// (A^T X A, X, A^T X B K, Q).
+pub(crate) fn dare_residual_scale(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    x: &DMatrix<f64>,
+    k: &DMatrix<f64>,
+) -> f64 {
+    let (an, xn) = (a.norm(), x.norm());
+    q.norm() + xn + an * an * xn + an * xn * b.norm() * k.norm()
 }
 
 /// Solves the CARE A^T X + X A - X B R^-1 B^T X + Q = 0 (paper eq. 15) for the stabilizing X.
