@@ -285,8 +285,9 @@ fn lu_solve_t(f: &[f64], n: usize, piv: &[usize], bt: &mut [f64], r: usize) {
 // Small matrix products. `matrixmultiply` (behind nalgebra's `gemm` and `*`) packs both
 // operands into a freshly allocated, aligned buffer on every call; at n = 6..18 that
 // allocation and the packing cost more than the arithmetic. This kernel works on the
-// column-major storage in place: register tiles of 8 x 4 (then 4 x 4, 1 x 4, and single
-// columns), each accumulated over the whole inner dimension and written once.
+// column-major storage in place: register tiles of 8 x 6 and 8 x 4 (then 4-row tiles, and
+// single rows/columns below 4), each accumulated over the whole inner dimension and written
+// once.
 // ---------------------------------------------------------------------------------------
 
 /// A column-major block of contiguous columns: `cols` columns of `rows` entries, column j at
@@ -333,11 +334,16 @@ fn gemm_raw(c: &mut [f64], alpha: f64, a: Cols<'_>, b: Cols<'_>, beta: f64) {
             return;
         }
         let mut j = 0;
-        while j + 4 <= n {
+        while j + 6 <= n {
+            column_block::<6, FUSED>(c, alpha, a, b, beta, j, 0);
+            j += 6;
+        }
+        if n - j > 4 {
             column_block::<4, FUSED>(c, alpha, a, b, beta, j, 0);
             j += 4;
         }
         if j < n {
+            // n >= 4 here: a 4-wide tile ending at column n - 1 covers the rest
             column_block::<4, FUSED>(c, alpha, a, b, beta, n - 4, j - (n - 4));
         }
     });
@@ -487,6 +493,9 @@ mod kernel_tests {
             (9, 9, 9),
             (13, 7, 18),
             (15, 15, 6),
+            (5, 3, 5),
+            (7, 6, 7),
+            (11, 4, 10),
             (18, 18, 20),
         ] {
             let a = DMatrix::from_fn(m, k, |r, c| (r as f64 * 0.7 - c as f64 * 0.3).sin());
