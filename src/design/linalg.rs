@@ -17,13 +17,73 @@ pub(crate) fn eigenvalues(a: &DMatrix<f64>) -> Option<Vec<Complex<f64>>> {
 
 /// Poles as `[re, im]`, sorted like ilqg.py `poles_list`: by (re rounded to 1e-9, im).
 pub fn poles_list(ev: &[Complex<f64>]) -> Vec<[f64; 2]> {
-    let mut v: Vec<[f64; 2]> = ev.iter().map(|z| [z.re, z.im]).collect();
+    sort_poles(ev.iter().map(|z| [z.re, z.im]).collect())
+}
+
+/// The order of [`poles_list`].
+pub(crate) fn sort_poles(mut v: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
     let key = |p: &[f64; 2]| ((p[0] * 1e9).round(), p[1]);
     v.sort_by(|a, b| {
         let (ka, kb) = (key(a), key(b));
         ka.0.total_cmp(&kb.0).then(ka.1.total_cmp(&kb.1))
     });
     v
+}
+
+/// Connected components of the graph on `n` nodes with the given edges, each as its sorted
+/// node list, ordered by their smallest node (union-find with path halving).
+pub(crate) fn components(
+    n: usize,
+    edges: impl IntoIterator<Item = (usize, usize)>,
+) -> Vec<Vec<usize>> {
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    for (i, j) in edges {
+        let (ri, rj) = (root(&mut parent, i), root(&mut parent, j));
+        if ri != rj {
+            parent[ri.max(rj)] = ri.min(rj);
+        }
+    }
+    let mut out: Vec<Vec<usize>> = Vec::new();
+    let mut slot = vec![usize::MAX; n];
+    for i in 0..n {
+        let r = root(&mut parent, i);
+        if slot[r] == usize::MAX {
+            slot[r] = out.len();
+            out.push(Vec::new());
+        }
+        out[slot[r]].push(i);
+    }
+    out
+}
+
+/// (row, column) of every nonzero entry of `x`.
+pub(crate) fn nonzeros(x: &DMatrix<f64>) -> impl Iterator<Item = (usize, usize)> + '_ {
+    let rows = x.nrows();
+    x.iter()
+        .enumerate()
+        .filter(|(_, v)| **v != 0.0)
+        .map(move |(k, _)| (k % rows, k / rows))
+}
+
+/// The submatrix x[rows, cols].
+pub(crate) fn select(x: &DMatrix<f64>, rows: &[usize], cols: &[usize]) -> DMatrix<f64> {
+    DMatrix::from_fn(rows.len(), cols.len(), |r, c| x[(rows[r], cols[c])])
+}
+
+/// x[rows, cols] = block.
+pub(crate) fn scatter(x: &mut DMatrix<f64>, rows: &[usize], cols: &[usize], block: &DMatrix<f64>) {
+    for (c, &j) in cols.iter().enumerate() {
+        for (r, &i) in rows.iter().enumerate() {
+            x[(i, j)] = block[(r, c)];
+        }
+    }
 }
 
 /// (X + X^T) / 2 in place.

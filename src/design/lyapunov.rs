@@ -2,7 +2,8 @@
 //!
 //! * `dlyap`: A X A^T - X + Q = 0 by the squared Smith iteration (doubling):
 //!   X = sum_k A^k Q (A^T)^k, summed 2^j terms at a time, on a Moebius-shifted equation
-//!   (`stein`) so that slow modes near z = 1 take fewer doublings.
+//!   (`stein`) so that slow modes near z = 1 take fewer doublings, block by block where A
+//!   and Q split into independent index sets (`stein_by_blocks`).
 //! * `lyap`: A X + X A^T + Q = 0 through the Cayley transform
 //!   Ad = (A - g I)^-1 (A + g I), Qd = 2g (A - g I)^-1 Q (A - g I)^-T, then `dlyap`.
 //!
@@ -12,8 +13,8 @@ use nalgebra::{DMatrix, LU};
 use thiserror::Error;
 
 use super::linalg::{
-    Cols, LuWork, add_identity, eigenvalues, gemm, mul, spectral_abscissa, spectral_radius,
-    symmetrize, transpose_into,
+    Cols, LuWork, add_identity, components, eigenvalues, gemm, mul, nonzeros, scatter, select,
+    spectral_abscissa, spectral_radius, symmetrize, transpose_into,
 };
 use crate::model::{MatrixError, check_square};
 
@@ -113,6 +114,23 @@ fn stein(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     smith(&psi, &qs)
 }
 
+/// [`stein`] on each independent block: where A and Q are block diagonal under one
+/// permutation (no nonzero entry links the index sets), so is X, and each block is its own
+/// Stein equation. The caller checks the residual of the assembled X.
+fn stein_by_blocks(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let n = a.nrows();
+    let parts = components(n, nonzeros(a).chain(nonzeros(q)));
+    if parts.len() <= 1 {
+        return stein(a, q);
+    }
+    let mut x = DMatrix::zeros(n, n);
+    for s in &parts {
+        let xs = stein(&select(a, s, s), &select(q, s, s))?;
+        scatter(&mut x, s, s, &xs);
+    }
+    Some(x)
+}
+
 fn not_stable_or(a: &DMatrix<f64>, discrete: bool, otherwise: LyapunovError) -> LyapunovError {
     match eigenvalues(a) {
         Some(ev) => {
@@ -141,7 +159,7 @@ pub fn dlyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, Lyapuno
     let n = a.nrows();
     check_square("A", a, n)?;
     check_square("Q", q, n)?;
-    let x = stein(a, q).ok_or_else(|| {
+    let x = stein_by_blocks(a, q).ok_or_else(|| {
         not_stable_or(
             a,
             true,

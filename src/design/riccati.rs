@@ -7,6 +7,9 @@
 //!   (Chu, Fan and Lin 2005, SDA-1) gives a symplectic pencil in standard form, then the same
 //!   doubling.
 //!
+//! A problem whose A, B, Q, R split into independent index sets (`split`; e.g. per DOF for a
+//! vehicle with diagonal M, D and weights) is solved block by block, then checked whole.
+//!
 //! Both converge quadratically to the stabilizing solution when it exists. Every result is
 //! checked: the relative residual must be <= 1e-9 and the closed loop A - B K stable; otherwise
 //! a typed error is returned (after a PBH test to tell an unstabilizable pair apart).
@@ -15,8 +18,8 @@ use nalgebra::{Cholesky, Complex, DMatrix, Dyn, SVD};
 use thiserror::Error;
 
 use super::linalg::{
-    Cols, LuWork, add_identity, eigenvalues, gemm, mul, poles_list, spectral_abscissa,
-    spectral_radius, symmetrize, transpose_into,
+    Cols, LuWork, add_identity, components, eigenvalues, gemm, mul, nonzeros, poles_list, scatter,
+    select, sort_poles, spectral_abscissa, spectral_radius, symmetrize, transpose_into,
 };
 use super::lyapunov::{dlyap_raw, lyap_raw};
 use crate::model::{MatrixError, check_finite, check_psd, check_shape, check_spd, check_square};
@@ -336,7 +339,97 @@ pub fn care(
     r: &DMatrix<f64>,
 ) -> Result<RiccatiSolution, RiccatiError> {
     let chk = check_inputs(a, b, q, r)?;
-    solve_care(a, b, q, &chk).map_err(|e| diagnose(e, a, b, false))
+    let solved = match split(a, b, q, r) {
+        Some(parts) => by_blocks(a, b, q, r, &parts, |a, b, q, r| {
+            solve_care(a, b, q, &check_inputs(a, b, q, r)?)
+        })
+        .and_then(|sol| {
+            let relative = care_residual(a, &chk.g, q, &sol.x).1;
+            within_tol(sol, relative)
+        }),
+        None => solve_care(a, b, q, &chk),
+    };
+    solved.map_err(|e| diagnose(e, a, b, false))
+}
+
+/// Independent sub-problems (state indices, input indices): states and inputs are linked
+/// wherever A or Q (state-state), B (state-input) or R (input-input) has a nonzero entry.
+/// `None` unless there are at least two and each has an input. The stabilizing solution of
+/// a problem that splits so is block diagonal (it is unique, and the blocks' stabilizing
+/// solutions together solve the whole), its gain block structured, and its poles the union
+/// of the blocks'; e.g. a vehicle with diagonal M, D and weights splits per DOF.
+fn split(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Option<Vec<(Vec<usize>, Vec<usize>)>> {
+    let n = a.nrows();
+    let edges = nonzeros(a)
+        .chain(nonzeros(q))
+        .chain(nonzeros(b).map(|(i, c)| (i, n + c)))
+        .chain(nonzeros(r).map(|(c, d)| (n + c, n + d)));
+    let parts: Vec<(Vec<usize>, Vec<usize>)> = components(n + b.ncols(), edges)
+        .into_iter()
+        .map(|nodes| {
+            let (states, inputs): (Vec<usize>, Vec<usize>) =
+                nodes.into_iter().partition(|&i| i < n);
+            (states, inputs.into_iter().map(|i| i - n).collect())
+        })
+        // an input that reaches no state has a zero gain row and no sub-problem
+        .filter(|(states, _)| !states.is_empty())
+        .collect();
+    (parts.len() > 1 && parts.iter().all(|(_, u)| !u.is_empty())).then_some(parts)
+}
+
+/// Solves each block of [`split`] with `solve` (which checks it) and assembles X, K and the
+/// poles; the caller checks the residual of the whole.
+fn by_blocks(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    parts: &[(Vec<usize>, Vec<usize>)],
+    solve: impl Fn(
+        &DMatrix<f64>,
+        &DMatrix<f64>,
+        &DMatrix<f64>,
+        &DMatrix<f64>,
+    ) -> Result<RiccatiSolution, RiccatiError>,
+) -> Result<RiccatiSolution, RiccatiError> {
+    let (n, m) = (a.nrows(), b.ncols());
+    let mut x = DMatrix::zeros(n, n);
+    let mut k = DMatrix::zeros(m, n);
+    let mut poles = Vec::with_capacity(n);
+    let mut iterations = 0;
+    for (s, u) in parts {
+        let sol = solve(
+            &select(a, s, s),
+            &select(b, s, u),
+            &select(q, s, s),
+            &select(r, u, u),
+        )?;
+        scatter(&mut x, s, s, &sol.x);
+        scatter(&mut k, u, s, &sol.k);
+        poles.extend(sol.poles);
+        iterations = iterations.max(sol.iterations);
+    }
+    Ok(RiccatiSolution {
+        x,
+        k,
+        poles: sort_poles(poles),
+        relative_residual: f64::NAN,
+        iterations,
+    })
+}
+
+/// `sol` with its whole-problem relative residual, or the residual error above the tolerance.
+fn within_tol(mut sol: RiccatiSolution, relative: f64) -> Result<RiccatiSolution, RiccatiError> {
+    if relative.is_nan() || relative > RICCATI_RESIDUAL_TOL {
+        return Err(RiccatiError::Residual { relative });
+    }
+    sol.relative_residual = relative;
+    Ok(sol)
 }
 
 fn solve_care(
@@ -477,7 +570,17 @@ pub fn dare(
     r: &DMatrix<f64>,
 ) -> Result<RiccatiSolution, RiccatiError> {
     let chk = check_inputs(a, b, q, r)?;
-    solve_dare(a, b, q, r, &chk).map_err(|e| diagnose(e, a, b, true))
+    let solved = match split(a, b, q, r) {
+        Some(parts) => by_blocks(a, b, q, r, &parts, |a, b, q, r| {
+            solve_dare(a, b, q, r, &check_inputs(a, b, q, r)?)
+        })
+        .and_then(|sol| {
+            let relative = dare_residual(a, b, q, r, &sol.x)?.2;
+            within_tol(sol, relative)
+        }),
+        None => solve_dare(a, b, q, r, &chk),
+    };
+    solved.map_err(|e| diagnose(e, a, b, true))
 }
 
 fn solve_dare(

@@ -356,6 +356,97 @@ fn design_full_n2_and_n4_work_and_report_optional_rms() {
     assert!(step_response(&d4, 0, 0.0, 10.0).is_err());
 }
 
+/// (A, B, Q, R, state indices, input indices) of one sub-problem.
+type Part = (
+    DMatrix<f64>,
+    DMatrix<f64>,
+    DMatrix<f64>,
+    DMatrix<f64>,
+    Vec<usize>,
+    Vec<usize>,
+);
+
+/// Two independent systems interleaved: states {0, 2, 3} and {1, 4}, inputs {1} and {0, 2}.
+fn interleaved() -> [Part; 2] {
+    let a1 = m(3, 3, &[0.1, 1.0, 0.0, -0.4, -0.3, 0.7, 0.2, 0.0, -1.1]);
+    let b1 = m(3, 1, &[0.0, 1.0, 0.5]);
+    let q1 = m(3, 3, &[2.0, 0.3, 0.0, 0.3, 1.0, 0.1, 0.0, 0.1, 0.5]);
+    let r1 = m(1, 1, &[0.7]);
+    let a2 = m(2, 2, &[0.5, 1.0, -2.0, 0.2]);
+    let b2 = m(2, 2, &[1.0, 0.0, 0.3, 2.0]);
+    let q2 = m(2, 2, &[1.0, 0.0, 0.0, 3.0]);
+    let r2 = m(2, 2, &[1.0, 0.2, 0.2, 0.5]);
+    [
+        (a1, b1, q1, r1, vec![0, 2, 3], vec![1]),
+        (a2, b2, q2, r2, vec![1, 4], vec![0, 2]),
+    ]
+}
+
+fn assemble(parts: &[Part]) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+    let (mut a, mut b, mut q, mut r) = (
+        DMatrix::zeros(5, 5),
+        DMatrix::zeros(5, 3),
+        DMatrix::zeros(5, 5),
+        DMatrix::zeros(3, 3),
+    );
+    for (ai, bi, qi, ri, s, u) in parts {
+        super::linalg::scatter(&mut a, s, s, ai);
+        super::linalg::scatter(&mut b, s, u, bi);
+        super::linalg::scatter(&mut q, s, s, qi);
+        super::linalg::scatter(&mut r, u, u, ri);
+    }
+    (a, b, q, r)
+}
+
+#[test]
+fn decoupled_problems_are_solved_per_block_with_the_same_answer() {
+    let parts = interleaved();
+    let (a, b, q, r) = assemble(&parts);
+    let close = |x: &DMatrix<f64>, y: &DMatrix<f64>| (x - y).norm() <= 1e-12 * y.norm().max(1.0);
+    for discrete in [false, true] {
+        let scale = if discrete { 0.5 } else { 1.0 };
+        let whole = if discrete {
+            dare(&(&a * scale), &b, &q, &r).unwrap()
+        } else {
+            care(&a, &b, &q, &r).unwrap()
+        };
+        let mut poles = Vec::new();
+        for (ai, bi, qi, ri, s, u) in &parts {
+            let one = if discrete {
+                dare(&(ai * scale), bi, qi, ri).unwrap()
+            } else {
+                care(ai, bi, qi, ri).unwrap()
+            };
+            assert!(close(&super::linalg::select(&whole.x, s, s), &one.x));
+            assert!(close(&super::linalg::select(&whole.k, u, s), &one.k));
+            poles.extend(one.poles);
+        }
+        assert_eq!(whole.poles, super::linalg::sort_poles(poles));
+        // the whole problem's own residual, as the proptests measure it
+        let res = if discrete {
+            dare_residual(&(&a * scale), &b, &q, &r, &whole.x)
+        } else {
+            care_residual(&a, &b, &q, &r, &whole.x)
+        };
+        assert!(res <= 1e-12, "{res:e}");
+        assert!(whole.relative_residual <= 1e-12);
+    }
+    // Lyapunov: the stable closed loop of the CARE, which is block structured too
+    let sol = care(&a, &b, &q, &r).unwrap();
+    let acl = (&a - &b * &sol.k) * 0.1 + DMatrix::identity(5, 5) * 0.8;
+    let x = dlyap(&acl, &q).unwrap();
+    let res = &acl * &x * acl.transpose() - &x + &q;
+    assert!(res.norm() <= 1e-10 * x.norm());
+    for (.., s, _) in &parts {
+        let xs = dlyap(
+            &super::linalg::select(&acl, s, s),
+            &super::linalg::select(&q, s, s),
+        )
+        .unwrap();
+        assert!(close(&super::linalg::select(&x, s, s), &xs));
+    }
+}
+
 prop_compose! {
     fn system(max_n: usize, a_scale: f64)(n in 1..=max_n, m_in in 1..=3usize)
         (a in prop::collection::vec(-1.0..1.0f64, n * n),
