@@ -92,7 +92,7 @@ pub struct RiccatiSolution {
     /// (`care_residual_scale`), DARE ||Q|| + ||X|| + ||A||^2 ||X|| + ||A|| ||X|| ||B|| ||K||
     /// (`dare_residual_scale`).
     pub relative_residual: f64,
-    /// Doubling steps taken.
+    /// Doubling steps taken (the most of any block when solved by blocks).
     pub iterations: usize,
 }
 
