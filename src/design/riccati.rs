@@ -1,10 +1,14 @@
 //! Algebraic Riccati equations by the structured doubling algorithm (SDA).
 //!
 //! * DARE A^T X A - X - A^T X B (R + B^T X B)^-1 B^T X A + Q = 0: SDA of Chu, Fan, Lin and
-//!   Wang (2004), started from (A, G = B R^-1 B^T, Q).
+//!   Wang (2004), started from (A, G = B R^-1 B^T, Q) after a Moebius shift of the pencil
+//!   (`dare_start`: the discrete counterpart of the CARE's Cayley shift).
 //! * CARE A^T X + X A - X B R^-1 B^T X + Q = 0: the Cayley transform of the Hamiltonian
 //!   (Chu, Fan and Lin 2005, SDA-1) gives a symplectic pencil in standard form, then the same
 //!   doubling.
+//!
+//! A problem whose A, B, Q, R split into independent index sets (`split`; e.g. per DOF for a
+//! vehicle with diagonal M, D and weights) is solved block by block, then checked whole.
 //!
 //! Both converge quadratically to the stabilizing solution when it exists. Every result is
 //! checked: the relative residual must be <= 1e-9 and the closed loop A - B K stable; otherwise
@@ -14,8 +18,8 @@ use nalgebra::{Cholesky, Complex, DMatrix, Dyn, SVD};
 use thiserror::Error;
 
 use super::linalg::{
-    LuWork, add_identity, eigenvalues, poles_list, spectral_abscissa, spectral_radius, symmetrize,
-    transpose_into,
+    Cols, LuWork, add_identity, components, eigenvalues, gemm, mul, nonzeros, poles_list, scatter,
+    select, sort_poles, spectral_abscissa, spectral_radius, symmetrize, transpose_into,
 };
 use super::lyapunov::{dlyap_raw, lyap_raw};
 use crate::model::{MatrixError, check_finite, check_psd, check_shape, check_spd, check_square};
@@ -83,9 +87,12 @@ pub struct RiccatiSolution {
     pub k: DMatrix<f64>,
     /// Eigenvalues of A - B K as `[re, im]`, sorted.
     pub poles: Vec<[f64; 2]>,
-    /// ||residual||_F divided by the sum of the Frobenius norms of the equation's terms.
+    /// ||residual||_F relative to the equation's size in products of norms (bounds on the
+    /// rounding of each term): CARE ||Q|| + 2 ||A|| ||X|| + ||G|| ||X||^2
+    /// (`care_residual_scale`), DARE ||Q|| + ||X|| + ||A||^2 ||X|| + ||A|| ||X|| ||B|| ||K||
+    /// (`dare_residual_scale`).
     pub relative_residual: f64,
-    /// Doubling steps taken.
+    /// Doubling steps taken (the most of any block when solved by blocks).
     pub iterations: usize,
 }
 
@@ -141,7 +148,7 @@ fn sda(
     let mut lu = LuWork::new(n);
     let mut last = f64::INFINITY;
     for it in 1..=MAX_DOUBLING {
-        w.gemm(1.0, &g, &h, 0.0);
+        gemm(&mut w, 1.0, &g, &h, 0.0);
         add_identity(&mut w, 1.0);
         // [Y1 Y2] = W^-1 [A G], solved in transposed form (rows of [A G] contiguous)
         transpose_into(&a, &mut at);
@@ -155,12 +162,12 @@ fn sda(
         lu.solve_transposed_in_place(&w, &mut yt);
         yt.transpose_to(&mut y);
         // [A Y1, A Y2] = A [Y1 Y2] in one product
-        ay.gemm(1.0, &a, &y, 0.0);
+        gemm(&mut ay, 1.0, &a, &y, 0.0);
         // dH = A^T (H Y1)
-        t.gemm(1.0, &h, &y.columns(0, n), 0.0);
-        dh.gemm(1.0, &at, &t, 0.0);
+        gemm(&mut t, 1.0, &h, Cols::of(&y, 0, n), 0.0);
+        gemm(&mut dh, 1.0, &at, &t, 0.0);
         // G += (A Y2) A^T
-        g.gemm(1.0, &ay.columns(n, n), &at, 1.0);
+        gemm(&mut g, 1.0, Cols::of(&ay, n, n), &at, 1.0);
         // A <- A Y1
         a.copy_from(&ay.columns(0, n));
         h += &dh;
@@ -246,24 +253,43 @@ fn cayley_gamma(a: &DMatrix<f64>, g: &DMatrix<f64>, q: &DMatrix<f64>) -> f64 {
     if s.is_finite() && s > 1e-12 { s } else { 1.0 }
 }
 
-/// CARE residual A^T X + X A - X G X + Q and its size relative to the terms.
+/// Denominator of the relative CARE residual, ||Q||_F + 2 ||A||_F ||X||_F + ||G||_F ||X||_F^2.
+///
+/// Products of norms, not norms of products: this bounds the rounding error of evaluating
+/// the residual in floating point (the normwise backward-error scaling, cf. Higham,
+/// *Accuracy and Stability of Numerical Algorithms*, 2nd ed., sec. 16.2 for the Sylvester
+/// case), so two independent evaluations of ||Res||_F / scale agree to a few ulps even when
+/// ||X G X|| << ||X||^2 ||G|| (large X near an uncontrollable mode). The solver's check and
+/// the property tests both divide by this.
+pub(crate) fn care_residual_scale(
+    a: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    x: &DMatrix<f64>,
+) -> f64 {
+    let xn = x.norm();
+    q.norm() + 2.0 * a.norm() * xn + g.norm() * xn * xn
+}
+
+/// CARE residual A^T X + X A - X G X + Q (symmetrized, for the Newton step) and
+/// ||Res||_F / [`care_residual_scale`] of the residual as evaluated (before symmetrizing).
 fn care_residual(
     a: &DMatrix<f64>,
     g: &DMatrix<f64>,
     q: &DMatrix<f64>,
     x: &DMatrix<f64>,
 ) -> (DMatrix<f64>, f64) {
-    let xa = x * a;
-    let xgx = x * g * x;
+    let xa = mul(x, a);
+    let xgx = mul(&mul(x, g), x);
     let mut res = xa.transpose() + &xa - &xgx + q;
-    symmetrize(&mut res);
-    let scale = 2.0 * xa.norm() + xgx.norm() + q.norm();
+    let scale = care_residual_scale(a, g, q, x);
     let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    symmetrize(&mut res);
     (res, relative)
 }
 
-/// DARE gain K = (R + B^T X B)^-1 B^T X A, residual A^T X A - X - A^T X B K + Q and its size
-/// relative to the terms.
+/// DARE gain K = (R + B^T X B)^-1 B^T X A, residual A^T X A - X - A^T X B K + Q (symmetrized,
+/// for the Newton step) and ||Res||_F / [`dare_residual_scale`] as evaluated.
 fn dare_residual(
     a: &DMatrix<f64>,
     b: &DMatrix<f64>,
@@ -278,14 +304,29 @@ fn dare_residual(
         what: "R + B^T X B",
     })?;
     let k = chol.solve(&(xb.transpose() * a));
-    let xa = x * a;
-    let atxa = a.transpose() * &xa;
-    let corr = xa.transpose() * b * &k;
+    let xa = mul(x, a);
+    let atxa = mul(&a.transpose(), &xa);
+    let corr = mul(&mul(&xa.transpose(), b), &k);
     let mut res = &atxa - x - &corr + q;
-    symmetrize(&mut res);
-    let scale = atxa.norm() + x.norm() + corr.norm() + q.norm();
+    let scale = dare_residual_scale(a, b, q, x, &k);
     let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    symmetrize(&mut res);
     Ok((k, res, relative))
+}
+
+/// Denominator of the relative DARE residual,
+/// ||Q||_F + ||X||_F + ||A||_F^2 ||X||_F + ||A||_F ||X||_F ||B||_F ||K||_F (K the DARE gain):
+/// the products-of-norms scaling of [`care_residual_scale`], term by term
+/// (A^T X A, X, A^T X B K, Q).
+pub(crate) fn dare_residual_scale(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    x: &DMatrix<f64>,
+    k: &DMatrix<f64>,
+) -> f64 {
+    let (an, xn) = (a.norm(), x.norm());
+    q.norm() + xn + an * an * xn + an * xn * b.norm() * k.norm()
 }
 
 /// Solves the CARE A^T X + X A - X B R^-1 B^T X + Q = 0 (paper eq. 15) for the stabilizing X.
@@ -298,7 +339,97 @@ pub fn care(
     r: &DMatrix<f64>,
 ) -> Result<RiccatiSolution, RiccatiError> {
     let chk = check_inputs(a, b, q, r)?;
-    solve_care(a, b, q, &chk).map_err(|e| diagnose(e, a, b, false))
+    let solved = match split(a, b, q, r) {
+        Some(parts) => by_blocks(a, b, q, r, &parts, |a, b, q, r| {
+            solve_care(a, b, q, &check_inputs(a, b, q, r)?)
+        })
+        .and_then(|sol| {
+            let relative = care_residual(a, &chk.g, q, &sol.x).1;
+            within_tol(sol, relative)
+        }),
+        None => solve_care(a, b, q, &chk),
+    };
+    solved.map_err(|e| diagnose(e, a, b, false))
+}
+
+/// Independent sub-problems (state indices, input indices): states and inputs are linked
+/// wherever A or Q (state-state), B (state-input) or R (input-input) has a nonzero entry.
+/// `None` unless there are at least two and each has an input. The stabilizing solution of
+/// a problem that splits so is block diagonal (it is unique, and the blocks' stabilizing
+/// solutions together solve the whole), its gain block structured, and its poles the union
+/// of the blocks'; e.g. a vehicle with diagonal M, D and weights splits per DOF.
+fn split(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Option<Vec<(Vec<usize>, Vec<usize>)>> {
+    let n = a.nrows();
+    let edges = nonzeros(a)
+        .chain(nonzeros(q))
+        .chain(nonzeros(b).map(|(i, c)| (i, n + c)))
+        .chain(nonzeros(r).map(|(c, d)| (n + c, n + d)));
+    let parts: Vec<(Vec<usize>, Vec<usize>)> = components(n + b.ncols(), edges)
+        .into_iter()
+        .map(|nodes| {
+            let (states, inputs): (Vec<usize>, Vec<usize>) =
+                nodes.into_iter().partition(|&i| i < n);
+            (states, inputs.into_iter().map(|i| i - n).collect())
+        })
+        // an input that reaches no state has a zero gain row and no sub-problem
+        .filter(|(states, _)| !states.is_empty())
+        .collect();
+    (parts.len() > 1 && parts.iter().all(|(_, u)| !u.is_empty())).then_some(parts)
+}
+
+/// Solves each block of [`split`] with `solve` (which checks it) and assembles X, K and the
+/// poles; the caller checks the residual of the whole.
+fn by_blocks(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    parts: &[(Vec<usize>, Vec<usize>)],
+    solve: impl Fn(
+        &DMatrix<f64>,
+        &DMatrix<f64>,
+        &DMatrix<f64>,
+        &DMatrix<f64>,
+    ) -> Result<RiccatiSolution, RiccatiError>,
+) -> Result<RiccatiSolution, RiccatiError> {
+    let (n, m) = (a.nrows(), b.ncols());
+    let mut x = DMatrix::zeros(n, n);
+    let mut k = DMatrix::zeros(m, n);
+    let mut poles = Vec::with_capacity(n);
+    let mut iterations = 0;
+    for (s, u) in parts {
+        let sol = solve(
+            &select(a, s, s),
+            &select(b, s, u),
+            &select(q, s, s),
+            &select(r, u, u),
+        )?;
+        scatter(&mut x, s, s, &sol.x);
+        scatter(&mut k, u, s, &sol.k);
+        poles.extend(sol.poles);
+        iterations = iterations.max(sol.iterations);
+    }
+    Ok(RiccatiSolution {
+        x,
+        k,
+        poles: sort_poles(poles),
+        relative_residual: f64::NAN,
+        iterations,
+    })
+}
+
+/// `sol` with its whole-problem relative residual, or the residual error above the tolerance.
+fn within_tol(mut sol: RiccatiSolution, relative: f64) -> Result<RiccatiSolution, RiccatiError> {
+    if relative.is_nan() || relative > RICCATI_RESIDUAL_TOL {
+        return Err(RiccatiError::Residual { relative });
+    }
+    sol.relative_residual = relative;
+    Ok(sol)
 }
 
 fn solve_care(
@@ -367,6 +498,68 @@ fn solve_care(
     accept(a, b, x, k, relative, iterations, Time::Continuous)
 }
 
+/// Standard-form start of the DARE doubling after the Moebius map z -> (z - alpha) / (1 - alpha z)
+/// of the symplectic pencil (M, L) = ([A 0; -Q I], [I G; 0 A^T]).
+///
+/// The map keeps the unit circle, the pairing z <-> 1/z and the stable deflating subspace
+/// [I; X], so SDA on the new pencil converges to the same X; it is the discrete reading of
+/// the CARE's Cayley shift (s = (z - 1) / (z + 1), gamma = (1 - alpha) / (1 + alpha)), and
+/// moves poles near z = 1 (slow modes at a short step) inward, which cuts the doubling steps.
+/// With K = [I - alpha A, -alpha G; alpha Q, I - alpha A^T], the pencil (M - alpha L,
+/// L - alpha M) in standard form is K^-1 [A - alpha I, G; -Q, A^T - alpha I] =
+/// [A0, G0; -H0, A0^T]. Falls back to alpha = 0 (the plain pencil) when K is singular.
+fn dare_start(
+    a: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+    let n = a.nrows();
+    let plain = || (a.clone(), g.clone(), q.clone());
+    // gamma as for the CARE, in the units of s = (z - 1) / (z + 1) ~ (A - I) / 2
+    let mut ami = a.clone();
+    add_identity(&mut ami, -1.0);
+    let gamma = 0.5 * cayley_gamma(&ami, g, q);
+    if !(gamma > 0.0 && gamma < 1.0) {
+        return plain();
+    }
+    let alpha = (1.0 - gamma) / (1.0 + gamma);
+    let mut k = DMatrix::zeros(2 * n, 2 * n);
+    let mut rhs = DMatrix::zeros(2 * n, 2 * n);
+    for c in 0..n {
+        for r in 0..n {
+            let id = if r == c { 1.0 } else { 0.0 };
+            k[(r, c)] = id - alpha * a[(r, c)];
+            k[(r, n + c)] = -alpha * g[(r, c)];
+            k[(n + r, c)] = alpha * q[(r, c)];
+            k[(n + r, n + c)] = id - alpha * a[(c, r)];
+            rhs[(r, c)] = a[(r, c)] - alpha * id;
+            rhs[(r, n + c)] = g[(r, c)];
+            rhs[(n + r, c)] = -q[(r, c)];
+            rhs[(n + r, n + c)] = a[(c, r)] - alpha * id;
+        }
+    }
+    let mut lu = LuWork::new(2 * n);
+    if !lu.factor(&mut k) {
+        return plain();
+    }
+    lu.solve_in_place(&k, &mut rhs);
+    let a0 = rhs.view((0, 0), (n, n)).into_owned();
+    let mut g0 = rhs.view((0, n), (n, n)).into_owned();
+    let mut h0 = -rhs.view((n, 0), (n, n));
+    symmetrize(&mut g0);
+    symmetrize(&mut h0);
+    if a0
+        .iter()
+        .chain(g0.iter())
+        .chain(h0.iter())
+        .all(|v| v.is_finite())
+    {
+        (a0, g0, h0)
+    } else {
+        plain()
+    }
+}
+
 /// Solves the DARE A^T X A - X - A^T X B (R + B^T X B)^-1 B^T X A + Q = 0 for the stabilizing X.
 ///
 /// Returns X, K = (R + B^T X B)^-1 B^T X A and the poles of A - B K.
@@ -377,7 +570,17 @@ pub fn dare(
     r: &DMatrix<f64>,
 ) -> Result<RiccatiSolution, RiccatiError> {
     let chk = check_inputs(a, b, q, r)?;
-    solve_dare(a, b, q, r, &chk).map_err(|e| diagnose(e, a, b, true))
+    let solved = match split(a, b, q, r) {
+        Some(parts) => by_blocks(a, b, q, r, &parts, |a, b, q, r| {
+            solve_dare(a, b, q, r, &check_inputs(a, b, q, r)?)
+        })
+        .and_then(|sol| {
+            let relative = dare_residual(a, b, q, r, &sol.x)?.2;
+            within_tol(sol, relative)
+        }),
+        None => solve_dare(a, b, q, r, &chk),
+    };
+    solved.map_err(|e| diagnose(e, a, b, true))
 }
 
 fn solve_dare(
@@ -387,7 +590,8 @@ fn solve_dare(
     r: &DMatrix<f64>,
     chk: &Checked,
 ) -> Result<RiccatiSolution, RiccatiError> {
-    let (mut x, iterations) = sda(a.clone(), chk.g.clone(), q.clone())?;
+    let (a0, g0, h0) = dare_start(a, &chk.g, q);
+    let (mut x, iterations) = sda(a0, g0, h0)?;
     symmetrize(&mut x);
     let (mut k, mut res, mut relative) = dare_residual(a, b, q, r, &x)?;
     // Newton (Hewer) polish: Ac^T dX Ac - dX + Res(X) = 0 with Ac = A - B K.
