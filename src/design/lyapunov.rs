@@ -16,6 +16,7 @@ use super::linalg::{
     Cols, LuWork, add_identity, components, eigenvalues, gemm, mul, nonzeros, scatter, select,
     spectral_abscissa, spectral_radius, symmetrize, transpose_into,
 };
+use super::small;
 use crate::model::{MatrixError, check_square};
 
 /// Largest accepted relative residual of a Lyapunov solution.
@@ -48,6 +49,15 @@ pub enum LyapunovError {
 /// one product; nothing is allocated inside the loop.
 fn smith(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     let n = a.nrows();
+    match n {
+        1 => return smith_small::<1>(a, q),
+        2 => return smith_small::<2>(a, q),
+        3 => return smith_small::<3>(a, q),
+        4 => return smith_small::<4>(a, q),
+        5 => return smith_small::<5>(a, q),
+        6 => return smith_small::<6>(a, q),
+        _ => {}
+    }
     let mut xa = DMatrix::zeros(n, 2 * n);
     xa.columns_mut(0, n).copy_from(q);
     xa.columns_mut(n, n).copy_from(a);
@@ -71,6 +81,24 @@ fn smith(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
         }
         ak.copy_from(&prod.columns(n, n));
         xa.columns_mut(n, n).copy_from(&ak);
+    }
+    None
+}
+
+/// [`smith`] for N <= 6 (a split problem's block) in stack arrays: the same step and test.
+fn smith_small<const N: usize>(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let (mut ak, mut x) = (small::from_dm::<N>(a), small::from_dm::<N>(q));
+    for _ in 0..MAX_DOUBLING {
+        let inc = small::mul(&small::mul(&ak, &x), &small::transpose(&ak));
+        small::add_assign(&mut x, &inc);
+        let (xn, dn) = (small::norm(&x), small::norm(&inc));
+        if !(xn.is_finite() && dn.is_finite()) {
+            return None;
+        }
+        if dn <= DOUBLING_TOL * xn {
+            return Some(small::to_dm(&x));
+        }
+        ak = small::mul(&ak, &ak);
     }
     None
 }

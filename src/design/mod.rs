@@ -16,6 +16,7 @@ pub mod json;
 mod linalg;
 mod lyapunov;
 mod riccati;
+mod small;
 
 #[cfg(test)]
 mod tests;

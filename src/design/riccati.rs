@@ -22,6 +22,7 @@ use super::linalg::{
     select, sort_poles, spectral_abscissa, spectral_radius, symmetrize, transpose_into,
 };
 use super::lyapunov::{dlyap_raw, lyap_raw};
+use super::small;
 use crate::model::{MatrixError, check_finite, check_psd, check_shape, check_spd, check_square};
 
 /// Largest accepted relative residual of a Riccati solution.
@@ -138,6 +139,13 @@ fn sda(
     mut h: DMatrix<f64>,
 ) -> Result<(DMatrix<f64>, usize), RiccatiError> {
     let n = a.nrows();
+    match n {
+        1 => return sda_small::<1>(&a, &g, &h),
+        2 => return sda_small::<2>(&a, &g, &h),
+        3 => return sda_small::<3>(&a, &g, &h),
+        4 => return sda_small::<4>(&a, &g, &h),
+        _ => {}
+    }
     let mut w = DMatrix::zeros(n, n);
     let mut y = DMatrix::zeros(n, 2 * n);
     let mut yt = DMatrix::zeros(2 * n, n);
@@ -184,6 +192,56 @@ fn sda(
         last = if hn > 0.0 { dn / hn } else { 0.0 };
         if dn <= DOUBLING_TOL * hn {
             return Ok((h, it));
+        }
+    }
+    Err(RiccatiError::NoConvergence {
+        iterations: MAX_DOUBLING,
+        relative_change: last,
+    })
+}
+
+/// [`sda`] for a block of N <= 4 states (a split problem's per-DOF block) in stack arrays:
+/// the same step, tolerance and errors.
+fn sda_small<const N: usize>(
+    a: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    h: &DMatrix<f64>,
+) -> Result<(DMatrix<f64>, usize), RiccatiError> {
+    let (mut a, mut g, mut h) = (
+        small::from_dm::<N>(a),
+        small::from_dm::<N>(g),
+        small::from_dm::<N>(h),
+    );
+    let mut last = f64::INFINITY;
+    for it in 1..=MAX_DOUBLING {
+        let mut w = small::mul(&g, &h);
+        for (i, col) in w.iter_mut().enumerate() {
+            col[i] += 1.0;
+        }
+        let (mut y1, mut y2) = (a, g);
+        if !small::solve2(w, &mut y1, &mut y2) {
+            return Err(RiccatiError::Singular {
+                what: "I + G H in a doubling step",
+            });
+        }
+        let at = small::transpose(&a);
+        let dh = small::mul_tn(&a, &small::mul(&h, &y1));
+        small::add_assign(&mut g, &small::mul(&small::mul(&a, &y2), &at));
+        a = small::mul(&a, &y1);
+        small::add_assign(&mut h, &dh);
+        small::symmetrize(&mut g);
+        small::symmetrize(&mut h);
+        let hn = small::norm(&h);
+        let dn = small::norm(&dh);
+        if !(hn.is_finite() && dn.is_finite() && g.iter().flatten().all(|v| v.is_finite())) {
+            return Err(RiccatiError::NoConvergence {
+                iterations: it,
+                relative_change: f64::INFINITY,
+            });
+        }
+        last = if hn > 0.0 { dn / hn } else { 0.0 };
+        if dn <= DOUBLING_TOL * hn {
+            return Ok((small::to_dm(&h), it));
         }
     }
     Err(RiccatiError::NoConvergence {
