@@ -65,11 +65,12 @@ pub(crate) fn components(
 
 /// (row, column) of every nonzero entry of `x`.
 pub(crate) fn nonzeros(x: &DMatrix<f64>) -> impl Iterator<Item = (usize, usize)> + '_ {
-    let rows = x.nrows();
-    x.iter()
-        .enumerate()
-        .filter(|(_, v)| **v != 0.0)
-        .map(move |(k, _)| (k % rows, k / rows))
+    x.column_iter().enumerate().flat_map(|(c, col)| {
+        col.into_iter()
+            .enumerate()
+            .filter(|(_, v)| **v != 0.0)
+            .map(move |(r, _)| (r, c))
+    })
 }
 
 /// The submatrix x[rows, cols].

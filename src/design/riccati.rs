@@ -398,8 +398,8 @@ pub fn care(
 ) -> Result<RiccatiSolution, RiccatiError> {
     let chk = check_inputs(a, b, q, r)?;
     let solved = match split(a, b, q, r) {
-        Some(parts) => by_blocks(a, b, q, r, &parts, |a, b, q, r| {
-            solve_care(a, b, q, &check_inputs(a, b, q, r)?)
+        Some(parts) => by_blocks(a, b, q, r, &chk.g, &parts, |a, b, q, r, g| {
+            solve_care(a, b, q, &block_checked(r, g)?)
         })
         .and_then(|sol| {
             let relative = care_residual(a, &chk.g, q, &sol.x).1;
@@ -440,19 +440,21 @@ fn split(
     (parts.len() > 1 && parts.iter().all(|(_, u)| !u.is_empty())).then_some(parts)
 }
 
-/// Solves each block of [`split`] with `solve` (which checks it) and assembles X, K and the
-/// poles; the caller checks the residual of the whole.
+/// Solves each block of [`split`] with `solve` (given the block of G) and assembles X, K and
+/// the poles; the caller checks the residual of the whole.
 fn by_blocks(
     a: &DMatrix<f64>,
     b: &DMatrix<f64>,
     q: &DMatrix<f64>,
     r: &DMatrix<f64>,
+    g: &DMatrix<f64>,
     parts: &[(Vec<usize>, Vec<usize>)],
     solve: impl Fn(
         &DMatrix<f64>,
         &DMatrix<f64>,
         &DMatrix<f64>,
         &DMatrix<f64>,
+        DMatrix<f64>,
     ) -> Result<RiccatiSolution, RiccatiError>,
 ) -> Result<RiccatiSolution, RiccatiError> {
     let (n, m) = (a.nrows(), b.ncols());
@@ -466,6 +468,7 @@ fn by_blocks(
             &select(b, s, u),
             &select(q, s, s),
             &select(r, u, u),
+            select(g, s, s),
         )?;
         scatter(&mut x, s, s, &sol.x);
         scatter(&mut k, u, s, &sol.k);
@@ -479,6 +482,14 @@ fn by_blocks(
         relative_residual: f64::NAN,
         iterations,
     })
+}
+
+/// The block's R factor and G = B R^-1 B^T (the block of the whole problem's G). The whole
+/// A, B, Q, R passed [`check_inputs`], and principal blocks of symmetric PSD (SPD) matrices
+/// are PSD (SPD), so only the factor of R is left to compute.
+fn block_checked(r: &DMatrix<f64>, g: DMatrix<f64>) -> Result<Checked, RiccatiError> {
+    let chol_r = Cholesky::new(r.clone()).ok_or(RiccatiError::Singular { what: "block of R" })?;
+    Ok(Checked { chol_r, g })
 }
 
 /// `sol` with its whole-problem relative residual, or the residual error above the tolerance.
@@ -629,8 +640,8 @@ pub fn dare(
 ) -> Result<RiccatiSolution, RiccatiError> {
     let chk = check_inputs(a, b, q, r)?;
     let solved = match split(a, b, q, r) {
-        Some(parts) => by_blocks(a, b, q, r, &parts, |a, b, q, r| {
-            solve_dare(a, b, q, r, &check_inputs(a, b, q, r)?)
+        Some(parts) => by_blocks(a, b, q, r, &chk.g, &parts, |a, b, q, r, g| {
+            solve_dare(a, b, q, r, &block_checked(r, g)?)
         })
         .and_then(|sol| {
             let relative = dare_residual(a, b, q, r, &sol.x)?.2;
