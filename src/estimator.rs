@@ -23,7 +23,7 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::config::Dof;
 use crate::control::ControlError;
-use crate::control::frame::DofLayout;
+use crate::control::frame::{DofLayout, HeadingTrig};
 
 /// Design matrices of the filter (n DOFs, 2n states), psi = 0, body-aligned.
 #[derive(Debug, Clone)]
@@ -356,7 +356,7 @@ impl KalmanFilter {
         for _ in 0..steps {
             // The frame rotation T_s only mixes the (x, y) pair: applied in place
             // (`rotate_state_*`) rather than as dense 2n x 2n products.
-            let psi = self.psi();
+            let psi = HeadingTrig::new(self.psi());
             let w = &mut self.work;
             w.xb.copy_from(&self.x);
             self.layout.rotate_state_vec(&mut w.xb, psi, true);

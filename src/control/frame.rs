@@ -21,6 +21,27 @@ pub fn wrap_pi(angle_rad: f64) -> f64 {
     if w > PI { w - TAU } else { w }
 }
 
+/// sin and cos of a heading, computed once and shared by the rotations of one step
+/// (`psi_rad.sin_cos()`, so results are those of passing the angle).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeadingTrig {
+    pub sin: f64,
+    pub cos: f64,
+}
+
+impl HeadingTrig {
+    pub fn new(psi_rad: f64) -> HeadingTrig {
+        let (sin, cos) = psi_rad.sin_cos();
+        HeadingTrig { sin, cos }
+    }
+}
+
+impl From<f64> for HeadingTrig {
+    fn from(psi_rad: f64) -> HeadingTrig {
+        HeadingTrig::new(psi_rad)
+    }
+}
+
 /// Where each controlled DOF sits in the n-vectors (order of `controller.dofs`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct DofLayout {
@@ -95,21 +116,32 @@ impl DofLayout {
     /// dense products, at O(n) cost and without allocating.
     ///
     /// [`state_rotation`]: Self::state_rotation
-    pub fn rotate_state_cov(&self, m: &mut DMatrix<f64>, psi_rad: f64, to_body: bool) {
-        self.rotate_cov_blocks(m, psi_rad, to_body, &[0, self.n()]);
+    pub fn rotate_state_cov(
+        &self,
+        m: &mut DMatrix<f64>,
+        psi: impl Into<HeadingTrig>,
+        to_body: bool,
+    ) {
+        self.rotate_cov_blocks(m, psi, to_body, &[0, self.n()]);
     }
 
     /// In place, n x n: `to_body` M <- T^T M T, else M <- T M T^T (see
     /// [`rotate_state_cov`](Self::rotate_state_cov)).
-    pub fn rotate_cov(&self, m: &mut DMatrix<f64>, psi_rad: f64, to_body: bool) {
-        self.rotate_cov_blocks(m, psi_rad, to_body, &[0]);
+    pub fn rotate_cov(&self, m: &mut DMatrix<f64>, psi: impl Into<HeadingTrig>, to_body: bool) {
+        self.rotate_cov_blocks(m, psi, to_body, &[0]);
     }
 
     /// The plane rotation of the (x, y) pair applied to rows and columns `off + ix`,
     /// `off + iy` for each offset.
-    fn rotate_cov_blocks(&self, m: &mut DMatrix<f64>, psi_rad: f64, to_body: bool, offs: &[usize]) {
+    fn rotate_cov_blocks(
+        &self,
+        m: &mut DMatrix<f64>,
+        psi: impl Into<HeadingTrig>,
+        to_body: bool,
+        offs: &[usize],
+    ) {
         let Some((ix, iy)) = self.xy else { return };
-        let (s, c) = psi_rad.sin_cos();
+        let HeadingTrig { sin: s, cos: c } = psi.into();
         // T^T: (a, b) -> (c a + s b, -s a + c b); T: (a, b) -> (c a - s b, s a + c b)
         let s = if to_body { s } else { -s };
         for &off in offs {
@@ -130,10 +162,15 @@ impl DofLayout {
     /// In place: `to_body` v <- T_s^T v, else v <- T_s v (see [`rotate_state_cov`]).
     ///
     /// [`rotate_state_cov`]: Self::rotate_state_cov
-    pub fn rotate_state_vec(&self, v: &mut DVector<f64>, psi_rad: f64, to_body: bool) {
+    pub fn rotate_state_vec(
+        &self,
+        v: &mut DVector<f64>,
+        psi: impl Into<HeadingTrig>,
+        to_body: bool,
+    ) {
         let Some((ix, iy)) = self.xy else { return };
         let n = self.n();
-        let (s, c) = psi_rad.sin_cos();
+        let HeadingTrig { sin: s, cos: c } = psi.into();
         let s = if to_body { s } else { -s };
         for off in [0, n] {
             let (i, j) = (off + ix, off + iy);
@@ -144,22 +181,27 @@ impl DofLayout {
     }
 
     /// v_b = T(psi)^T v_n for an n-vector.
-    pub fn ned_to_body(&self, v_ned: &DVector<f64>, psi_rad: f64) -> DVector<f64> {
-        self.rotate_pair(v_ned, psi_rad, true)
+    pub fn ned_to_body(&self, v_ned: &DVector<f64>, psi: impl Into<HeadingTrig>) -> DVector<f64> {
+        self.rotate_pair(v_ned, psi, true)
     }
 
     /// v_n = T(psi) v_b for an n-vector.
-    pub fn body_to_ned(&self, v_body: &DVector<f64>, psi_rad: f64) -> DVector<f64> {
-        self.rotate_pair(v_body, psi_rad, false)
+    pub fn body_to_ned(&self, v_body: &DVector<f64>, psi: impl Into<HeadingTrig>) -> DVector<f64> {
+        self.rotate_pair(v_body, psi, false)
     }
 
     /// T^T v (`to_body`) or T v for an n-vector, as a plane rotation of the (x, y) pair
     /// (the numbers of the dense product with [`rotation`](Self::rotation), one allocation).
-    fn rotate_pair(&self, v: &DVector<f64>, psi_rad: f64, to_body: bool) -> DVector<f64> {
+    fn rotate_pair(
+        &self,
+        v: &DVector<f64>,
+        psi: impl Into<HeadingTrig>,
+        to_body: bool,
+    ) -> DVector<f64> {
         debug_assert_eq!(v.len(), self.n());
         let mut out = v.clone();
         if let Some((ix, iy)) = self.xy {
-            let (s, c) = psi_rad.sin_cos();
+            let HeadingTrig { sin: s, cos: c } = psi.into();
             let s = if to_body { s } else { -s };
             let (a, b) = (v[ix], v[iy]);
             out[ix] = c * a + s * b;

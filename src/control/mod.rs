@@ -44,7 +44,7 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::config::{self, ControlMode, Dof};
 
-pub use frame::{DofLayout, wrap_pi};
+pub use frame::{DofLayout, HeadingTrig, wrap_pi};
 pub use ilqg::{IlqgLaw, LqgLaw};
 pub use pid::PidLaw;
 pub use reference::{RefState, ReferenceModel};
@@ -119,11 +119,11 @@ impl Integrator {
         }
     }
 
-    fn body(&self, layout: &DofLayout, psi: f64) -> DVector<f64> {
+    fn body(&self, layout: &DofLayout, psi: HeadingTrig) -> DVector<f64> {
         layout.ned_to_body(&self.e_ned, psi)
     }
 
-    fn set_body(&mut self, layout: &DofLayout, psi: f64, e_body: &DVector<f64>) {
+    fn set_body(&mut self, layout: &DofLayout, psi: HeadingTrig, e_body: &DVector<f64>) {
         self.e_ned = layout.body_to_ned(e_body, psi);
     }
 
@@ -131,7 +131,7 @@ impl Integrator {
     fn advance(
         &mut self,
         layout: &DofLayout,
-        psi: f64,
+        psi: HeadingTrig,
         inc_body: &DVector<f64>,
         saturated: &[bool],
         anti_windup: bool,
@@ -274,7 +274,8 @@ impl Controller {
     /// Malformed or non-finite inputs are refused and change nothing.
     pub fn step(&mut self, input: &ControlInput<'_>) -> Result<ControlOutput, ControlError> {
         let n = self.layout.n();
-        let psi = input.heading_rad;
+        // sin and cos once for every rotation of this step
+        let psi = HeadingTrig::new(input.heading_rad);
         self.check(input)?;
 
         // err_b = T^T (x_hat - x_ref), heading wrapped.
@@ -687,15 +688,15 @@ mod tests {
     fn integrator_only_shrinks_on_a_saturated_dof() {
         let layout = DofLayout::new(&DOFS).unwrap();
         let mut i = Integrator::zeros(3);
-        i.set_body(&layout, 0.0, &v(&[1.0, -1.0, 0.5]));
+        i.set_body(&layout, HeadingTrig::new(0.0), &v(&[1.0, -1.0, 0.5]));
         i.advance(
             &layout,
-            0.0,
+            HeadingTrig::new(0.0),
             &v(&[0.1, 0.1, 0.1]),
             &[true, true, false],
             true,
         );
-        let e = i.body(&layout, 0.0);
+        let e = i.body(&layout, HeadingTrig::new(0.0));
         assert_eq!(e, v(&[1.0, -0.9, 0.6]));
     }
 

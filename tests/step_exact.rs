@@ -1,0 +1,189 @@
+//! Bit-exact regression of the control step: a fixed closed-loop run through the pieces
+//! (filter -> reference -> integral LQG -> allocation) and through `Core::on_odometry`,
+//! hashed over the bits of every output. A changed hash means changed numbers: fine only
+//! on purpose (then regenerate docs/results.md and update the constants).
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use holdfast::allocation::Allocator;
+use holdfast::config::Config;
+use holdfast::control::{ControlGains, ControlInput, Controller, ReferenceModel};
+use holdfast::daemon::core::{Core, Sender};
+use holdfast::estimator::{KalmanFilter, KalmanMatrices, Measurement};
+use holdfast::types::{GcsRequest, Mode, Odometry};
+use nalgebra::{DVector, Vector3};
+
+/// FNV-1a over 64-bit words.
+struct Hash(u64);
+
+impl Hash {
+    fn new() -> Hash {
+        Hash(0xcbf2_9ce4_8422_2325)
+    }
+    fn word(&mut self, w: u64) {
+        for b in w.to_le_bytes() {
+            self.0 ^= u64::from(b);
+            self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    fn all<'a>(&mut self, v: impl IntoIterator<Item = &'a f64>) {
+        for x in v {
+            self.word(x.to_bits());
+        }
+    }
+}
+
+/// Sample k: a wander with the heading turning through several revolutions (m, rad).
+fn odometry(k: u64, dt_s: f64) -> Odometry {
+    let t = k as f64 * dt_s;
+    let noisy = k % 7 == 3;
+    Odometry {
+        time_usec: 1_000_000 + (t * 1e6).round() as u64,
+        position_ned_m: Vector3::new(0.5 * (0.3 * t).sin(), 0.4 * (0.2 * t).cos(), 0.1),
+        roll_rad: 0.0,
+        pitch_rad: 0.0,
+        yaw_rad: holdfast::control::wrap_pi(0.15 * t + 0.1 * (0.5 * t).sin()),
+        velocity_body_mps: Vector3::new(0.15 * (0.3 * t).cos(), -0.08 * (0.2 * t).sin(), 0.0),
+        rates_body_radps: Vector3::new(0.0, 0.0, 0.15),
+        position_variance_m2: noisy.then(|| Vector3::new(0.01, 0.02, 0.01)),
+        yaw_variance_rad2: noisy.then_some(0.001),
+        velocity_variance: None,
+    }
+}
+
+const STEPS: u64 = 3000;
+
+#[test]
+fn pieces_are_bit_exact() {
+    let config = Config::builtin_default().expect("built-in config");
+    let design = holdfast::plan::design(&config).expect("built-in design");
+    let dt_s = design.dt_s;
+    let dofs = config.controller.dofs.clone();
+    let (ad, bd) = design.discrete_plant();
+    let (kx, ke) = design.discrete_gains();
+    let mut filter = KalmanFilter::new(
+        KalmanMatrices {
+            ad,
+            bd,
+            c: design.plant.c.clone(),
+            wd: design.discrete.wd.clone(),
+            vd: design.discrete.vd.clone(),
+            p0: design.extra.s_pred.clone(),
+            dt_s,
+        },
+        &dofs,
+        config.estimator.innovation_gate_sigma,
+    )
+    .expect("filter");
+    let mut controller = Controller::new(
+        &config.controller,
+        ControlGains {
+            kx,
+            ke,
+            k0: design.extra.k_plain_discrete.clone(),
+        },
+    )
+    .expect("controller");
+    let mut reference = ReferenceModel::new(&config.controller.reference, &dofs).expect("ref");
+    let allocator = Allocator::new(&config.vehicle, &dofs).expect("allocator");
+    assert_eq!(dofs.len(), 3, "(x, y, yaw) measurements");
+    let mut tau = DVector::zeros(3);
+    let mut saturated = vec![false; 3];
+    let mut h = Hash::new();
+    for k in 0..STEPS {
+        let o = odometry(k, dt_s);
+        let noisy = o.position_variance_m2.is_some();
+        let m = Measurement {
+            time_usec: o.time_usec,
+            y: DVector::from_row_slice(&[o.position_ned_m.x, o.position_ned_m.y, o.yaw_rad]),
+            variance: noisy.then(|| DVector::from_row_slice(&[0.01, 0.02, 0.001])),
+        };
+        match filter.step(&m, &tau) {
+            Ok(r) => {
+                h.word(r.predicted_steps);
+                h.all(r.innovation.iter());
+                h.all(r.normalized_innovation.iter());
+            }
+            Err(_) => h.word(u64::MAX),
+        }
+        h.all(filter.state_ned().iter());
+        h.all(filter.covariance_ned().iter());
+        if k == 5 {
+            let pose = filter.pose_ned();
+            reference
+                .reset(&pose, &filter.velocity_ned())
+                .expect("ref reset");
+        }
+        if k % 500 == 10 {
+            let mut target = filter.pose_ned();
+            target[0] += 1.0;
+            target[2] = holdfast::control::wrap_pi(target[2] + 2.0);
+            reference.set_target(&target).expect("ref target");
+        }
+        let r = reference.step(dt_s);
+        h.all(r.position.iter());
+        let x_hat = filter.state_ned();
+        let y = filter.pose_ned();
+        let input = ControlInput {
+            x_hat_ned: &x_hat,
+            y_ned: Some(&y),
+            reference: &r,
+            heading_rad: filter.heading_rad(),
+            saturated: &saturated,
+            dt_s,
+        };
+        let out = controller.step(&input).expect("control step");
+        h.all(out.tau_body.iter());
+        h.all(out.tau_demand_body.iter());
+        h.all(controller.integral_ned().iter());
+        let a = allocator.allocate(&out.tau_body);
+        h.all(a.commands.iter());
+        h.all(a.achieved_tau.iter());
+        saturated = a.saturated_dofs.clone();
+        tau = a.achieved_tau;
+    }
+    assert_eq!(h.0, PIECES_HASH, "pieces hash {:#018x}", h.0);
+}
+
+#[test]
+fn core_is_bit_exact() {
+    let config = Config::builtin_default().expect("built-in config");
+    let dt_s = holdfast::plan::design(&config).expect("design").dt_s;
+    let mut core = Core::new(config, &BTreeMap::new()).expect("core start-up");
+    let t0 = Instant::now();
+    let at = |k: u64| t0 + Duration::from_secs_f64(k as f64 * dt_s);
+    let gcs = Sender {
+        system: 255,
+        component: 190,
+    };
+    let mut h = Hash::new();
+    let mut thrusting = 0;
+    for k in 0..STEPS {
+        if k == 50 {
+            core.on_gcs(at(k), gcs, GcsRequest::SetMode(Mode::PosHold), None);
+            core.on_gcs(at(k), gcs, GcsRequest::Arm { force: false }, None);
+        }
+        let step = core.on_odometry(at(k), &odometry(k, dt_s));
+        match step.command {
+            Some(c) => {
+                h.word(c.time_usec);
+                thrusting += usize::from(c.controls.iter().any(|v| *v != 0.0));
+                for v in c.controls {
+                    h.word(u64::from(v.to_bits()));
+                }
+            }
+            None => h.word(u64::MAX),
+        }
+        h.word(step.out.len() as u64);
+    }
+    assert!(
+        thrusting > 2000,
+        "armed control path: {thrusting} thrusting samples"
+    );
+    assert_eq!(h.0, CORE_HASH, "core hash {:#018x}", h.0);
+}
+
+/// Hashes of the runs above as of commit a909894 (before the step's speed work).
+const PIECES_HASH: u64 = 0xb1ad_58bb_adb4_cef7;
+const CORE_HASH: u64 = 0x4888_f0f0_d66a_ad71;
