@@ -180,6 +180,20 @@ struct Work {
     kt: DMatrix<f64>,
     /// V K^T (n x 2n).
     vkt: DMatrix<f64>,
+    /// Innovation and |nu_i| / sqrt(S_ii) of the last update (n).
+    nu: DVector<f64>,
+    normalized: DVector<f64>,
+}
+
+/// What a fused sample did, without the vectors of [`StepReport`] (see
+/// [`KalmanFilter::step_fused`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Fused {
+    pub time_usec: u64,
+    /// Nominal time-update steps run before the fusion (0 for the first sample).
+    pub predicted_steps: u64,
+    /// This sample started (or restarted after a long gap) the filter.
+    pub initialized: bool,
 }
 
 /// Default restart threshold: a gap longer than this (s) restarts the filter.
@@ -236,6 +250,8 @@ impl KalmanFilter {
             s: DMatrix::zeros(n, n),
             kt: DMatrix::zeros(n, 2 * n),
             vkt: DMatrix::zeros(n, 2 * n),
+            nu: DVector::zeros(n),
+            normalized: DVector::zeros(n),
         };
         Ok(KalmanFilter {
             m,
@@ -407,6 +423,19 @@ impl KalmanFilter {
         y: &DVector<f64>,
         variance: Option<&DVector<f64>>,
     ) -> Result<Innovation, RejectReason> {
+        self.update_in_place(y, variance)?;
+        Ok(Innovation {
+            innovation: self.work.nu.clone(),
+            normalized: self.work.normalized.clone(),
+        })
+    }
+
+    /// [`update`](Self::update) leaving the innovation in `work` (no allocation).
+    fn update_in_place(
+        &mut self,
+        y: &DVector<f64>,
+        variance: Option<&DVector<f64>>,
+    ) -> Result<(), RejectReason> {
         let r = self.try_update(y, variance);
         if let Err(e) = &r {
             self.rejects.count(e);
@@ -418,18 +447,23 @@ impl KalmanFilter {
         &mut self,
         y: &DVector<f64>,
         variance: Option<&DVector<f64>>,
-    ) -> Result<Innovation, RejectReason> {
+    ) -> Result<(), RejectReason> {
         let n = self.n();
         check_values(y, variance, n)?;
-        let mut nu = y - self.x.rows(0, n);
-        self.layout.wrap_angles(&mut nu);
         let psi = self.psi();
         let w = &mut self.work;
+        w.nu.copy_from(y);
+        w.nu -= self.x.rows(0, n);
+        self.layout.wrap_angles(&mut w.nu);
+        let nu = &w.nu;
         noise_ned_into(&self.m.vd, &self.layout, psi, variance, &mut w.v);
         w.s.copy_from(&self.p.view((0, 0), (n, n)));
         w.s += &w.v;
-        let normalized = DVector::from_fn(n, |i, _| nu[i].abs() / w.s[(i, i)].sqrt());
-        if let Some((axis, &z)) = normalized
+        for i in 0..n {
+            w.normalized[i] = nu[i].abs() / w.s[(i, i)].sqrt();
+        }
+        if let Some((axis, &z)) = w
+            .normalized
             .iter()
             .enumerate()
             .find(|(_, z)| !z.is_finite() || **z > self.gate_sigma)
@@ -446,7 +480,7 @@ impl KalmanFilter {
         }
         w.kt.copy_from(&self.p.rows(0, n));
         cholesky_solve_in_place(&w.s, &mut w.kt);
-        self.x.gemv_tr(1.0, &w.kt, &nu, 1.0);
+        self.x.gemv_tr(1.0, &w.kt, nu, 1.0);
         // Joseph form: P = (I - K C) P (I - K C)^T + K V K^T, each factor I - K C applied as
         // a rank-n update: M (I - K C)^T = M - M C^T K^T with M C^T the first n columns of M
         // (and likewise from the left).
@@ -457,10 +491,7 @@ impl KalmanFilter {
         w.vkt.gemm(1.0, &w.v, &w.kt, 0.0);
         self.p.gemm_tr(1.0, &w.kt, &w.vkt, 1.0);
         symmetrize(&mut self.p);
-        Ok(Innovation {
-            innovation: nu,
-            normalized,
-        })
+        Ok(())
     }
 
     /// One sample: time update from the last sample with `tau_applied_body` held, then the
@@ -470,6 +501,28 @@ impl KalmanFilter {
         meas: &Measurement,
         tau_applied_body: &DVector<f64>,
     ) -> Result<StepReport, RejectReason> {
+        let f = self.step_fused(meas, tau_applied_body)?;
+        let (innovation, normalized_innovation) = if f.initialized {
+            (DVector::zeros(self.n()), DVector::zeros(self.n()))
+        } else {
+            (self.work.nu.clone(), self.work.normalized.clone())
+        };
+        Ok(StepReport {
+            time_usec: f.time_usec,
+            predicted_steps: f.predicted_steps,
+            initialized: f.initialized,
+            innovation,
+            normalized_innovation,
+            fused: true,
+        })
+    }
+
+    /// [`step`](Self::step) without building the report's vectors (no allocation).
+    pub fn step_fused(
+        &mut self,
+        meas: &Measurement,
+        tau_applied_body: &DVector<f64>,
+    ) -> Result<Fused, RejectReason> {
         let n = self.n();
         let pre = check_values(&meas.y, meas.variance.as_ref(), n).and_then(|()| {
             if tau_applied_body.len() != n {
@@ -487,9 +540,14 @@ impl KalmanFilter {
             self.rejects.count(&e);
             return Err(e);
         }
+        let restart = Fused {
+            time_usec: meas.time_usec,
+            predicted_steps: 0,
+            initialized: true,
+        };
         let Some(last) = self.time_usec else {
             self.initialize(meas.time_usec, &meas.y);
-            return Ok(self.init_report(meas.time_usec, 0));
+            return Ok(restart);
         };
         if meas.time_usec <= last {
             let e = RejectReason::OutOfOrder {
@@ -503,30 +561,16 @@ impl KalmanFilter {
         let steps = ((gap_s / self.m.dt_s).round() as u64).max(1);
         if steps > self.max_gap_steps {
             self.initialize(meas.time_usec, &meas.y);
-            return Ok(self.init_report(meas.time_usec, 0));
+            return Ok(restart);
         }
         self.predict(tau_applied_body, steps);
         self.time_usec = Some(meas.time_usec);
-        let inn = self.update(&meas.y, meas.variance.as_ref())?;
-        Ok(StepReport {
+        self.update_in_place(&meas.y, meas.variance.as_ref())?;
+        Ok(Fused {
             time_usec: meas.time_usec,
             predicted_steps: steps,
             initialized: false,
-            innovation: inn.innovation,
-            normalized_innovation: inn.normalized,
-            fused: true,
         })
-    }
-
-    fn init_report(&self, time_usec: u64, steps: u64) -> StepReport {
-        StepReport {
-            time_usec,
-            predicted_steps: steps,
-            initialized: true,
-            innovation: DVector::zeros(self.n()),
-            normalized_innovation: DVector::zeros(self.n()),
-            fused: true,
-        }
     }
 }
 

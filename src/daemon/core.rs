@@ -15,7 +15,7 @@ use crate::control::{
 };
 use crate::design::{Design, DesignError};
 use crate::estimator::{
-    EstimatorError, KalmanFilter, KalmanMatrices, Measurement, RejectReason, StepReport,
+    EstimatorError, Fused, KalmanFilter, KalmanMatrices, Measurement, RejectReason,
 };
 use crate::link::LinkStats;
 use crate::mission::{ExecEvent, Mission, MissionConfig, MissionInput, MissionOutput, Pose};
@@ -569,7 +569,9 @@ impl Core {
         } else if let Some(e) = self.stage1_gate(&meas) {
             Err(Some(e))
         } else {
-            self.filter.step(&meas, &self.tau_applied).map_err(Some)
+            self.filter
+                .step_fused(&meas, &self.tau_applied)
+                .map_err(Some)
         };
         self.gate_outcome(&result, &mut out);
         let (fused, steps) = match result {
@@ -691,7 +693,7 @@ impl Core {
     /// the supervisor's timeout enters SURFACE quoting "gated". A fused sample ends it.
     fn gate_outcome(
         &mut self,
-        result: &Result<StepReport, Option<RejectReason>>,
+        result: &Result<Fused, Option<RejectReason>>,
         out: &mut Vec<GcsOut>,
     ) {
         match result {
