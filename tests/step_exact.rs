@@ -184,6 +184,9 @@ fn core_is_bit_exact() {
     assert_eq!(h.0, CORE_HASH, "core hash {:#018x}", h.0);
 }
 
-/// Hashes of the runs above as of commit a909894 (before the step's speed work).
-const PIECES_HASH: u64 = 0xb1ad_58bb_adb4_cef7;
+/// Hashes of the runs above. The step's speed work (425f50a, afd0eee) was bit-identical on
+/// a909894's design; the per-block doubling of d26e3b7 moved the design's last bits (largest
+/// relative change of any `holdfast design --json` entry 4e-10, on a 4e-10 entry), which the
+/// pieces' f64 hash sees and the core's f32 commands do not.
+const PIECES_HASH: u64 = 0xb302_d630_4a28_460d;
 const CORE_HASH: u64 = 0x4888_f0f0_d66a_ad71;
