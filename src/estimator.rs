@@ -18,6 +18,15 @@
 //! The controller then computes u_k from the a-posteriori estimate, and the tau actually
 //! applied (after saturation) is passed to the next `step`. [`predict`](KalmanFilter::predict)
 //! and [`update`](KalmanFilter::update) are the two halves, without time bookkeeping.
+//!
+//! # Work after the command (the daemon's split)
+//! Only x_hat^+ is needed for u_k; the covariance update and the next sample's time update
+//! are not. [`KalmanFilter::step_deferred`] does the time update (taking one step computed
+//! ahead when there is one) and the state update and leaves the Joseph-form covariance
+//! update pending; [`KalmanFilter::finish`], called once the command is out, does it and
+//! runs the next nominal time update ahead with the tau just applied. The same operations
+//! on the same operands: the numbers are bit-identical to [`KalmanFilter::step`]
+//! (tests/step_exact.rs).
 
 use nalgebra::{DMatrix, DVector};
 
@@ -160,6 +169,23 @@ pub struct KalmanFilter {
     rejects: RejectCounts,
     /// Buffers of the per-sample algebra (no allocation in the time update).
     work: Work,
+    /// The Joseph covariance update of the last [`step_deferred`](Self::step_deferred) is
+    /// still to run (its operands are in `work`).
+    joseph_pending: bool,
+    /// One nominal time update from (x, P), run by [`finish`](Self::finish) with `tau`.
+    ahead: Ahead,
+}
+
+/// A time-update step computed before its sample arrived; also the output buffers of every
+/// time-update step (each step writes here and swaps with the filter's x and P).
+#[derive(Debug, Clone)]
+struct Ahead {
+    x: DVector<f64>,
+    p: DMatrix<f64>,
+    /// The tau it was computed with (compared bit for bit before use).
+    tau: DVector<f64>,
+    /// Holds a step from the current (x, P); cleared by anything that changes them.
+    valid: bool,
 }
 
 /// Preallocated storage for [`KalmanFilter::predict`] (the body-frame state and covariance
@@ -253,6 +279,12 @@ impl KalmanFilter {
             nu: DVector::zeros(n),
             normalized: DVector::zeros(n),
         };
+        let ahead = Ahead {
+            x: DVector::zeros(2 * n),
+            p: DMatrix::zeros(2 * n, 2 * n),
+            tau: DVector::zeros(n),
+            valid: false,
+        };
         Ok(KalmanFilter {
             m,
             layout,
@@ -263,6 +295,8 @@ impl KalmanFilter {
             time_usec: None,
             rejects: RejectCounts::default(),
             work,
+            joseph_pending: false,
+            ahead,
         })
     }
 
@@ -277,6 +311,8 @@ impl KalmanFilter {
     /// its covariance, so the filter carries on without a jump.
     pub fn replace_matrices(&mut self, m: KalmanMatrices) -> Result<(), EstimatorError> {
         let fresh = KalmanFilter::new(m, self.layout.dofs(), self.gate_sigma)?;
+        self.settle();
+        self.ahead.valid = false;
         self.max_gap_steps = fresh.max_gap_steps;
         self.m = fresh.m;
         Ok(())
@@ -332,8 +368,10 @@ impl KalmanFilter {
         self.layout.yaw_index().map_or(0.0, |k| self.x[k])
     }
 
-    /// Covariance P in NED.
+    /// Covariance P in NED. Not between [`step_deferred`](Self::step_deferred) and
+    /// [`finish`](Self::finish) (P is then still the a-priori one).
     pub fn covariance_ned(&self) -> &DMatrix<f64> {
+        debug_assert!(!self.joseph_pending, "covariance read before finish()");
         &self.p
     }
 
@@ -343,6 +381,8 @@ impl KalmanFilter {
 
     /// Forget the state; the next sample initializes (counters kept).
     pub fn reset(&mut self) {
+        self.joseph_pending = false;
+        self.ahead.valid = false;
         self.time_usec = None;
         self.x.fill(0.0);
         self.p = self.m.p0.clone();
@@ -350,6 +390,8 @@ impl KalmanFilter {
 
     /// Start at pose `y` (NED), zero velocity, P = T P0 T^T.
     pub fn initialize(&mut self, time_usec: u64, y: &DVector<f64>) {
+        self.joseph_pending = false;
+        self.ahead.valid = false;
         let n = self.n();
         self.x = DVector::zeros(2 * n);
         self.x.rows_mut(0, n).copy_from(y);
@@ -361,34 +403,84 @@ impl KalmanFilter {
     /// `steps` nominal time updates with `tau_body` held (body axes, N / N m):
     /// x_b = T^T x_n; x_b+ = Ad x_b + Bd tau; P_b+ = Ad P_b Ad^T + Wd; back to NED.
     /// Does nothing before initialization or with a non-finite or wrong-size tau.
-    pub fn predict(&mut self, tau_body: &DVector<f64>, steps: u64) {
-        if !self.is_initialized()
-            || tau_body.len() != self.n()
-            || tau_body.iter().any(|v| !v.is_finite())
-        {
+    /// The first step is the one [`finish`](Self::finish) computed ahead when it was made
+    /// from this (x, P) with the same tau.
+    pub fn predict(&mut self, tau_body: &DVector<f64>, mut steps: u64) {
+        self.settle();
+        if !self.usable_tau(tau_body) {
+            return;
+        }
+        let ahead = std::mem::replace(&mut self.ahead.valid, false);
+        if steps > 0 && ahead && same_bits(&self.ahead.tau, tau_body) {
+            self.take_ahead();
+            steps -= 1;
+        }
+        if steps == 0 {
             return;
         }
         self.work.bu.gemv(1.0, &self.m.bd, tau_body, 0.0);
         for _ in 0..steps {
-            // The frame rotation T_s only mixes the (x, y) pair: applied in place
-            // (`rotate_state_*`) rather than as dense 2n x 2n products.
-            let psi = HeadingTrig::new(self.psi());
-            let w = &mut self.work;
-            w.xb.copy_from(&self.x);
-            self.layout.rotate_state_vec(&mut w.xb, psi, true);
-            w.pb.copy_from(&self.p);
-            self.layout.rotate_state_cov(&mut w.pb, psi, true);
-            // x_b+ = Ad x_b + Bd tau
-            self.x.copy_from(&w.bu);
-            self.x.gemv(1.0, &self.m.ad, &w.xb, 1.0);
-            // P_b+ = Ad P_b Ad^T + Wd (a gemv/ger quadratic form; x_b is done, so its
-            // buffer is the workspace; beats two gemm calls at these sizes)
-            self.p.copy_from(&self.m.wd);
-            self.p
-                .quadform_tr_with_workspace(&mut w.xb, 1.0, &self.m.ad, &w.pb, 1.0);
-            self.layout.rotate_state_vec(&mut self.x, psi, false);
-            self.layout.rotate_state_cov(&mut self.p, psi, false);
-            symmetrize(&mut self.p);
+            self.time_update_ahead();
+            self.take_ahead();
+        }
+    }
+
+    fn usable_tau(&self, tau_body: &DVector<f64>) -> bool {
+        self.is_initialized()
+            && tau_body.len() == self.n()
+            && tau_body.iter().all(|v| v.is_finite())
+    }
+
+    /// One nominal time update of (x, P) with `work.bu` = Bd tau, into `ahead`.
+    fn time_update_ahead(&mut self) {
+        // The frame rotation T_s only mixes the (x, y) pair: applied in place
+        // (`rotate_state_*`) rather than as dense 2n x 2n products.
+        let psi = HeadingTrig::new(self.psi());
+        let w = &mut self.work;
+        let a = &mut self.ahead;
+        w.xb.copy_from(&self.x);
+        self.layout.rotate_state_vec(&mut w.xb, psi, true);
+        w.pb.copy_from(&self.p);
+        self.layout.rotate_state_cov(&mut w.pb, psi, true);
+        // x_b+ = Ad x_b + Bd tau
+        a.x.copy_from(&w.bu);
+        a.x.gemv(1.0, &self.m.ad, &w.xb, 1.0);
+        // P_b+ = Ad P_b Ad^T + Wd (a gemv/ger quadratic form; x_b is done, so its
+        // buffer is the workspace; beats two gemm calls at these sizes)
+        a.p.copy_from(&self.m.wd);
+        a.p.quadform_tr_with_workspace(&mut w.xb, 1.0, &self.m.ad, &w.pb, 1.0);
+        self.layout.rotate_state_vec(&mut a.x, psi, false);
+        self.layout.rotate_state_cov(&mut a.p, psi, false);
+        symmetrize(&mut a.p);
+    }
+
+    /// (x, P) <- the step in `ahead` (swapped: its buffers become the next step's output).
+    fn take_ahead(&mut self) {
+        std::mem::swap(&mut self.x, &mut self.ahead.x);
+        std::mem::swap(&mut self.p, &mut self.ahead.p);
+        self.ahead.valid = false;
+    }
+
+    /// The work a sample leaves after its command: the pending covariance update, then the
+    /// next nominal time update with `tau_next_body` (the tau just applied), kept for the
+    /// next [`predict`](Self::predict). Harmless to call at any time.
+    pub fn finish(&mut self, tau_next_body: &DVector<f64>) {
+        self.settle();
+        self.ahead.valid = false;
+        if !self.usable_tau(tau_next_body) {
+            return;
+        }
+        self.work.bu.gemv(1.0, &self.m.bd, tau_next_body, 0.0);
+        self.time_update_ahead();
+        self.ahead.tau.copy_from(tau_next_body);
+        self.ahead.valid = true;
+    }
+
+    /// Runs a pending covariance update.
+    fn settle(&mut self) {
+        if self.joseph_pending {
+            self.joseph_pending = false;
+            self.joseph();
         }
     }
 
@@ -404,6 +496,7 @@ impl KalmanFilter {
     /// 2n x n). P is a-priori only after [`predict`](Self::predict) or right after
     /// initialization; after a `step` it is a-posteriori.
     pub fn gain(&self, variance: Option<&DVector<f64>>) -> Option<DMatrix<f64>> {
+        debug_assert!(!self.joseph_pending, "gain read before finish()");
         self.gain_with_noise(&self.noise_ned(variance))
     }
 
@@ -423,14 +516,17 @@ impl KalmanFilter {
         y: &DVector<f64>,
         variance: Option<&DVector<f64>>,
     ) -> Result<Innovation, RejectReason> {
+        self.settle();
         self.update_in_place(y, variance)?;
+        self.settle();
         Ok(Innovation {
             innovation: self.work.nu.clone(),
             normalized: self.work.normalized.clone(),
         })
     }
 
-    /// [`update`](Self::update) leaving the innovation in `work` (no allocation).
+    /// [`update`](Self::update) leaving the innovation in `work` (no allocation) and the
+    /// covariance update pending (see [`settle`](Self::settle)).
     fn update_in_place(
         &mut self,
         y: &DVector<f64>,
@@ -481,6 +577,15 @@ impl KalmanFilter {
         w.kt.copy_from(&self.p.rows(0, n));
         cholesky_solve_in_place(&w.s, &mut w.kt);
         self.x.gemv_tr(1.0, &w.kt, nu, 1.0);
+        self.ahead.valid = false;
+        self.joseph_pending = true;
+        Ok(())
+    }
+
+    /// The covariance half of the update, from the K^T, V and a-priori P it left.
+    fn joseph(&mut self) {
+        let n = self.n();
+        let w = &mut self.work;
         // Joseph form: P = (I - K C) P (I - K C)^T + K V K^T, each factor I - K C applied as
         // a rank-n update: M (I - K C)^T = M - M C^T K^T with M C^T the first n columns of M
         // (and likewise from the left).
@@ -491,7 +596,6 @@ impl KalmanFilter {
         w.vkt.gemm(1.0, &w.v, &w.kt, 0.0);
         self.p.gemm_tr(1.0, &w.kt, &w.vkt, 1.0);
         symmetrize(&mut self.p);
-        Ok(())
     }
 
     /// One sample: time update from the last sample with `tau_applied_body` held, then the
@@ -523,6 +627,20 @@ impl KalmanFilter {
         meas: &Measurement,
         tau_applied_body: &DVector<f64>,
     ) -> Result<Fused, RejectReason> {
+        let r = self.step_deferred(meas, tau_applied_body);
+        self.settle();
+        r
+    }
+
+    /// [`step_fused`](Self::step_fused) with the covariance update left to
+    /// [`finish`](Self::finish), which must follow (module docs: the daemon's split). The
+    /// state x_hat^+ is final.
+    pub fn step_deferred(
+        &mut self,
+        meas: &Measurement,
+        tau_applied_body: &DVector<f64>,
+    ) -> Result<Fused, RejectReason> {
+        self.settle();
         let n = self.n();
         let pre = check_values(&meas.y, meas.variance.as_ref(), n).and_then(|()| {
             if tau_applied_body.len() != n {
@@ -572,6 +690,14 @@ impl KalmanFilter {
             initialized: false,
         })
     }
+}
+
+/// Equal bit for bit (so a step computed ahead is used only when it is exactly the one asked).
+fn same_bits(a: &DVector<f64>, b: &DVector<f64>) -> bool {
+    a.len() == b.len()
+        && a.iter()
+            .zip(b.iter())
+            .all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
 /// [`KalmanFilter::noise_ned`] into `out` (n x n): diag(variance) if given, else T Vd T^T.
@@ -732,6 +858,76 @@ mod tests {
             y: DVector::from_row_slice(&y),
             variance: None,
         }
+    }
+
+    fn bits(v: &[f64]) -> Vec<u64> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// The daemon's split (state update, command, then covariance and the next time update
+    /// ahead) gives the numbers of the plain step bit for bit, through the cases that must
+    /// not use the step computed ahead: gaps of several samples, gated samples, a tau that
+    /// changed after `finish`, a restart, and a design swap.
+    #[test]
+    fn deferred_step_with_finish_is_bit_identical_to_step() {
+        let mut plain = filter();
+        let mut split = filter();
+        let mut t = 1_000_000u64;
+        let mut tau = DVector::from_vec(vec![0.0, 0.0, 0.0]);
+        let (mut gated, mut gaps, mut used_ahead) = (0, 0, 0);
+        for k in 0..400u64 {
+            let gap = if k % 37 == 5 { 3 } else { 1 };
+            gaps += usize::from(gap > 1);
+            t += gap * DT_US;
+            let s = k as f64 * 0.02;
+            let mut y = [
+                0.3 * (0.7 * s).sin(),
+                -0.2 * (0.4 * s).cos(),
+                3.1 * (0.2 * s).sin(),
+            ];
+            if k % 53 == 7 {
+                y[0] += 50.0; // far outside the gate
+            }
+            let m = Measurement {
+                variance: (k % 5 == 2).then(|| DVector::from_vec(vec![0.01, 0.02, 0.001])),
+                ..meas(t, y)
+            };
+            if k == 200 {
+                plain.reset();
+                split.reset();
+            }
+            if k == 300 {
+                let mut swapped = matrices(paper::p0());
+                swapped.vd *= 4.0;
+                plain.replace_matrices(swapped.clone()).unwrap();
+                split.replace_matrices(swapped).unwrap();
+            }
+            let a = plain.step_fused(&m, &tau);
+            used_ahead += usize::from(split.ahead.valid && same_bits(&split.ahead.tau, &tau));
+            let b = split.step_deferred(&m, &tau);
+            assert_eq!(a, b, "sample {k}");
+            gated += usize::from(matches!(a, Err(RejectReason::Gate { .. })));
+            // the state is final before finish: the command is computed from it
+            assert_eq!(
+                bits(plain.x.as_slice()),
+                bits(split.x.as_slice()),
+                "x at {k}"
+            );
+            let next = DVector::from_vec(vec![40.0 * s.sin(), -25.0 * s.cos(), 3.0]);
+            split.finish(&next);
+            tau = if k % 11 == 4 { next * 0.5 } else { next };
+            assert_eq!(
+                bits(plain.p.as_slice()),
+                bits(split.p.as_slice()),
+                "P at {k}"
+            );
+        }
+        assert_eq!(bits(plain.x.as_slice()), bits(split.x.as_slice()));
+        assert!(gated >= 5 && gaps >= 10, "gated {gated}, gaps {gaps}");
+        assert!(
+            used_ahead > 300,
+            "the step ahead was used {used_ahead} times"
+        );
     }
 
     fn zero() -> DVector<f64> {

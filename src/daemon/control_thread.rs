@@ -95,16 +95,21 @@ pub fn spawn(
                     if s.stopped {
                         return;
                     }
-                    let step = match input {
-                        VehicleInput::Odometry(o) => s.core.on_odometry(now, &o),
-                        VehicleInput::Refused { time_usec, reason } => {
-                            s.core.on_refused(now, time_usec, &reason)
+                    match input {
+                        // Sent from inside the step, before its after-command work.
+                        VehicleInput::Odometry(o) => {
+                            s.core
+                                .on_odometry_with(now, &o, |cmd| tx.send_command(cmd))
+                                .out
                         }
-                    };
-                    if let Some(cmd) = &step.command {
-                        tx.send_command(cmd);
+                        VehicleInput::Refused { time_usec, reason } => {
+                            let step = s.core.on_refused(now, time_usec, &reason);
+                            if let Some(cmd) = &step.command {
+                                tx.send_command(cmd);
+                            }
+                            step.out
+                        }
                     }
-                    step.out
                 };
                 if texts.is_empty() {
                     continue;

@@ -561,6 +561,20 @@ impl Core {
 
     /// One odometry sample: fuse, control, allocate. Always answers with exactly one command.
     pub fn on_odometry(&mut self, now: Instant, o: &Odometry) -> Step {
+        self.on_odometry_with(now, o, |_| {})
+    }
+
+    /// [`on_odometry`](Self::on_odometry) that hands the command to `send` as soon as it
+    /// exists, before the work it does not depend on (the filter's covariance update and
+    /// next time update, the supervisor's tick): the vehicle link's latency is only the
+    /// path to the command. The returned step still carries the command (do not send it
+    /// twice).
+    pub fn on_odometry_with(
+        &mut self,
+        now: Instant,
+        o: &Odometry,
+        send: impl FnOnce(&ThrusterCommand),
+    ) -> Step {
         let t = self.t(now);
         let meas = self.measurement(o);
         let mut out = Vec::new();
@@ -570,7 +584,7 @@ impl Core {
             Err(Some(e))
         } else {
             self.filter
-                .step_fused(&meas, &self.tau_applied)
+                .step_deferred(&meas, &self.tau_applied)
                 .map_err(Some)
         };
         self.gate_outcome(&result, &mut out);
@@ -597,6 +611,8 @@ impl Core {
         }
         let y = fused.then_some(meas.y);
         let command = self.control(now, o.time_usec, y.as_ref(), steps as f64 * self.dt_s);
+        send(&command);
+        self.filter.finish(&self.tau_applied);
         out.append(&mut self.pending_texts);
         for e in self.supervisor.tick(t) {
             out.push(event_text(&e));
