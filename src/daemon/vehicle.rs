@@ -229,14 +229,17 @@ impl MavlinkRx {
     fn decode(&mut self, n: usize, from: SocketAddr) {
         let datagram = &self.buf[..n];
         let verifies = self.decoder.verifies();
-        for frame in self.decoder.decode(datagram).into_iter().flatten() {
+        let (link, assembler, pending) = (&self.link, &mut self.assembler, &mut self.pending);
+        let mut unsigned = 0;
+        self.decoder.decode_each(datagram, |frame| {
+            let Ok(frame) = frame else { return };
             if verifies && !matches!(frame.signature, Signature::Verified { .. }) {
-                self.decoder.refuse_unsigned();
-                continue;
+                unsigned += 1;
+                return;
             }
             let input = match convert::vehicle_frame(&frame) {
                 VehicleFrame::Odometry(r) => {
-                    *lock(&self.link.source) = Some((from, frame.system_id, frame.component_id));
+                    *lock(&link.source) = Some((from, frame.system_id, frame.component_id));
                     match r {
                         Ok(o) => VehicleInput::Odometry(o),
                         Err((time_usec, e)) => VehicleInput::Refused {
@@ -246,19 +249,22 @@ impl MavlinkRx {
                     }
                 }
                 VehicleFrame::SplitOdometry => {
-                    *lock(&self.link.source) = Some((from, frame.system_id, frame.component_id));
-                    match self.assembler.push(&frame) {
+                    *lock(&link.source) = Some((from, frame.system_id, frame.component_id));
+                    match assembler.push(&frame) {
                         Some(Ok(o)) => VehicleInput::Odometry(o),
                         Some(Err(e)) => VehicleInput::Refused {
                             time_usec: None,
                             reason: e.to_string(),
                         },
-                        None => continue,
+                        None => return,
                     }
                 }
-                VehicleFrame::Other => continue,
+                VehicleFrame::Other => return,
             };
-            self.pending.push_back(input);
+            pending.push_back(input);
+        });
+        for _ in 0..unsigned {
+            self.decoder.refuse_unsigned();
         }
         *lock(&self.link.stats) = *self.decoder.stats();
     }

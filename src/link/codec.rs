@@ -256,6 +256,13 @@ impl Decoder {
         decode_datagram(datagram, &mut self.stats, self.signing.as_deref())
     }
 
+    /// [`decode`](Self::decode) handing each outcome to `f` as it is parsed, without
+    /// collecting them (the vehicle link's per-sample path: a `Frame` holds a whole
+    /// `MavMessage`, and a growing vector of them is a large allocation per datagram).
+    pub fn decode_each(&mut self, datagram: &[u8], f: impl FnMut(Result<Frame, FrameError>)) {
+        for_each_frame(datagram, &mut self.stats, self.signing.as_deref(), f);
+    }
+
     pub fn stats(&self) -> &LinkStats {
         &self.stats
     }
@@ -278,8 +285,19 @@ pub fn decode_datagram(
     stats: &mut LinkStats,
     verify: Option<&Signing>,
 ) -> Vec<Result<Frame, FrameError>> {
-    stats.bytes += datagram.len() as u64;
     let mut out = Vec::new();
+    for_each_frame(datagram, stats, verify, |r| out.push(r));
+    out
+}
+
+/// [`decode_datagram`] with each outcome handed to `f` in order.
+fn for_each_frame(
+    datagram: &[u8],
+    stats: &mut LinkStats,
+    verify: Option<&Signing>,
+    mut f: impl FnMut(Result<Frame, FrameError>),
+) {
+    stats.bytes += datagram.len() as u64;
     let mut pos = 0;
     while pos < datagram.len() {
         let rest = &datagram[pos..];
@@ -295,11 +313,10 @@ pub fn decode_datagram(
             }
         };
         stats.record(&outcome);
-        out.push(outcome);
+        f(outcome);
         // Every branch consumes at least one byte, so the loop terminates.
         pos += used.max(1);
     }
-    out
 }
 
 fn truncated(needed: usize, available: usize) -> (Result<Frame, FrameError>, usize) {
