@@ -198,16 +198,22 @@ impl DofLayout {
         psi: impl Into<HeadingTrig>,
         to_body: bool,
     ) -> DVector<f64> {
-        debug_assert_eq!(v.len(), self.n());
         let mut out = v.clone();
+        self.rotate_vec(&mut out, psi, to_body);
+        out
+    }
+
+    /// [`ned_to_body`](Self::ned_to_body) (`to_body`) or [`body_to_ned`](Self::body_to_ned)
+    /// in place, for an n-vector.
+    pub fn rotate_vec(&self, v: &mut DVector<f64>, psi: impl Into<HeadingTrig>, to_body: bool) {
+        debug_assert_eq!(v.len(), self.n());
         if let Some((ix, iy)) = self.xy {
             let HeadingTrig { sin: s, cos: c } = psi.into();
             let s = if to_body { s } else { -s };
             let (a, b) = (v[ix], v[iy]);
-            out[ix] = c * a + s * b;
-            out[iy] = -s * a + c * b;
+            v[ix] = c * a + s * b;
+            v[iy] = -s * a + c * b;
         }
-        out
     }
 
     /// Wrap every angular entry of an n-vector (or the first n of a 2n state) to (-pi, pi].

@@ -119,15 +119,18 @@ impl Integrator {
         }
     }
 
-    fn body(&self, layout: &DofLayout, psi: HeadingTrig) -> DVector<f64> {
-        layout.ned_to_body(&self.e_ned, psi)
-    }
-
     fn set_body(&mut self, layout: &DofLayout, psi: HeadingTrig, e_body: &DVector<f64>) {
         self.e_ned = layout.body_to_ned(e_body, psi);
     }
 
-    /// e_b += inc_b, except where saturated and the update would grow |e_b,i|.
+    /// The integral in body axes, e_b = T^T e_n, into `out` (n).
+    fn body_into(&self, layout: &DofLayout, psi: HeadingTrig, out: &mut DVector<f64>) {
+        out.copy_from(&self.e_ned);
+        layout.rotate_vec(out, psi, true);
+    }
+
+    /// e_b += inc_b, except where saturated and the update would grow |e_b,i|; `e` (n) is
+    /// scratch.
     fn advance(
         &mut self,
         layout: &DofLayout,
@@ -135,8 +138,9 @@ impl Integrator {
         inc_body: &DVector<f64>,
         saturated: &[bool],
         anti_windup: bool,
+        e: &mut DVector<f64>,
     ) {
-        let mut e = self.body(layout, psi);
+        self.body_into(layout, psi, e);
         for i in 0..e.len() {
             let next = e[i] + inc_body[i];
             let sat = saturated.get(i).copied().unwrap_or(false);
@@ -144,7 +148,8 @@ impl Integrator {
                 e[i] = next;
             }
         }
-        self.set_body(layout, psi, &e);
+        self.e_ned.copy_from(e);
+        layout.rotate_vec(&mut self.e_ned, psi, false);
     }
 }
 
@@ -163,6 +168,20 @@ pub struct Controller {
     /// A mode switch waiting for the next step's bumpless initialisation.
     pending_switch: bool,
     anti_windup: bool,
+    /// Buffers of [`step`](Self::step) (only its outputs are allocated).
+    work: StepWork,
+}
+
+#[derive(Debug, Clone)]
+struct StepWork {
+    /// The state error, NED then body (2n).
+    err: DVector<f64>,
+    /// The integral in body axes (n).
+    e_body: DVector<f64>,
+    /// The integrator's increment, NED then body (n).
+    inc: DVector<f64>,
+    /// Per DOF: clipped here or saturated in the allocation.
+    sat: Vec<bool>,
 }
 
 impl Controller {
@@ -218,6 +237,12 @@ impl Controller {
             last_tau: DVector::zeros(n),
             pending_switch: false,
             anti_windup: true,
+            work: StepWork {
+                err: DVector::zeros(2 * n),
+                e_body: DVector::zeros(n),
+                inc: DVector::zeros(n),
+                sat: Vec::with_capacity(n),
+            },
         })
     }
 
@@ -279,14 +304,15 @@ impl Controller {
         self.check(input)?;
 
         // err_b = T^T (x_hat - x_ref), heading wrapped.
-        let mut err_n = DVector::zeros(2 * n);
+        let w = &mut self.work;
+        let err_b = &mut w.err;
         for i in 0..n {
-            err_n[i] = input.x_hat_ned[i] - input.reference.position[i];
-            err_n[n + i] = input.x_hat_ned[n + i] - input.reference.velocity[i];
+            err_b[i] = input.x_hat_ned[i] - input.reference.position[i];
+            err_b[n + i] = input.x_hat_ned[n + i] - input.reference.velocity[i];
         }
-        self.layout.wrap_angles(&mut err_n);
-        let mut err_b = err_n;
-        self.layout.rotate_state_vec(&mut err_b, psi, true);
+        self.layout.wrap_angles(err_b);
+        self.layout.rotate_state_vec(err_b, psi, true);
+        let err_b = &w.err;
 
         if self.pending_switch {
             self.pending_switch = false;
@@ -295,12 +321,12 @@ impl Controller {
                 ControlMode::Ilqg => {
                     let e = self
                         .ilqg
-                        .integral_for_output(&u_prev, &err_b)
+                        .integral_for_output(&u_prev, err_b)
                         .unwrap_or_else(|| DVector::zeros(n));
                     self.e_ilqg.set_body(&self.layout, psi, &e);
                 }
                 ControlMode::Pid => {
-                    let e = self.pid.integral_for_output(&u_prev, &err_b);
+                    let e = self.pid.integral_for_output(&u_prev, err_b);
                     self.e_pid.set_body(&self.layout, psi, &e);
                 }
                 ControlMode::Lqg => {}
@@ -308,11 +334,15 @@ impl Controller {
         }
 
         let demand = match self.mode {
-            ControlMode::Ilqg => self
-                .ilqg
-                .output(&err_b, &self.e_ilqg.body(&self.layout, psi)),
-            ControlMode::Lqg => self.lqg.output(&err_b),
-            ControlMode::Pid => self.pid.output(&err_b, &self.e_pid.body(&self.layout, psi)),
+            ControlMode::Ilqg => {
+                self.e_ilqg.body_into(&self.layout, psi, &mut w.e_body);
+                self.ilqg.output(err_b, &w.e_body)
+            }
+            ControlMode::Lqg => self.lqg.output(err_b),
+            ControlMode::Pid => {
+                self.e_pid.body_into(&self.layout, psi, &mut w.e_body);
+                self.pid.output(err_b, &w.e_body)
+            }
         };
         let mut tau = demand.clone();
         let mut clipped = vec![false; n];
@@ -325,20 +355,30 @@ impl Controller {
         }
 
         if let Some(y) = input.y_ned {
-            let mut d = &input.reference.position - y;
-            self.layout.wrap_angles(&mut d);
-            let mut inc_b = self.layout.ned_to_body(&d, psi);
-            inc_b *= input.dt_s;
-            let sat: Vec<bool> = (0..n)
-                .map(|i| clipped[i] || input.saturated.get(i).copied().unwrap_or(false))
-                .collect();
+            let inc_b = &mut w.inc;
+            inc_b.copy_from(&input.reference.position);
+            *inc_b -= y;
+            self.layout.wrap_angles(inc_b);
+            self.layout.rotate_vec(inc_b, psi, true);
+            *inc_b *= input.dt_s;
+            w.sat.clear();
+            w.sat.extend(
+                (0..n).map(|i| clipped[i] || input.saturated.get(i).copied().unwrap_or(false)),
+            );
             let integ = match self.mode {
                 ControlMode::Ilqg => Some(&mut self.e_ilqg),
                 ControlMode::Pid => Some(&mut self.e_pid),
                 ControlMode::Lqg => None,
             };
             if let Some(integ) = integ {
-                integ.advance(&self.layout, psi, &inc_b, &sat, self.anti_windup);
+                integ.advance(
+                    &self.layout,
+                    psi,
+                    &w.inc,
+                    &w.sat,
+                    self.anti_windup,
+                    &mut w.e_body,
+                );
             }
         }
 
@@ -695,8 +735,10 @@ mod tests {
             &v(&[0.1, 0.1, 0.1]),
             &[true, true, false],
             true,
+            &mut DVector::zeros(3),
         );
-        let e = i.body(&layout, HeadingTrig::new(0.0));
+        let mut e = DVector::zeros(3);
+        i.body_into(&layout, HeadingTrig::new(0.0), &mut e);
         assert_eq!(e, v(&[1.0, -0.9, 0.6]));
     }
 
