@@ -1,8 +1,11 @@
 //! Odometry -> thruster command latency of the real `holdfast` daemon over loopback UDP,
 //! beside a bare UDP echo measured by the same sender socket in the same run.
 //!
-//! `cargo bench --bench latency [-- --samples N --warmup N --block N --disarmed --no-stages]`
-//! (or `HOLDFAST_LATENCY_SAMPLES=N`). The bench plays the vehicle (system 1, component 197):
+//! `cargo bench --bench latency [-- --samples N --warmup N --block N --disarmed --no-stages
+//! --pin-apart]` (or `HOLDFAST_LATENCY_SAMPLES=N`, `HOLDFAST_LATENCY_PIN_APART=1`).
+//! `HOLDFAST_LATENCY_DAEMON=PATH` times another build of `holdfast` (an A/B against the echo
+//! of the same run). `--pin-apart` puts the bench on CPU 0 and the three responders on CPU 1 (`taskset`): on a
+//! 2-vCPU VM the unpinned placement is the hypervisor's (docs/benchmarks.md, "Latency"). The bench plays the vehicle (system 1, component 197):
 //! one ODOMETRY out, wait for the SET_ACTUATOR_CONTROL_TARGET carrying the same `time_usec`,
 //! round trip timed with `Instant` from just before `send_to` to just after the matching
 //! `recv_from` returns. The echo baseline is a second process (this binary re-executed with
@@ -13,7 +16,8 @@
 //! alternating blocks (default 1000 samples each) so machine drift hits them alike. By default
 //! the daemon is armed in POSHOLD through a GCS socket the bench binds and drains, so the full
 //! estimator -> integral LQG -> allocation path runs. At the end the same path is timed
-//! in-process (decode, `Core::on_odometry`, encode) without sockets or runtime.
+//! in-process (decode, `Core::on_odometry` to its command and whole, encode) without sockets
+//! or runtime.
 //! Every wait has a deadline; all children are killed when the bench ends or panics.
 
 use std::net::{SocketAddr, UdpSocket};
@@ -57,6 +61,7 @@ struct Options {
     block: usize,
     armed: bool,
     stages: bool,
+    pin_apart: bool,
 }
 
 impl Options {
@@ -67,6 +72,7 @@ impl Options {
             block: env_usize("HOLDFAST_LATENCY_BLOCK").unwrap_or(1000),
             armed: std::env::var_os("HOLDFAST_LATENCY_DISARMED").is_none(),
             stages: std::env::var_os("HOLDFAST_LATENCY_NO_STAGES").is_none(),
+            pin_apart: std::env::var_os("HOLDFAST_LATENCY_PIN_APART").is_some(),
         };
         let mut args = std::env::args().skip(1);
         while let Some(a) = args.next() {
@@ -81,12 +87,13 @@ impl Options {
                 "--block" => o.block = num("--block"),
                 "--disarmed" => o.armed = false,
                 "--no-stages" => o.stages = false,
+                "--pin-apart" => o.pin_apart = true,
                 // cargo bench passes --bench; libtest-style filters are ignored.
                 "--bench" => {}
                 "--help" | "-h" => {
                     println!(
-                        "latency [--samples N] [--warmup N] [--block N] [--disarmed] [--no-stages]\n\
-                         env: HOLDFAST_LATENCY_SAMPLES, _WARMUP, _BLOCK, _DISARMED, _NO_STAGES"
+                        "latency [--samples N] [--warmup N] [--block N] [--disarmed] [--no-stages] [--pin-apart]\n\
+                         env: HOLDFAST_LATENCY_SAMPLES, _WARMUP, _BLOCK, _DISARMED, _NO_STAGES, _PIN_APART"
                     );
                     std::process::exit(0);
                 }
@@ -593,16 +600,38 @@ fn machine() -> String {
 fn run(opts: &Options) {
     println!("holdfast latency bench: odometry -> SET_ACTUATOR_CONTROL_TARGET over loopback UDP");
     println!("machine: {}", machine());
+    if opts.pin_apart {
+        // The main thread (this process's id) measures; the children start under taskset.
+        let ok = Command::new("taskset")
+            .args(["-p", "-c", "0", &std::process::id().to_string()])
+            .stdout(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
+        assert!(ok, "--pin-apart: taskset could not pin the bench to CPU 0");
+        println!("placement: bench on CPU 0, echo, tokio echo and daemon on CPU 1 (--pin-apart)");
+    } else {
+        println!("placement: unpinned (the kernel's and hypervisor's choice)");
+    }
+    let responder = |exe: &std::path::Path| {
+        if opts.pin_apart {
+            let mut c = Command::new("taskset");
+            c.args(["-c", "1"]).arg(exe);
+            c
+        } else {
+            Command::new(exe)
+        }
+    };
+    let this_exe = std::env::current_exe().expect("current exe");
 
     // Echo server: this binary again, as its own process.
     let echo_port = free_udp_port();
-    let mut echo_cmd = Command::new(std::env::current_exe().expect("current exe"));
+    let mut echo_cmd = responder(&this_exe);
     echo_cmd
         .env(ECHO_ENV, "1")
         .env(ECHO_PORT_ENV, echo_port.to_string());
     let mut echo_child = ChildGuard::spawn("echo server", echo_cmd);
     let tokio_echo_port = free_udp_port();
-    let mut tokio_cmd = Command::new(std::env::current_exe().expect("current exe"));
+    let mut tokio_cmd = responder(&this_exe);
     tokio_cmd
         .env(ECHO_ENV, "tokio")
         .env(ECHO_PORT_ENV, tokio_echo_port.to_string());
@@ -617,7 +646,13 @@ fn run(opts: &Options) {
     std::fs::create_dir_all(&dir.0).expect("create temp dir");
     let mut gcs = Gcs::bind();
     let vehicle_port = free_udp_port();
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_holdfast"));
+    // HOLDFAST_LATENCY_DAEMON=PATH times another build of the daemon (an A/B in one run).
+    let daemon_exe = std::env::var_os("HOLDFAST_LATENCY_DAEMON").map_or_else(
+        || PathBuf::from(env!("CARGO_BIN_EXE_holdfast")),
+        PathBuf::from,
+    );
+    println!("daemon binary: {}", daemon_exe.display());
+    let mut cmd = responder(&daemon_exe);
     cmd.arg("run")
         .arg("--vehicle")
         .arg(format!("udpin:127.0.0.1:{vehicle_port}"))
@@ -826,6 +861,7 @@ fn stage_costs(armed: bool) {
         component: 190,
     };
     let (mut dec, mut step, mut enc) = (Vec::new(), Vec::new(), Vec::new());
+    let mut to_cmd = Vec::new();
     let mut sink = 0usize;
     for i in 0..(N + 500) {
         if i == 200 && armed {
@@ -836,14 +872,18 @@ fn stage_costs(armed: bool) {
         v.next_odometry();
         let t0 = Instant::now();
         let mut odo = None;
-        for frame in decoder.decode(&v.buf).into_iter().flatten() {
-            if let VehicleFrame::Odometry(Ok(o)) = convert::vehicle_frame(&frame) {
+        decoder.decode_each(&v.buf, |frame| {
+            if let Ok(frame) = frame
+                && let VehicleFrame::Odometry(Ok(o)) = convert::vehicle_frame(&frame)
+            {
                 odo = Some(o);
             }
-        }
+        });
         let t1 = Instant::now();
         let o = odo.expect("odometry decodes");
-        let s = core.on_odometry(t1, &o);
+        // The daemon's control thread sends from inside the step (`on_odometry_with`).
+        let mut sent = None;
+        let s = core.on_odometry_with(t1, &o, |_| sent = Some(Instant::now()));
         let t2 = Instant::now();
         let cmd = s.command.expect("one command per sample");
         let msg = convert::set_actuator_control_target(&cmd, 1, 197).expect("finite");
@@ -853,12 +893,14 @@ fn stage_costs(armed: bool) {
         if i >= 500 {
             dec.push(t1 - t0);
             step.push(t2 - t1);
+            to_cmd.push(sent.expect("the command is handed over") - t1);
             enc.push(t3 - t2);
         }
     }
     std::hint::black_box(sink);
-    let (d, c, e) = (
+    let (d, k, c, e) = (
         summarize(&mut dec),
+        summarize(&mut to_cmd),
         summarize(&mut step),
         summarize(&mut enc),
     );
@@ -874,10 +916,17 @@ fn stage_costs(armed: bool) {
         );
     };
     line(
-        "decode (link::codec::Decoder::decode + convert::vehicle_frame)",
+        "decode (link::codec::Decoder::decode_each + convert::vehicle_frame)",
         &d,
     );
-    line("Core::on_odometry (estimator, control, allocation)", &c);
+    line(
+        "Core::on_odometry_with, to the command (the send's path)",
+        &k,
+    );
+    line(
+        "Core::on_odometry_with, whole (+ covariance, next predict)",
+        &c,
+    );
     line(
         "encode (convert::set_actuator_control_target + Encoder)",
         &e,
