@@ -208,18 +208,33 @@ impl Allocator {
         let mut saturated = vec![false; n];
         let mut scale_min: f64 = 1.0;
         for g in &self.groups {
-            let tau_g = DVector::from_iterator(g.dofs.len(), g.dofs.iter().map(|&d| tau[d]));
+            // At most 6 DOFs (distinct `Dof`s), so the group's demand fits on the stack.
+            let mut unit = [0.0f64; 6];
+            let unit = &mut unit[..g.dofs.len()];
+            for (u, &d) in unit.iter_mut().zip(&g.dofs) {
+                *u = tau[d];
+            }
             // Work on τ / max|τ| so a huge finite demand cannot overflow to inf or NaN.
-            let k = tau_g.amax();
+            let k = unit.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             if k == 0.0 {
                 continue;
             }
-            let f_unit = &g.pinv * (tau_g / k);
+            for u in unit.iter_mut() {
+                *u /= k;
+            }
+            // f_unit = pinv (τ/k), into the group's own thrusters (groups are disjoint), in
+            // the order of nalgebra's gemv (column by column), so the numbers are its.
+            for (r, &th) in g.thrusters.iter().enumerate() {
+                let mut f = g.pinv[(r, 0)] * unit[0];
+                for (c, &u) in unit.iter().enumerate().skip(1) {
+                    f += g.pinv[(r, c)] * u;
+                }
+                forces[th] = f;
+            }
             let ratio_unit = g
                 .thrusters
                 .iter()
-                .zip(f_unit.iter())
-                .map(|(&th, &f)| self.load_ratio(th, f))
+                .map(|&th| self.load_ratio(th, forces[th]))
                 .fold(0.0, f64::max);
             // ratio_unit > 0: T f_unit = τ/k ≠ 0, so f_unit ≠ 0.
             let (factor, scale) = if k * ratio_unit > 1.0 && ratio_unit > 0.0 {
@@ -227,8 +242,8 @@ impl Allocator {
             } else {
                 (k, 1.0)
             };
-            for (&th, &f) in g.thrusters.iter().zip(f_unit.iter()) {
-                forces[th] = f * factor;
+            for &th in &g.thrusters {
+                forces[th] *= factor;
             }
             if scale < 1.0 {
                 for &d in &g.dofs {
@@ -244,7 +259,14 @@ impl Allocator {
         let forces_n: Vec<f64> = (0..m)
             .map(|i| commands[i] * self.limit_for(i, commands[i]))
             .collect();
-        let achieved_tau = &self.t * DVector::from_column_slice(&forces_n);
+        // T f, in gemv's order as above.
+        let mut achieved_tau = DVector::zeros(n);
+        for (r, a) in achieved_tau.iter_mut().enumerate() {
+            *a = self.t[(r, 0)] * forces_n[0];
+            for (c, &f) in forces_n.iter().enumerate().skip(1) {
+                *a += self.t[(r, c)] * f;
+            }
+        }
         Allocation {
             forces_n,
             commands,
