@@ -345,6 +345,16 @@ impl KalmanFilter {
         x
     }
 
+    /// [`state_ned`](Self::state_ned) into `out` (2n).
+    pub fn state_ned_into(&self, out: &mut DVector<f64>) {
+        if out.len() == self.x.len() {
+            out.copy_from(&self.x);
+        } else {
+            *out = self.x.clone();
+        }
+        self.layout.wrap_angles(out);
+    }
+
     /// Pose part of x_hat (n), heading wrapped.
     pub fn pose_ned(&self) -> DVector<f64> {
         let mut p = self.x.rows(0, self.n()).into_owned();

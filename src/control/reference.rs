@@ -29,7 +29,7 @@ use super::frame::{DofLayout, wrap_pi};
 const MAX_OMEGA_SUBSTEP: f64 = 0.01;
 
 /// Reference pose, velocity and acceleration (NED, in the order of `dofs`; heading wrapped).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct RefState {
     pub position: DVector<f64>,
     pub velocity: DVector<f64>,
@@ -166,16 +166,42 @@ impl ReferenceModel {
         }
     }
 
+    /// [`state`](Self::state) into `out` (its vectors resized to n if they differ).
+    pub fn state_into(&self, out: &mut RefState) {
+        let fill = |dst: &mut DVector<f64>, src: &DVector<f64>| {
+            if dst.len() == src.len() {
+                dst.copy_from(src);
+            } else {
+                *dst = src.clone();
+            }
+        };
+        fill(&mut out.position, &self.x);
+        self.layout.wrap_angles(&mut out.position);
+        fill(&mut out.velocity, &self.v);
+        fill(&mut out.acceleration, &self.a);
+    }
+
     /// Advance by `dt_s` and return the new state. With `enabled = false` the reference is the
     /// target itself at rest (the raw law, which overshoots 21-26 %: REPORT sec. 6). A
     /// non-finite or non-positive `dt_s` does not advance.
     pub fn step(&mut self, dt_s: f64) -> RefState {
+        self.advance(dt_s);
+        self.state()
+    }
+
+    /// [`step`](Self::step) into `out` (no allocation once `out` has n entries).
+    pub fn step_into(&mut self, dt_s: f64, out: &mut RefState) {
+        self.advance(dt_s);
+        self.state_into(out);
+    }
+
+    fn advance(&mut self, dt_s: f64) {
         if !self.enabled {
             self.jump_to_target();
-            return self.state();
+            return;
         }
         if !(dt_s.is_finite() && dt_s > 0.0) {
-            return self.state();
+            return;
         }
         let substeps = (self.omega * dt_s / MAX_OMEGA_SUBSTEP).ceil().max(1.0) as usize;
         let h = dt_s / substeps as f64;
@@ -188,7 +214,6 @@ impl ReferenceModel {
             self.r[k] += w - self.x[k];
             self.x[k] = w;
         }
-        self.state()
     }
 
     fn substep(&mut self, h: f64) {

@@ -137,6 +137,13 @@ pub struct Step {
     pub out: Vec<GcsOut>,
 }
 
+/// What the control law reads each sample, in buffers reused from sample to sample.
+#[derive(Default)]
+struct LawInputs {
+    reference: RefState,
+    x_hat_ned: DVector<f64>,
+}
+
 /// The autopilot core.
 pub struct Core {
     config: Config,
@@ -158,6 +165,8 @@ pub struct Core {
     manual: Option<(Instant, [f64; 4])>,
     /// tau actually applied since the last sample (body, N / N m): the filter's input.
     tau_applied: DVector<f64>,
+    /// The control step's reference and estimate, kept between samples (no allocation).
+    law_inputs: LawInputs,
     saturated: Vec<bool>,
     last_time_usec: u64,
     thruster_count: usize,
@@ -323,6 +332,10 @@ impl Core {
             setpoint: None,
             manual: None,
             tau_applied: DVector::zeros(n),
+            law_inputs: LawInputs {
+                reference: RefState::hold(DVector::zeros(n)),
+                x_hat_ned: DVector::zeros(2 * n),
+            },
             saturated: vec![false; n],
             last_time_usec: 0,
             thruster_count,
@@ -1006,20 +1019,24 @@ impl Core {
                 tau
             }
             Target::HoldCurrentPose | Target::Setpoint | Target::Surface { .. } => {
-                let reference: RefState = self.reference.step(dt_s);
+                // Taken out for the step (the buffers stay allocated) and put back.
+                let mut law = std::mem::take(&mut self.law_inputs);
+                self.reference.step_into(dt_s, &mut law.reference);
                 if let Some(y) = y {
-                    self.record_error(y, &reference.position, dt_s);
+                    self.record_error(y, &law.reference.position, dt_s);
                 }
-                let x_hat = self.filter.state_ned();
+                self.filter.state_ned_into(&mut law.x_hat_ned);
                 let input = ControlInput {
-                    x_hat_ned: &x_hat,
+                    x_hat_ned: &law.x_hat_ned,
                     y_ned: y,
-                    reference: &reference,
+                    reference: &law.reference,
                     heading_rad: self.filter.heading_rad(),
                     saturated: &self.saturated,
                     dt_s,
                 };
-                match self.controller.step(&input) {
+                let stepped = self.controller.step(&input);
+                self.law_inputs = law;
+                match stepped {
                     Ok(o) => {
                         let mut tau = o.tau_body;
                         if let Target::Surface { .. } = hold {
