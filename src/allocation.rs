@@ -70,7 +70,7 @@ pub enum AllocationFault {
 }
 
 /// The result of one allocation.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Allocation {
     /// Thruster forces, N, in config order (0 for unhealthy thrusters).
     pub forces_n: Vec<f64>,
@@ -193,19 +193,46 @@ impl Allocator {
     /// Allocates τ (n entries, body frame, N or N m, in `dofs` order). Never panics; a
     /// non-finite or wrongly sized τ gives zero commands and `fault` set.
     pub fn allocate(&self, tau: &DVector<f64>) -> Allocation {
+        let mut out = Allocation::default();
+        self.allocate_into(tau, &mut out);
+        out
+    }
+
+    /// [`allocate`](Self::allocate) into `out`, reusing its vectors (the control loop's
+    /// call: no allocation once `out` has been filled once).
+    pub fn allocate_into(&self, tau: &DVector<f64>, out: &mut Allocation) {
         let n = self.t.nrows();
         let m = self.t.ncols();
-        if tau.len() != n {
-            return self.refused(AllocationFault::WrongLength {
+        out.forces_n.clear();
+        out.forces_n.resize(m, 0.0);
+        out.commands.clear();
+        out.commands.resize(m, 0.0);
+        out.saturated_dofs.clear();
+        out.saturated_dofs.resize(n, false);
+        if out.achieved_tau.len() != n {
+            out.achieved_tau = DVector::zeros(n);
+        }
+        out.achieved_tau.fill(0.0);
+        let fault = if tau.len() != n {
+            Some(AllocationFault::WrongLength {
                 expected: n,
                 got: tau.len(),
-            });
+            })
+        } else if tau.iter().any(|v| !v.is_finite()) {
+            Some(AllocationFault::NonFiniteDemand)
+        } else {
+            None
+        };
+        if fault.is_some() {
+            // Zero output for a refused demand.
+            out.scale = 0.0;
+            out.fault = fault;
+            return;
         }
-        if tau.iter().any(|v| !v.is_finite()) {
-            return self.refused(AllocationFault::NonFiniteDemand);
-        }
-        let mut forces = vec![0.0; m];
-        let mut saturated = vec![false; n];
+        out.fault = None;
+        // The forces before the clamp go where the final ones will.
+        let forces = &mut out.forces_n;
+        let saturated = &mut out.saturated_dofs;
         let mut scale_min: f64 = 1.0;
         for g in &self.groups {
             // At most 6 DOFs (distinct `Dof`s), so the group's demand fits on the stack.
@@ -253,42 +280,20 @@ impl Allocator {
             scale_min = scale_min.min(scale);
         }
         // Commands clamped to [-1, 1] (only round-off is clipped), forces from the commands.
-        let commands: Vec<f64> = (0..m)
-            .map(|i| (forces[i] / self.limit_for(i, forces[i])).clamp(-1.0, 1.0))
-            .collect();
-        let forces_n: Vec<f64> = (0..m)
-            .map(|i| commands[i] * self.limit_for(i, commands[i]))
-            .collect();
+        for i in 0..m {
+            let f = out.forces_n[i];
+            let c = (f / self.limit_for(i, f)).clamp(-1.0, 1.0);
+            out.commands[i] = c;
+            out.forces_n[i] = c * self.limit_for(i, c);
+        }
         // T f, in gemv's order as above.
-        let mut achieved_tau = DVector::zeros(n);
-        for (r, a) in achieved_tau.iter_mut().enumerate() {
-            *a = self.t[(r, 0)] * forces_n[0];
-            for (c, &f) in forces_n.iter().enumerate().skip(1) {
+        for (r, a) in out.achieved_tau.iter_mut().enumerate() {
+            *a = self.t[(r, 0)] * out.forces_n[0];
+            for (c, &f) in out.forces_n.iter().enumerate().skip(1) {
                 *a += self.t[(r, c)] * f;
             }
         }
-        Allocation {
-            forces_n,
-            commands,
-            saturated_dofs: saturated,
-            scale: scale_min,
-            achieved_tau,
-            fault: None,
-        }
-    }
-
-    /// Zero output for a refused demand.
-    fn refused(&self, fault: AllocationFault) -> Allocation {
-        let m = self.t.ncols();
-        let n = self.t.nrows();
-        Allocation {
-            forces_n: vec![0.0; m],
-            commands: vec![0.0; m],
-            saturated_dofs: vec![false; n],
-            scale: 0.0,
-            achieved_tau: DVector::zeros(n),
-            fault: Some(fault),
-        }
+        out.scale = scale_min;
     }
 
     /// The limit that applies to a force of this sign, N.
@@ -412,6 +417,31 @@ mod tests {
 
     fn v(x: &[f64]) -> DVector<f64> {
         DVector::from_column_slice(x)
+    }
+
+    /// One reused `Allocation` gives what a fresh `allocate` gives, through refusals,
+    /// saturated and zero demands, for both vehicles.
+    #[test]
+    fn allocate_into_a_reused_buffer_equals_allocate() {
+        for cfg in [paper(), bluerov()] {
+            let a = allocator(&cfg);
+            let n = cfg.controller.dofs.len();
+            let mut out = Allocation::default();
+            for k in 0..60 {
+                let mut tau = DVector::from_fn(n, |i, _| {
+                    ((k * 7 + i * 3) as f64).sin() * 40.0 * (1 + k % 9) as f64
+                });
+                if k % 13 == 5 {
+                    tau[0] = f64::NAN;
+                }
+                if k % 17 == 3 {
+                    tau.fill(0.0);
+                }
+                let tau = if k % 19 == 7 { v(&[1.0]) } else { tau };
+                a.allocate_into(&tau, &mut out);
+                assert_eq!(out, a.allocate(&tau), "demand {k}");
+            }
+        }
     }
 
     fn assert_close(got: &DVector<f64>, want: &DVector<f64>, tol: f64) {
