@@ -67,11 +67,24 @@ impl IlqgLaw {
 
     /// u = -Kx err - Ke e, with err = x - x_ref (2n) and e (n), both body-aligned.
     pub fn output(&self, err_body: &DVector<f64>, e_body: &DVector<f64>) -> DVector<f64> {
-        // u = -Kx err - Ke e, accumulated in one vector
         let mut u = DVector::zeros(self.kx.nrows());
+        self.output_into(err_body, e_body, &mut u);
+        u
+    }
+
+    /// [`output`](Self::output) into `u` (resized to n if it differs).
+    pub fn output_into(
+        &self,
+        err_body: &DVector<f64>,
+        e_body: &DVector<f64>,
+        u: &mut DVector<f64>,
+    ) {
+        if u.len() != self.kx.nrows() {
+            *u = DVector::zeros(self.kx.nrows());
+        }
+        // u = -Kx err - Ke e, accumulated in one vector
         u.gemv(-1.0, &self.kx, err_body, 0.0);
         u.gemv(-1.0, &self.ke, e_body, 1.0);
-        u
     }
 
     /// Bumpless entry: the e with -Kx err - Ke e = u, i.e. -Ke e = u + Kx err. None when Ke is
@@ -113,8 +126,16 @@ impl LqgLaw {
     /// u = -K0 err, err = x - x_ref body-aligned (2n).
     pub fn output(&self, err_body: &DVector<f64>) -> DVector<f64> {
         let mut u = DVector::zeros(self.k0.nrows());
-        u.gemv(-1.0, &self.k0, err_body, 0.0);
+        self.output_into(err_body, &mut u);
         u
+    }
+
+    /// [`output`](Self::output) into `u` (resized to n if it differs).
+    pub fn output_into(&self, err_body: &DVector<f64>, u: &mut DVector<f64>) {
+        if u.len() != self.k0.nrows() {
+            *u = DVector::zeros(self.k0.nrows());
+        }
+        u.gemv(-1.0, &self.k0, err_body, 0.0);
     }
 }
 

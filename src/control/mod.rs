@@ -96,7 +96,7 @@ pub struct ControlInput<'a> {
 }
 
 /// Outputs of one control step.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct ControlOutput {
     /// Generalized force in body axes, N / N m, clipped to `tau_max`.
     pub tau_body: DVector<f64>,
@@ -298,6 +298,18 @@ impl Controller {
     /// One control step (see the module docs for the order and the anti-windup rule).
     /// Malformed or non-finite inputs are refused and change nothing.
     pub fn step(&mut self, input: &ControlInput<'_>) -> Result<ControlOutput, ControlError> {
+        let mut out = ControlOutput::default();
+        self.step_into(input, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`step`](Self::step) into `out`, reusing its vectors (the control loop's call). On a
+    /// refusal `out` is left as it was.
+    pub fn step_into(
+        &mut self,
+        input: &ControlInput<'_>,
+        out: &mut ControlOutput,
+    ) -> Result<(), ControlError> {
         let n = self.layout.n();
         // sin and cos once for every rotation of this step
         let psi = HeadingTrig::new(input.heading_rad);
@@ -333,19 +345,27 @@ impl Controller {
             }
         }
 
-        let demand = match self.mode {
+        let demand = &mut out.tau_demand_body;
+        match self.mode {
             ControlMode::Ilqg => {
                 self.e_ilqg.body_into(&self.layout, psi, &mut w.e_body);
-                self.ilqg.output(err_b, &w.e_body)
+                self.ilqg.output_into(err_b, &w.e_body, demand);
             }
-            ControlMode::Lqg => self.lqg.output(err_b),
+            ControlMode::Lqg => self.lqg.output_into(err_b, demand),
             ControlMode::Pid => {
                 self.e_pid.body_into(&self.layout, psi, &mut w.e_body);
-                self.pid.output(err_b, &w.e_body)
+                self.pid.output_into(err_b, &w.e_body, demand);
             }
-        };
-        let mut tau = demand.clone();
-        let mut clipped = vec![false; n];
+        }
+        let tau = &mut out.tau_body;
+        if tau.len() == n {
+            tau.copy_from(demand);
+        } else {
+            *tau = demand.clone();
+        }
+        let clipped = &mut out.clipped;
+        clipped.clear();
+        clipped.resize(n, false);
         for i in 0..n {
             let lim = self.tau_max[i];
             if tau[i].abs() > lim {
@@ -383,15 +403,11 @@ impl Controller {
         }
 
         if self.last_tau.len() == tau.len() {
-            self.last_tau.copy_from(&tau);
+            self.last_tau.copy_from(tau);
         } else {
             self.last_tau = tau.clone();
         }
-        Ok(ControlOutput {
-            tau_body: tau,
-            tau_demand_body: demand,
-            clipped,
-        })
+        Ok(())
     }
 
     fn check(&self, input: &ControlInput<'_>) -> Result<(), ControlError> {
@@ -479,6 +495,57 @@ mod tests {
 
     fn v(a: &[f64]) -> DVector<f64> {
         DVector::from_row_slice(a)
+    }
+
+    /// `step_into` with one reused output equals `step`, for every law, across saturation,
+    /// a refused input (which leaves the output as it was) and a mode switch.
+    #[test]
+    fn step_into_a_reused_output_equals_step() {
+        for mode in [ControlMode::Ilqg, ControlMode::Lqg, ControlMode::Pid] {
+            let (mut a, mut b) = (controller(mode), controller(mode));
+            let mut out = ControlOutput::default();
+            for k in 0..80 {
+                if k == 40 {
+                    let next = if mode == ControlMode::Pid {
+                        ControlMode::Ilqg
+                    } else {
+                        ControlMode::Pid
+                    };
+                    a.set_mode(next);
+                    b.set_mode(next);
+                }
+                let s = k as f64 * 0.1;
+                let scale = if k % 10 < 3 { 50.0 } else { 0.3 };
+                let mut x_hat = v(&[
+                    scale * s.sin(),
+                    -0.5 * s.cos(),
+                    2.9 * (0.3 * s).sin(),
+                    0.1,
+                    -0.05,
+                    0.02,
+                ]);
+                if k % 23 == 11 {
+                    x_hat[1] = f64::NAN;
+                }
+                let r = RefState::hold(v(&[0.2, 0.1, 0.5]));
+                let y = x_hat.rows(0, 3).into_owned();
+                let input = ControlInput {
+                    x_hat_ned: &x_hat,
+                    y_ned: Some(&y),
+                    reference: &r,
+                    heading_rad: 2.9 * (0.3 * s).sin(),
+                    saturated: &[false, k % 4 == 0, false],
+                    dt_s: 0.02,
+                };
+                let before = out.clone();
+                match (a.step(&input), b.step_into(&input, &mut out)) {
+                    (Ok(want), Ok(())) => assert_eq!(out, want, "{mode:?} step {k}"),
+                    (Err(_), Err(_)) => assert_eq!(out, before, "a refusal leaves the output"),
+                    other => panic!("{mode:?} step {k}: {other:?}"),
+                }
+                assert_eq!(a.integral_ned(), b.integral_ned());
+            }
+        }
     }
 
     fn one_step(c: &mut Controller, x_hat: &DVector<f64>, r: &RefState, psi: f64) -> ControlOutput {

@@ -44,10 +44,25 @@ impl PidLaw {
 
     /// u from err = x - x_ref (2n, body-aligned) and e = int(ref - y) (n, body-aligned).
     pub fn output(&self, err_body: &DVector<f64>, e_body: &DVector<f64>) -> DVector<f64> {
+        let mut u = DVector::zeros(self.n());
+        self.output_into(err_body, e_body, &mut u);
+        u
+    }
+
+    /// [`output`](Self::output) into `u` (resized to n if it differs).
+    pub fn output_into(
+        &self,
+        err_body: &DVector<f64>,
+        e_body: &DVector<f64>,
+        u: &mut DVector<f64>,
+    ) {
         let n = self.n();
-        DVector::from_fn(n, |i, _| {
-            -self.kp[i] * err_body[i] - self.kd[i] * err_body[n + i] + self.ki[i] * e_body[i]
-        })
+        if u.len() != n {
+            *u = DVector::zeros(n);
+        }
+        for (i, ui) in u.iter_mut().enumerate() {
+            *ui = -self.kp[i] * err_body[i] - self.kd[i] * err_body[n + i] + self.ki[i] * e_body[i];
+        }
     }
 
     /// Bumpless entry: e_i = (u_i - P_i - D_i) / Ki_i. A DOF with Ki_i = 0 has no integral

@@ -11,7 +11,7 @@ use nalgebra::DVector;
 use crate::allocation::{Allocation, AllocationError, Allocator};
 use crate::config::{Config, ControlMode, Dof};
 use crate::control::{
-    ControlError, ControlGains, ControlInput, Controller, RefState, ReferenceModel,
+    ControlError, ControlGains, ControlInput, ControlOutput, Controller, RefState, ReferenceModel,
 };
 use crate::design::{Design, DesignError};
 use crate::estimator::{
@@ -137,11 +137,13 @@ pub struct Step {
     pub out: Vec<GcsOut>,
 }
 
-/// What the control law reads each sample, in buffers reused from sample to sample.
+/// What the control law reads and writes each sample, in buffers reused from sample to
+/// sample.
 #[derive(Default)]
 struct LawInputs {
     reference: RefState,
     x_hat_ned: DVector<f64>,
+    out: ControlOutput,
 }
 
 /// The autopilot core.
@@ -155,6 +157,8 @@ pub struct Core {
     reference: ReferenceModel,
     reference_live: bool,
     allocator: Allocator,
+    /// The last allocation, its vectors reused by the next.
+    alloc: Allocation,
     supervisor: Supervisor,
     /// Epoch of the supervisor's hold request last applied.
     applied_epoch: Option<u64>,
@@ -326,6 +330,7 @@ impl Core {
             reference,
             reference_live: false,
             allocator,
+            alloc: Allocation::default(),
             supervisor,
             applied_epoch: None,
             target: None,
@@ -335,6 +340,7 @@ impl Core {
             law_inputs: LawInputs {
                 reference: RefState::hold(DVector::zeros(n)),
                 x_hat_ned: DVector::zeros(2 * n),
+                out: ControlOutput::default(),
             },
             saturated: vec![false; n],
             last_time_usec: 0,
@@ -1034,11 +1040,9 @@ impl Core {
                     saturated: &self.saturated,
                     dt_s,
                 };
-                let stepped = self.controller.step(&input);
-                self.law_inputs = law;
-                match stepped {
-                    Ok(o) => {
-                        let mut tau = o.tau_body;
+                let command = match self.controller.step_into(&input, &mut law.out) {
+                    Ok(()) => {
+                        let tau = &mut law.out.tau_body;
                         if let Target::Surface { .. } = hold {
                             // SURFACE: no horizontal thrust and no yaw; depth (if controlled)
                             // ascends under the law.
@@ -1048,26 +1052,30 @@ impl Core {
                                 }
                             }
                         }
-                        tau
+                        self.finish(time_usec, tau)
                     }
                     Err(e) => {
                         tracing::error!("control step refused its inputs: {e}; zero thrust");
-                        DVector::zeros(n)
+                        self.finish(time_usec, &DVector::zeros(n))
                     }
-                }
+                };
+                self.law_inputs = law;
+                return command;
             }
         };
         self.finish(time_usec, &tau)
     }
 
     fn finish(&mut self, time_usec: u64, tau: &DVector<f64>) -> ThrusterCommand {
-        let alloc: Allocation = self.allocator.allocate(tau);
+        self.allocator.allocate_into(tau, &mut self.alloc);
+        let alloc = &mut self.alloc;
         if alloc.fault.is_some() {
             self.allocation_faults += 1;
         }
-        // moved, not cloned: `alloc` is used only for its commands below
-        self.saturated = alloc.saturated_dofs;
-        self.tau_applied = alloc.achieved_tau;
+        // swapped, not cloned: `alloc` is used only for its commands below, and its next
+        // call refills both vectors
+        std::mem::swap(&mut self.saturated, &mut alloc.saturated_dofs);
+        std::mem::swap(&mut self.tau_applied, &mut alloc.achieved_tau);
         let mut controls = [0.0f32; 8];
         let healthy = self.config.vehicle.thrusters.iter().map(|t| t.healthy);
         for ((c, v), ok) in controls.iter_mut().zip(alloc.commands.iter()).zip(healthy) {
