@@ -887,9 +887,10 @@ fn stage_costs(armed: bool) {
         let t2 = Instant::now();
         let cmd = s.command.expect("one command per sample");
         let msg = convert::set_actuator_control_target(&cmd, 1, 197).expect("finite");
-        let bytes = encoder.encode(&msg);
+        // As the daemon's vehicle link sends: from the encoder's stack buffer.
+        let len = encoder.encode_with(&msg, |bytes| std::hint::black_box(bytes).len());
         let t3 = Instant::now();
-        sink += bytes.len() + s.out.len();
+        sink += len + s.out.len();
         if i >= 500 {
             dec.push(t1 - t0);
             step.push(t2 - t1);
@@ -928,7 +929,7 @@ fn stage_costs(armed: bool) {
         &c,
     );
     line(
-        "encode (convert::set_actuator_control_target + Encoder)",
+        "encode (convert::set_actuator_control_target + Encoder::encode_with)",
         &e,
     );
 }

@@ -184,8 +184,9 @@ impl MavlinkLink {
         };
         match convert::set_actuator_control_target(cmd, sys, comp) {
             Ok(msg) => {
-                let bytes = lock(&self.encoder).encode(&msg);
-                let _ = self.endpoint.send_to(&bytes, addr);
+                // Sent from the encoder's stack buffer, under its lock (sequence order).
+                let _ = lock(&self.encoder)
+                    .encode_with(&msg, |bytes| self.endpoint.send_to(bytes, addr));
             }
             Err(e) => tracing::error!("refusing to send a thruster command: {e}"),
         }

@@ -567,11 +567,17 @@ impl Encoder {
     }
 
     pub fn encode(&mut self, msg: &MavMessage) -> Vec<u8> {
+        self.encode_with(msg, <[u8]>::to_vec)
+    }
+
+    /// [`encode`](Self::encode) handing the frame's bytes to `f` from the stack (the vehicle
+    /// link's per-sample send: no allocation).
+    pub fn encode_with<R>(&mut self, msg: &MavMessage, f: impl FnOnce(&[u8]) -> R) -> R {
         let mut payload = [0u8; MAX_PAYLOAD_LEN];
         // `ser` applies the MAVLink 2 trailing-zero truncation (at least one byte stays).
         let n = msg.ser(MavlinkVersion::V2, &mut payload);
         let id = msg.message_id();
-        self.frame(id, MavMessage::extra_crc(id), &payload[..n])
+        self.frame_with(id, MavMessage::extra_crc(id), &payload[..n], f)
     }
 
     pub fn encode_outgoing(&mut self, out: &Outgoing) -> Vec<u8> {
@@ -617,6 +623,16 @@ impl Encoder {
     }
 
     fn frame(&mut self, id: u32, crc_extra: u8, payload: &[u8]) -> Vec<u8> {
+        self.frame_with(id, crc_extra, payload, <[u8]>::to_vec)
+    }
+
+    fn frame_with<R>(
+        &mut self,
+        id: u32,
+        crc_extra: u8,
+        payload: &[u8],
+        f: impl FnOnce(&[u8]) -> R,
+    ) -> R {
         let n = payload.len().min(MAX_PAYLOAD_LEN);
         let id_bytes = id.to_le_bytes();
         let flags = if self.signing.is_some() {
@@ -643,11 +659,11 @@ impl Encoder {
         buf[crc_at..crc_at + CRC_LEN].copy_from_slice(&crc.to_le_bytes());
         self.seq = self.seq.wrapping_add(1);
         match &self.signing {
-            None => buf[..crc_at + CRC_LEN].to_vec(),
+            None => f(&buf[..crc_at + CRC_LEN]),
             Some((signing, link_id)) => {
                 let mut raw = MAVLinkV2MessageRaw::from_bytes_unparsed(buf);
                 signing.sign(&mut raw, *link_id);
-                raw.raw_bytes().to_vec()
+                f(raw.raw_bytes())
             }
         }
     }
