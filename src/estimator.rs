@@ -69,7 +69,7 @@ pub enum EstimatorError {
 }
 
 /// One position/heading sample (NED, in the order of `dofs`).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Measurement {
     pub time_usec: u64,
     /// Positions (m) and heading (rad).

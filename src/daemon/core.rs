@@ -137,6 +137,13 @@ pub struct Step {
     pub out: Vec<GcsOut>,
 }
 
+/// The sample's measurement, in buffers reused from sample to sample.
+#[derive(Default)]
+struct MeasurementBuf {
+    meas: Measurement,
+    spare_variance: Option<DVector<f64>>,
+}
+
 /// What the control law reads and writes each sample, in buffers reused from sample to
 /// sample.
 #[derive(Default)]
@@ -171,6 +178,7 @@ pub struct Core {
     tau_applied: DVector<f64>,
     /// The control step's reference and estimate, kept between samples (no allocation).
     law_inputs: LawInputs,
+    measurement_buf: MeasurementBuf,
     saturated: Vec<bool>,
     last_time_usec: u64,
     thruster_count: usize,
@@ -342,6 +350,7 @@ impl Core {
                 x_hat_ned: DVector::zeros(2 * n),
                 out: ControlOutput::default(),
             },
+            measurement_buf: MeasurementBuf::default(),
             saturated: vec![false; n],
             last_time_usec: 0,
             thruster_count,
@@ -552,10 +561,23 @@ impl Core {
         }
     }
 
-    fn measurement(&self, o: &Odometry) -> Measurement {
+    /// The controlled DOFs of `o` into `buf.meas`: the pose, and the per-axis variance only
+    /// when every axis reports one > 0 (else the design's Vd applies). The vectors are
+    /// reused (a variance vector not needed this time waits in `buf.spare_variance`).
+    fn measurement_into(&self, o: &Odometry, buf: &mut MeasurementBuf) {
         let n = self.dofs.len();
-        let mut y = DVector::zeros(n);
-        let mut var = Some(DVector::zeros(n));
+        let m = &mut buf.meas;
+        m.time_usec = o.time_usec;
+        if m.y.len() != n {
+            m.y = DVector::zeros(n);
+        }
+        let mut var = m
+            .variance
+            .take()
+            .or_else(|| buf.spare_variance.take())
+            .filter(|v| v.len() == n)
+            .unwrap_or_else(|| DVector::zeros(n));
+        let mut every_axis = true;
         for (i, d) in self.dofs.iter().enumerate() {
             let (value, v) = match d {
                 Dof::X => (o.position_ned_m.x, o.position_variance_m2.map(|p| p.x)),
@@ -565,16 +587,16 @@ impl Core {
                 Dof::Pitch => (o.pitch_rad, None),
                 Dof::Yaw => (o.yaw_rad, o.yaw_variance_rad2),
             };
-            y[i] = value;
-            match (v, var.as_mut()) {
-                (Some(v), Some(acc)) if v > 0.0 => acc[i] = v,
-                _ => var = None,
+            m.y[i] = value;
+            match v {
+                Some(v) if v > 0.0 => var[i] = v,
+                _ => every_axis = false,
             }
         }
-        Measurement {
-            time_usec: o.time_usec,
-            y,
-            variance: var,
+        if every_axis {
+            m.variance = Some(var);
+        } else {
+            buf.spare_variance = Some(var);
         }
     }
 
@@ -595,15 +617,18 @@ impl Core {
         send: impl FnOnce(&ThrusterCommand),
     ) -> Step {
         let t = self.t(now);
-        let meas = self.measurement(o);
+        // Taken out for the sample (the vectors stay allocated) and put back at its end.
+        let mut mbuf = std::mem::take(&mut self.measurement_buf);
+        self.measurement_into(o, &mut mbuf);
+        let meas = &mbuf.meas;
         let mut out = Vec::new();
         let result = if self.check_frozen(o, &mut out) {
             Err(None)
-        } else if let Some(e) = self.stage1_gate(&meas) {
+        } else if let Some(e) = self.stage1_gate(meas) {
             Err(Some(e))
         } else {
             self.filter
-                .step_deferred(&meas, &self.tau_applied)
+                .step_deferred(meas, &self.tau_applied)
                 .map_err(Some)
         };
         self.gate_outcome(&result, &mut out);
@@ -628,8 +653,9 @@ impl Core {
         if o.time_usec > self.last_time_usec || !fused {
             self.last_time_usec = self.last_time_usec.max(o.time_usec);
         }
-        let y = fused.then_some(meas.y);
-        let command = self.control(now, o.time_usec, y.as_ref(), steps as f64 * self.dt_s);
+        let y = fused.then_some(&meas.y);
+        let command = self.control(now, o.time_usec, y, steps as f64 * self.dt_s);
+        self.measurement_buf = mbuf;
         send(&command);
         self.filter.finish(&self.tau_applied);
         out.append(&mut self.pending_texts);
