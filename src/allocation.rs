@@ -209,9 +209,7 @@ impl Allocator {
         out.commands.resize(m, 0.0);
         out.saturated_dofs.clear();
         out.saturated_dofs.resize(n, false);
-        if out.achieved_tau.len() != n {
-            out.achieved_tau = DVector::zeros(n);
-        }
+        crate::control::ensure_len(&mut out.achieved_tau, n);
         out.achieved_tau.fill(0.0);
         let fault = if tau.len() != n {
             Some(AllocationFault::WrongLength {

@@ -347,11 +347,8 @@ impl KalmanFilter {
 
     /// [`state_ned`](Self::state_ned) into `out` (2n).
     pub fn state_ned_into(&self, out: &mut DVector<f64>) {
-        if out.len() == self.x.len() {
-            out.copy_from(&self.x);
-        } else {
-            *out = self.x.clone();
-        }
+        crate::control::ensure_len(out, self.x.len());
+        out.copy_from(&self.x);
         self.layout.wrap_angles(out);
     }
 

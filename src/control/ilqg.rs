@@ -65,24 +65,11 @@ impl IlqgLaw {
         &self.ke
     }
 
-    /// u = -Kx err - Ke e, with err = x - x_ref (2n) and e (n), both body-aligned.
-    pub fn output(&self, err_body: &DVector<f64>, e_body: &DVector<f64>) -> DVector<f64> {
-        let mut u = DVector::zeros(self.kx.nrows());
-        self.output_into(err_body, e_body, &mut u);
-        u
-    }
-
-    /// [`output`](Self::output) into `u` (resized to n if it differs).
-    pub fn output_into(
-        &self,
-        err_body: &DVector<f64>,
-        e_body: &DVector<f64>,
-        u: &mut DVector<f64>,
-    ) {
-        if u.len() != self.kx.nrows() {
-            *u = DVector::zeros(self.kx.nrows());
-        }
-        // u = -Kx err - Ke e, accumulated in one vector
+    /// u = -Kx err - Ke e into `u` (n), with err = x - x_ref (2n) and e (n), both
+    /// body-aligned.
+    pub fn output(&self, err_body: &DVector<f64>, e_body: &DVector<f64>, u: &mut DVector<f64>) {
+        super::ensure_len(u, self.kx.nrows());
+        // accumulated in one vector
         u.gemv(-1.0, &self.kx, err_body, 0.0);
         u.gemv(-1.0, &self.ke, e_body, 1.0);
     }
@@ -123,18 +110,9 @@ impl LqgLaw {
         &self.k0
     }
 
-    /// u = -K0 err, err = x - x_ref body-aligned (2n).
-    pub fn output(&self, err_body: &DVector<f64>) -> DVector<f64> {
-        let mut u = DVector::zeros(self.k0.nrows());
-        self.output_into(err_body, &mut u);
-        u
-    }
-
-    /// [`output`](Self::output) into `u` (resized to n if it differs).
-    pub fn output_into(&self, err_body: &DVector<f64>, u: &mut DVector<f64>) {
-        if u.len() != self.k0.nrows() {
-            *u = DVector::zeros(self.k0.nrows());
-        }
+    /// u = -K0 err into `u` (n), err = x - x_ref body-aligned (2n).
+    pub fn output(&self, err_body: &DVector<f64>, u: &mut DVector<f64>) {
+        super::ensure_len(u, self.k0.nrows());
         u.gemv(-1.0, &self.k0, err_body, 0.0);
     }
 }
@@ -150,14 +128,21 @@ mod tests {
         let err = DVector::from_vec(vec![0.3, -0.2, 0.1, 0.05, 0.0, -0.01]);
         let u = DVector::from_vec(vec![120.0, -40.0, 33.0]);
         let e = law.integral_for_output(&u, &err).unwrap();
-        assert!((law.output(&err, &e) - u).norm() < 1e-9);
+        let mut out = DVector::zeros(3);
+        law.output(&err, &e, &mut out);
+        assert!((out - u).norm() < 1e-9);
     }
 
     #[test]
     fn ke_sign_pushes_against_a_positive_integral() {
         // e = int(ref - y) > 0 means the vehicle sat short of the setpoint: push forward.
         let law = IlqgLaw::new(paper::kx(), paper::ke()).unwrap();
-        let u = law.output(&DVector::zeros(6), &DVector::from_vec(vec![1.0, 0.0, 0.0]));
+        let mut u = DVector::zeros(3);
+        law.output(
+            &DVector::zeros(6),
+            &DVector::from_vec(vec![1.0, 0.0, 0.0]),
+            &mut u,
+        );
         assert!(u[0] > 0.0);
     }
 

@@ -95,6 +95,14 @@ pub struct ControlInput<'a> {
     pub dt_s: f64,
 }
 
+/// Makes `v` an n-vector for an `_into` call to overwrite: reallocated (zeros) only when its
+/// length differs, so a buffer reused sample after sample is allocated once.
+pub(crate) fn ensure_len(v: &mut DVector<f64>, n: usize) {
+    if v.len() != n {
+        *v = DVector::zeros(n);
+    }
+}
+
 /// Outputs of one control step.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ControlOutput {
@@ -349,20 +357,17 @@ impl Controller {
         match self.mode {
             ControlMode::Ilqg => {
                 self.e_ilqg.body_into(&self.layout, psi, &mut w.e_body);
-                self.ilqg.output_into(err_b, &w.e_body, demand);
+                self.ilqg.output(err_b, &w.e_body, demand);
             }
-            ControlMode::Lqg => self.lqg.output_into(err_b, demand),
+            ControlMode::Lqg => self.lqg.output(err_b, demand),
             ControlMode::Pid => {
                 self.e_pid.body_into(&self.layout, psi, &mut w.e_body);
-                self.pid.output_into(err_b, &w.e_body, demand);
+                self.pid.output(err_b, &w.e_body, demand);
             }
         }
         let tau = &mut out.tau_body;
-        if tau.len() == n {
-            tau.copy_from(demand);
-        } else {
-            *tau = demand.clone();
-        }
+        ensure_len(tau, n);
+        tau.copy_from(demand);
         let clipped = &mut out.clipped;
         clipped.clear();
         clipped.resize(n, false);

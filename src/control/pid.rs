@@ -42,24 +42,11 @@ impl PidLaw {
         self.kp.len()
     }
 
-    /// u from err = x - x_ref (2n, body-aligned) and e = int(ref - y) (n, body-aligned).
-    pub fn output(&self, err_body: &DVector<f64>, e_body: &DVector<f64>) -> DVector<f64> {
-        let mut u = DVector::zeros(self.n());
-        self.output_into(err_body, e_body, &mut u);
-        u
-    }
-
-    /// [`output`](Self::output) into `u` (resized to n if it differs).
-    pub fn output_into(
-        &self,
-        err_body: &DVector<f64>,
-        e_body: &DVector<f64>,
-        u: &mut DVector<f64>,
-    ) {
+    /// u into `u` (n) from err = x - x_ref (2n, body-aligned) and e = int(ref - y) (n,
+    /// body-aligned).
+    pub fn output(&self, err_body: &DVector<f64>, e_body: &DVector<f64>, u: &mut DVector<f64>) {
         let n = self.n();
-        if u.len() != n {
-            *u = DVector::zeros(n);
-        }
+        super::ensure_len(u, n);
         for (i, ui) in u.iter_mut().enumerate() {
             *ui = -self.kp[i] * err_body[i] - self.kd[i] * err_body[n + i] + self.ki[i] * e_body[i];
         }
@@ -94,11 +81,13 @@ mod tests {
         .unwrap();
         // 1 m short of the setpoint in x, moving at 0.1 m/s toward it.
         let err = DVector::from_vec(vec![-1.0, 0.0, 0.0, -0.1, 0.0, 0.0]);
-        let u = pid.output(&err, &DVector::from_vec(vec![0.5, 0.0, 0.0]));
+        let mut u = DVector::zeros(3);
+        pid.output(&err, &DVector::from_vec(vec![0.5, 0.0, 0.0]), &mut u);
         assert!((u[0] - (300.0 + 90.0 + 10.0)).abs() < 1e-9);
         let want = DVector::from_vec(vec![-50.0, 10.0, 7.0]);
         let e = pid.integral_for_output(&want, &err);
-        assert!((pid.output(&err, &e) - want).norm() < 1e-9);
+        pid.output(&err, &e, &mut u);
+        assert!((u - want).norm() < 1e-9);
         assert!(PidLaw::new(&[1.0], &[1.0, 2.0], &[1.0]).is_err());
         assert!(PidLaw::new(&[-1.0], &[1.0], &[1.0]).is_err());
     }

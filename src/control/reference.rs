@@ -169,11 +169,8 @@ impl ReferenceModel {
     /// [`state`](Self::state) into `out` (its vectors resized to n if they differ).
     pub fn state_into(&self, out: &mut RefState) {
         let fill = |dst: &mut DVector<f64>, src: &DVector<f64>| {
-            if dst.len() == src.len() {
-                dst.copy_from(src);
-            } else {
-                *dst = src.clone();
-            }
+            super::ensure_len(dst, src.len());
+            dst.copy_from(src);
         };
         fill(&mut out.position, &self.x);
         self.layout.wrap_angles(&mut out.position);
