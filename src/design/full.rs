@@ -5,11 +5,13 @@ use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
 use super::DesignError;
-use super::gains::{dlqe, dlqr, lqe, lqr};
+use super::gains::{Dlqe, Dlqr, Lqe, Lqr, dlqe, dlqr, lqe, lqr};
 use super::json::mat;
 use super::lyapunov::dlyap;
 use crate::config::Dof;
-use crate::model::{LinearModel, ModelError, augment_integral, check_psd, check_spd, zoh};
+use crate::model::{
+    Augmented, LinearModel, ModelError, Zoh, augment_integral, check_psd, check_spd, zoh,
+};
 
 /// Everything a design needs, per controlled DOF (n of them, in `dofs` order).
 #[derive(Debug, Clone, PartialEq)]
@@ -309,50 +311,105 @@ fn closed_loop_cov(
     Ok(sig.view((0, 0), (nx, nx)).into_owned())
 }
 
-/// Full integral-LQG design (REPORT sec. 5): continuous CARE/Kalman, exact ZOH, DARE
-/// regulator and filter, and the predicted stationary RMS of the implemented discrete loop.
-pub fn design_full(spec: &DesignSpec) -> Result<Design, DesignError> {
-    let n = spec.dofs.len();
-    if n == 0 {
-        return Err(DesignError::NoDofs);
-    }
-    for (i, d) in spec.dofs.iter().enumerate() {
-        if spec.dofs[..i].contains(d) {
-            return Err(DesignError::DuplicateDof { dof: d.name() });
+/// The validated inputs of a design: the model of eq. 3-4, its integral augmentation
+/// (eq. 12) and the weights and noise covariances the solves take.
+pub(super) struct Inputs {
+    pub model: LinearModel,
+    pub aug: Augmented,
+    /// blockdiag(Q, Qe).
+    pub q_aug: DMatrix<f64>,
+    /// Process noise intensity dt I.
+    pub w: DMatrix<f64>,
+    /// Measurement noise covariance per sample, diag(measurement_std^2).
+    pub vd: DMatrix<f64>,
+    /// Measurement noise intensity Vd dt.
+    pub v: DMatrix<f64>,
+}
+
+impl Inputs {
+    pub(super) fn new(spec: &DesignSpec) -> Result<Self, DesignError> {
+        let n = spec.dofs.len();
+        if n == 0 {
+            return Err(DesignError::NoDofs);
         }
+        for (i, d) in spec.dofs.iter().enumerate() {
+            if spec.dofs[..i].contains(d) {
+                return Err(DesignError::DuplicateDof { dof: d.name() });
+            }
+        }
+        let dt = spec.dt_s;
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(ModelError::NonPositiveStep { dt_s: dt }.into());
+        }
+        let model = LinearModel::new(&spec.m, &spec.d, &spec.disturbance_std)?;
+        check_std("measurement_std", &spec.measurement_std, n, true)?;
+        check_psd("Q", &spec.q, 2 * n).map_err(ModelError::from)?;
+        check_psd("Qe", &spec.qe, n).map_err(ModelError::from)?;
+        check_spd("R", &spec.r, n).map_err(ModelError::from)?;
+        let aug = augment_integral(&model.a, &model.b, &model.c).map_err(ModelError::from)?;
+        let q_aug = block_diag(&spec.q, &spec.qe);
+        let w = DMatrix::identity(n, n) * dt;
+        let vd = DMatrix::from_diagonal(&spec.measurement_std.map(|s| s * s));
+        let v = &vd * dt;
+        Ok(Self {
+            model,
+            aug,
+            q_aug,
+            w,
+            vd,
+            v,
+        })
     }
-    let dt = spec.dt_s;
-    if !(dt.is_finite() && dt > 0.0) {
-        return Err(ModelError::NonPositiveStep { dt_s: dt }.into());
-    }
-    let model = LinearModel::new(&spec.m, &spec.d, &spec.disturbance_std)?;
-    check_std("measurement_std", &spec.measurement_std, n, true)?;
-    check_psd("Q", &spec.q, 2 * n).map_err(ModelError::from)?;
-    check_psd("Qe", &spec.qe, n).map_err(ModelError::from)?;
-    check_spd("R", &spec.r, n).map_err(ModelError::from)?;
+}
+
+/// Every solve of the design, before assembly into [`Design`].
+pub(super) struct Solved {
+    /// Continuous integral regulator (eq. 14-15 on the augmented plant).
+    pub reg: Lqr,
+    /// Continuous plain regulator.
+    pub plain: Lqr,
+    /// Continuous Kalman filter (eq. 9-11).
+    pub kf: Lqe,
+    /// ZOH of the augmented plant.
+    pub z: Zoh,
+    /// Discrete integral regulator.
+    pub dreg: Dlqr,
+    /// Discrete plain regulator.
+    pub dplain: Dlqr,
+    /// Per-step process noise covariance on x.
+    pub wd: DMatrix<f64>,
+    /// Discrete Kalman filter.
+    pub dkf: Dlqe,
+    /// Stationary covariance of x, integral loop.
+    pub sx: DMatrix<f64>,
+    /// Stationary covariance of x, plain loop.
+    pub sx_plain: DMatrix<f64>,
+}
+
+/// Every solve on the whole problem (any coupling between DOFs).
+fn solve_whole(spec: &DesignSpec, inp: &Inputs) -> Result<Solved, DesignError> {
+    let n = spec.dofs.len();
     let nx = 2 * n;
-    let aug = augment_integral(&model.a, &model.b, &model.c).map_err(ModelError::from)?;
-    let q_aug = block_diag(&spec.q, &spec.qe);
-    let w = DMatrix::identity(n, n) * dt;
-    let vd = DMatrix::from_diagonal(&spec.measurement_std.map(|s| s * s));
-    let v = &vd * dt;
+    let dt = spec.dt_s;
+    let (model, aug) = (&inp.model, &inp.aug);
     let ric = |stage: &'static str| move |source| DesignError::Riccati { stage, source };
 
     // continuous
-    let reg = lqr(&aug.a_aug, &aug.b_aug, &q_aug, &spec.r)
+    let reg = lqr(&aug.a_aug, &aug.b_aug, &inp.q_aug, &spec.r)
         .map_err(ric("continuous integral regulator"))?;
     let plain =
         lqr(&model.a, &model.b, &spec.q, &spec.r).map_err(ric("continuous plain regulator"))?;
-    let kf = lqe(&model.a, &model.bw, &model.c, &w, &v).map_err(ric("continuous Kalman filter"))?;
+    let kf = lqe(&model.a, &model.bw, &model.c, &inp.w, &inp.v)
+        .map_err(ric("continuous Kalman filter"))?;
 
     // discrete: one ZOH of the augmented plant; its top-left block is the plant's ZOH
     // (A_aug is block lower triangular).
     let z = zoh(&aug.a_aug, &aug.b_aug, dt)?;
     let ad = z.ad.view((0, 0), (nx, nx)).into_owned();
     let bd = z.bd.view((0, 0), (nx, n)).into_owned();
-    let qd = &q_aug * dt;
     let rd = &spec.r * dt;
-    let dreg = dlqr(&z.ad, &z.bd, &qd, &rd).map_err(ric("discrete integral regulator"))?;
+    let dreg =
+        dlqr(&z.ad, &z.bd, &(&inp.q_aug * dt), &rd).map_err(ric("discrete integral regulator"))?;
     let dplain = dlqr(&ad, &bd, &(&spec.q * dt), &rd).map_err(ric("discrete plain regulator"))?;
     // Gw of ZOH(A, Bw) is Bd diag(disturbance_std) because Bw = B diag(disturbance_std).
     let mut gw = bd.clone();
@@ -361,20 +418,65 @@ pub fn design_full(spec: &DesignSpec) -> Result<Design, DesignError> {
     }
     let mut wd = &gw * gw.transpose();
     super::linalg::symmetrize(&mut wd);
-    let dkf = dlqe(&ad, &model.c, &wd, &vd).map_err(ric("discrete Kalman filter"))?;
+    let dkf = dlqe(&ad, &model.c, &wd, &inp.vd).map_err(ric("discrete Kalman filter"))?;
 
     // predicted stationary covariance of the implemented loop
     let kx = dreg.k.view((0, 0), (n, nx)).into_owned();
     let ke = dreg.k.view((0, nx), (n, n)).into_owned();
     let lyp = |stage: &'static str| move |source| DesignError::Lyapunov { stage, source };
-    let sx = closed_loop_cov(&ad, &bd, &model.c, &wd, &vd, &kx, Some(&ke), &dkf.l, dt)
+    let sx = closed_loop_cov(&ad, &bd, &model.c, &wd, &inp.vd, &kx, Some(&ke), &dkf.l, dt)
         .map_err(lyp("integral LQG closed loop"))?;
-    let sx_plain = closed_loop_cov(&ad, &bd, &model.c, &wd, &vd, &dplain.k, None, &dkf.l, dt)
-        .map_err(lyp("plain LQG closed loop"))?;
-    let detail = rms_from_cov(&spec.dofs, &sx);
-    let l_predictor = &ad * &dkf.l;
+    let sx_plain = closed_loop_cov(
+        &ad, &bd, &model.c, &wd, &inp.vd, &dplain.k, None, &dkf.l, dt,
+    )
+    .map_err(lyp("plain LQG closed loop"))?;
+    Ok(Solved {
+        reg,
+        plain,
+        kf,
+        z,
+        dreg,
+        dplain,
+        wd,
+        dkf,
+        sx,
+        sx_plain,
+    })
+}
 
-    Ok(Design {
+/// Full integral-LQG design (REPORT sec. 5): continuous CARE/Kalman, exact ZOH, DARE
+/// regulator and filter, and the predicted stationary RMS of the implemented discrete loop.
+///
+/// When every DOF is its own problem (M, D, Q, Qe and R link no two DOFs, as for the shipped
+/// vehicles) the solves run per DOF on stack arrays (`per_dof`, about ten times faster);
+/// any coupling, and any per-DOF solve that does not pass its checks outright, takes the
+/// general path, which alone decides and names errors. Both give the same design to
+/// rounding (`tests.rs` compares them).
+pub fn design_full(spec: &DesignSpec) -> Result<Design, DesignError> {
+    let inp = Inputs::new(spec)?;
+    let solved = match super::per_dof::solve(spec, &inp) {
+        Some(s) => s,
+        None => solve_whole(spec, &inp)?,
+    };
+    Ok(assemble(spec, inp, solved))
+}
+
+/// [`design_full`] on the general path only (for comparing the two).
+#[cfg(test)]
+pub(super) fn design_full_whole(spec: &DesignSpec) -> Result<Design, DesignError> {
+    let inp = Inputs::new(spec)?;
+    let solved = solve_whole(spec, &inp)?;
+    Ok(assemble(spec, inp, solved))
+}
+
+fn assemble(spec: &DesignSpec, inp: Inputs, s: Solved) -> Design {
+    let dt = spec.dt_s;
+    let n = spec.dofs.len();
+    let nx = 2 * n;
+    let detail = rms_from_cov(&spec.dofs, &s.sx);
+    let l_predictor = s.z.ad.view((0, 0), (nx, nx)) * &s.dkf.l;
+    let (model, aug) = (inp.model, inp.aug);
+    Design {
         dt_s: dt,
         plant: Plant {
             m: model.m,
@@ -388,30 +490,30 @@ pub fn design_full(spec: &DesignSpec) -> Result<Design, DesignError> {
             q: spec.q.clone(),
             qe: spec.qe.clone(),
             r: spec.r.clone(),
-            w,
-            v,
+            w: inp.w,
+            v: inp.v,
         },
         continuous: ContinuousDesign {
             a_aug: aug.a_aug,
             b_aug: aug.b_aug,
-            k: reg.k,
-            p: reg.s,
-            l: kf.l,
-            s: kf.p,
-            poles_regulator: reg.poles,
-            poles_estimator: kf.poles,
+            k: s.reg.k,
+            p: s.reg.s,
+            l: s.kf.l,
+            s: s.kf.p,
+            poles_regulator: s.reg.poles,
+            poles_estimator: s.kf.poles,
         },
         discrete: DiscreteDesign {
-            ad: z.ad,
-            bd: z.bd,
-            qd,
-            rd,
-            k: dreg.k,
-            wd,
-            vd,
-            l: dkf.l,
-            poles_regulator: dreg.poles,
-            poles_estimator: dkf.poles,
+            ad: s.z.ad,
+            bd: s.z.bd,
+            qd: &inp.q_aug * dt,
+            rd: &spec.r * dt,
+            k: s.dreg.k,
+            wd: s.wd,
+            vd: inp.vd,
+            l: s.dkf.l,
+            poles_regulator: s.dreg.poles,
+            poles_estimator: s.dkf.poles,
         },
         predicted: Predicted {
             rms_position_m: detail.rms_position_m,
@@ -419,20 +521,20 @@ pub fn design_full(spec: &DesignSpec) -> Result<Design, DesignError> {
         },
         extra: DesignExtra {
             dofs: spec.dofs.clone(),
-            k_plain_continuous: plain.k,
-            poles_regulator_plain_continuous: plain.poles,
-            k_plain_discrete: dplain.k,
-            poles_regulator_plain_discrete: dplain.poles,
-            p_discrete: dreg.s,
-            predicted_plain_lqg: rms_from_cov(&spec.dofs, &sx_plain),
-            floor_apriori: rms_from_cov(&spec.dofs, &dkf.p_prior),
-            s_pred: dkf.p_prior,
-            s_post: dkf.p_post,
+            k_plain_continuous: s.plain.k,
+            poles_regulator_plain_continuous: s.plain.poles,
+            k_plain_discrete: s.dplain.k,
+            poles_regulator_plain_discrete: s.dplain.poles,
+            p_discrete: s.dreg.s,
+            predicted_plain_lqg: rms_from_cov(&spec.dofs, &s.sx_plain),
+            floor_apriori: rms_from_cov(&spec.dofs, &s.dkf.p_prior),
+            s_pred: s.dkf.p_prior,
+            s_post: s.dkf.p_post,
             l_predictor,
             predicted_detail: detail,
-            sigma_x: sx,
+            sigma_x: s.sx,
         },
-    })
+    }
 }
 
 /// Setpoint step metrics of the discrete law on the linear discrete plant, exact state.

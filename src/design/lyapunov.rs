@@ -16,7 +16,7 @@ use super::linalg::{
     Cols, LuWork, add_identity, components, eigenvalues, gemm, mul, nonzeros, scatter, select,
     spectral_abscissa, spectral_radius, symmetrize, transpose_into,
 };
-use super::small;
+use super::small::{self, Sq};
 use crate::model::{MatrixError, check_square};
 
 /// Largest accepted relative residual of a Lyapunov solution.
@@ -87,7 +87,11 @@ fn smith(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
 
 /// [`smith`] for N <= 6 (a split problem's block) in stack arrays: the same step and test.
 fn smith_small<const N: usize>(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let (mut ak, mut x) = (small::from_dm::<N>(a), small::from_dm::<N>(q));
+    smith_core(small::from_dm::<N>(a), small::from_dm::<N>(q)).map(|x| small::to_dm(&x))
+}
+
+/// The squared Smith iteration of [`smith`] on stack arrays.
+fn smith_core<const N: usize>(mut ak: Sq<N>, mut x: Sq<N>) -> Option<Sq<N>> {
     for _ in 0..MAX_DOUBLING {
         let inc = small::mul(&small::mul(&ak, &x), &small::transpose(&ak));
         small::add_assign(&mut x, &inc);
@@ -96,11 +100,51 @@ fn smith_small<const N: usize>(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMa
             return None;
         }
         if dn <= DOUBLING_TOL * xn {
-            return Some(small::to_dm(&x));
+            return Some(x);
         }
         ak = small::mul(&ak, &ak);
     }
     None
+}
+
+/// [`dlyap`] for one block of N states on stack arrays (a per-DOF closed loop of
+/// `super::per_dof`): the shifted Smith iteration of [`stein`] and the same residual test.
+/// `None` on any failure; the caller then solves the whole equation with [`dlyap`], which
+/// names the error.
+pub(crate) fn dlyap_small<const N: usize>(a: &Sq<N>, q: &Sq<N>) -> Option<Sq<N>> {
+    let mut ami = *a;
+    small::add_identity(&mut ami, -1.0);
+    let gamma = 0.5 * small::norm(&ami) / (N.max(1) as f64).sqrt();
+    let shifted = if gamma > 1e-12 && gamma < 1.0 {
+        let alpha = (1.0 - gamma) / (1.0 + gamma);
+        let mut e = small::scale(a, -alpha);
+        small::add_identity(&mut e, 1.0);
+        small::inverse(&e).and_then(|einv| {
+            let mut am = *a;
+            small::add_identity(&mut am, -alpha);
+            let psi = small::mul(&am, &einv);
+            let mut qs = small::mul(&small::mul(&einv, q), &small::transpose(&einv));
+            qs = small::scale(&qs, 1.0 - alpha * alpha);
+            small::symmetrize(&mut qs);
+            (small::finite(&psi) && small::finite(&qs)).then_some((psi, qs))
+        })
+    } else {
+        None
+    };
+    let x = match shifted {
+        Some((psi, qs)) => smith_core(psi, qs)?,
+        None => smith_core(*a, *q)?,
+    };
+    let axa = small::mul(&small::mul(a, &x), &small::transpose(a));
+    let mut res = small::sub(&axa, &x);
+    small::add_assign(&mut res, q);
+    let scale = small::norm(&axa) + small::norm(&x) + small::norm(q);
+    let relative = if scale > 0.0 {
+        small::norm(&res) / scale
+    } else {
+        0.0
+    };
+    (relative <= LYAPUNOV_RESIDUAL_TOL).then_some(x)
 }
 
 /// Smith on the Moebius-shifted Stein equation: with E = I - alpha A and

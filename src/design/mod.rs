@@ -15,6 +15,7 @@ mod gains;
 pub mod json;
 mod linalg;
 mod lyapunov;
+mod per_dof;
 mod riccati;
 mod small;
 

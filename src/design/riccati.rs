@@ -22,7 +22,7 @@ use super::linalg::{
     select, sort_poles, spectral_abscissa, spectral_radius, symmetrize, transpose_into,
 };
 use super::lyapunov::{dlyap_raw, lyap_raw};
-use super::small;
+use super::small::{self, Col, Sq};
 use crate::model::{MatrixError, check_finite, check_psd, check_shape, check_spd, check_square};
 
 /// Largest accepted relative residual of a Riccati solution.
@@ -207,17 +207,24 @@ fn sda_small<const N: usize>(
     g: &DMatrix<f64>,
     h: &DMatrix<f64>,
 ) -> Result<(DMatrix<f64>, usize), RiccatiError> {
-    let (mut a, mut g, mut h) = (
+    let (h, it) = sda_core(
         small::from_dm::<N>(a),
         small::from_dm::<N>(g),
         small::from_dm::<N>(h),
-    );
+    )?;
+    Ok((small::to_dm(&h), it))
+}
+
+/// The doubling of [`sda`] on stack arrays.
+fn sda_core<const N: usize>(
+    mut a: Sq<N>,
+    mut g: Sq<N>,
+    mut h: Sq<N>,
+) -> Result<(Sq<N>, usize), RiccatiError> {
     let mut last = f64::INFINITY;
     for it in 1..=MAX_DOUBLING {
         let mut w = small::mul(&g, &h);
-        for (i, col) in w.iter_mut().enumerate() {
-            col[i] += 1.0;
-        }
+        small::add_identity(&mut w, 1.0);
         let (mut y1, mut y2) = (a, g);
         if !small::solve2(w, &mut y1, &mut y2) {
             return Err(RiccatiError::Singular {
@@ -233,7 +240,7 @@ fn sda_small<const N: usize>(
         small::symmetrize(&mut h);
         let hn = small::norm(&h);
         let dn = small::norm(&dh);
-        if !(hn.is_finite() && dn.is_finite() && g.iter().flatten().all(|v| v.is_finite())) {
+        if !(hn.is_finite() && dn.is_finite() && small::finite(&g)) {
             return Err(RiccatiError::NoConvergence {
                 iterations: it,
                 relative_change: f64::INFINITY,
@@ -241,7 +248,7 @@ fn sda_small<const N: usize>(
         }
         last = if hn > 0.0 { dn / hn } else { 0.0 };
         if dn <= DOUBLING_TOL * hn {
-            return Ok((small::to_dm(&h), it));
+            return Ok((h, it));
         }
     }
     Err(RiccatiError::NoConvergence {
@@ -306,8 +313,12 @@ fn diagnose(err: RiccatiError, a: &DMatrix<f64>, b: &DMatrix<f64>, discrete: boo
 
 /// Cayley shift for the CARE: an estimate of the closed-loop spectrum's size.
 fn cayley_gamma(a: &DMatrix<f64>, g: &DMatrix<f64>, q: &DMatrix<f64>) -> f64 {
-    let n = a.nrows().max(1) as f64;
-    let s = a.norm().max((g.norm() * q.norm()).sqrt()) / n.sqrt();
+    gamma_of_norms(a.nrows(), a.norm(), g.norm(), q.norm())
+}
+
+/// [`cayley_gamma`] from n and the Frobenius norms of A, G and Q.
+fn gamma_of_norms(n: usize, an: f64, gn: f64, qn: f64) -> f64 {
+    let s = an.max((gn * qn).sqrt()) / (n.max(1) as f64).sqrt();
     if s.is_finite() && s > 1e-12 { s } else { 1.0 }
 }
 
@@ -727,4 +738,206 @@ fn accept(
         relative_residual: relative,
         iterations,
     })
+}
+
+// ---------------------------------------------------------------------------------------
+// Single-input problems of N states on stack arrays: the per-DOF blocks of a decoupled
+// design (`super::per_dof`). The same start, doubling, residual scale and stability test as
+// `solve_care` / `solve_dare`, without the Newton polish: a block whose residual after the
+// doubling is above POLISH_THRESHOLD (or that fails any step) returns `None`, and the caller
+// solves the whole problem on the general path instead, which polishes and names the error.
+// ---------------------------------------------------------------------------------------
+
+/// A stabilizing single-input Riccati solution on stack arrays.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Siso<const N: usize> {
+    /// Stabilizing solution X.
+    pub x: Sq<N>,
+    /// Gain row K (u = -K x).
+    pub k: Col<N>,
+    /// Eigenvalues of A - B K (unsorted).
+    pub poles: [Complex<f64>; N],
+}
+
+/// G = B R^-1 B^T for a scalar R as [`check_inputs`] forms it (F = B^T / sqrt(R), G = F^T F),
+/// and sqrt(R); `None` unless R > 0.
+fn siso_g<const N: usize>(b: &Col<N>, r: f64) -> Option<(Sq<N>, f64)> {
+    if !(r.is_finite() && r > 0.0) {
+        return None;
+    }
+    let l = r.sqrt();
+    let f = b.map(|v| v / l);
+    Some((small::outer(&f, &f), l))
+}
+
+/// The poles of A - B K if they lie in the stability region.
+fn siso_poles<const N: usize>(
+    a: &Sq<N>,
+    b: &Col<N>,
+    k: &Col<N>,
+    time: Time,
+) -> Option<[Complex<f64>; N]> {
+    let ev = small::eigenvalues(&small::sub(a, &small::outer(b, k)))?;
+    let stable = match time {
+        Time::Continuous => spectral_abscissa(&ev) < 0.0,
+        Time::Discrete => spectral_radius(&ev) < 1.0,
+    };
+    stable.then_some(ev)
+}
+
+/// [`care`] for a single input (R = r > 0) on stack arrays; see the section comment.
+pub(crate) fn care_siso<const N: usize>(
+    a: &Sq<N>,
+    b: &Col<N>,
+    q: &Sq<N>,
+    r: f64,
+) -> Option<Siso<N>> {
+    let (g, l) = siso_g(b, r)?;
+    let (an, gn, qn) = (small::norm(a), small::norm(&g), small::norm(q));
+    let mut gamma = gamma_of_norms(N, an, gn, qn);
+    let mut start = None;
+    for _ in 0..4 {
+        let mut ag = *a;
+        small::add_identity(&mut ag, -gamma);
+        if let Some(agi) = small::inverse(&ag) {
+            // W = A_g + G A_g^-T Q; A0 = I + 2g W^-1; G0 = 2g W^-1 G A_g^-T; H0 = 2g W^-T Q A_g^-1
+            let mut fac = ag;
+            small::add_assign(&mut fac, &small::mul(&g, &small::mul_tn(&agi, q)));
+            if let Some(wi) = small::inverse(&fac) {
+                let mut a0 = small::scale(&wi, 2.0 * gamma);
+                small::add_identity(&mut a0, 1.0);
+                let gat = small::mul(&g, &small::transpose(&agi));
+                let mut g0 = small::scale(&small::mul(&wi, &gat), 2.0 * gamma);
+                let mut h0 = small::scale(&small::mul_tn(&wi, &small::mul(q, &agi)), 2.0 * gamma);
+                small::symmetrize(&mut g0);
+                small::symmetrize(&mut h0);
+                start = Some((a0, g0, h0));
+                break;
+            }
+        }
+        gamma *= 1.618;
+    }
+    let (a0, g0, h0) = start?;
+    let (mut x, _) = sda_core(a0, g0, h0).ok()?;
+    small::symmetrize(&mut x);
+    care_siso_accept(a, b, q, &g, l, x)
+}
+
+/// The checks of [`accept`] on a single-input CARE candidate X: residual
+/// A^T X + X A - X G X + Q over [`care_residual_scale`] at most POLISH_THRESHOLD and
+/// A - B K Hurwitz, with K = R^-1 B^T X through the factor l = sqrt(R) (as `Cholesky::solve`).
+fn care_siso_accept<const N: usize>(
+    a: &Sq<N>,
+    b: &Col<N>,
+    q: &Sq<N>,
+    g: &Sq<N>,
+    l: f64,
+    x: Sq<N>,
+) -> Option<Siso<N>> {
+    let xa = small::mul(&x, a);
+    let mut res = small::transpose(&xa);
+    small::add_assign(&mut res, &xa);
+    let mut res = small::sub(&res, &small::mul(&small::mul(&x, g), &x));
+    small::add_assign(&mut res, q);
+    let xn = small::norm(&x);
+    let scale = small::norm(q) + 2.0 * small::norm(a) * xn + small::norm(g) * xn * xn;
+    let relative = if scale > 0.0 {
+        small::norm(&res) / scale
+    } else {
+        0.0
+    };
+    if relative.is_nan() || relative > POLISH_THRESHOLD {
+        return None;
+    }
+    let k = small::mul_tv(&x, b).map(|v| v / l / l);
+    let poles = siso_poles(a, b, &k, Time::Continuous)?;
+    Some(Siso { x, k, poles })
+}
+
+/// [`dare_start`] on stack arrays; `M` = 2 N (the pencil's size).
+fn dare_start_small<const N: usize, const M: usize>(
+    a: &Sq<N>,
+    g: &Sq<N>,
+    q: &Sq<N>,
+) -> (Sq<N>, Sq<N>, Sq<N>) {
+    debug_assert_eq!(M, 2 * N);
+    let plain = (*a, *g, *q);
+    let mut ami = *a;
+    small::add_identity(&mut ami, -1.0);
+    let gamma = 0.5 * gamma_of_norms(N, small::norm(&ami), small::norm(g), small::norm(q));
+    if !(gamma > 0.0 && gamma < 1.0) {
+        return plain;
+    }
+    let alpha = (1.0 - gamma) / (1.0 + gamma);
+    let (mut k, mut rhs) = ([[0.0; M]; M], [[0.0; M]; M]);
+    for c in 0..N {
+        for r in 0..N {
+            let id = if r == c { 1.0 } else { 0.0 };
+            k[c][r] = id - alpha * a[c][r];
+            k[N + c][r] = -alpha * g[c][r];
+            k[c][N + r] = alpha * q[c][r];
+            k[N + c][N + r] = id - alpha * a[r][c];
+            rhs[c][r] = a[c][r] - alpha * id;
+            rhs[N + c][r] = g[c][r];
+            rhs[c][N + r] = -q[c][r];
+            rhs[N + c][N + r] = a[r][c] - alpha * id;
+        }
+    }
+    if !small::solve(k, &mut rhs) {
+        return plain;
+    }
+    let (mut a0, mut g0, mut h0) = ([[0.0; N]; N], [[0.0; N]; N], [[0.0; N]; N]);
+    for c in 0..N {
+        for r in 0..N {
+            a0[c][r] = rhs[c][r];
+            g0[c][r] = rhs[N + c][r];
+            h0[c][r] = -rhs[c][N + r];
+        }
+    }
+    small::symmetrize(&mut g0);
+    small::symmetrize(&mut h0);
+    if small::finite(&a0) && small::finite(&g0) && small::finite(&h0) {
+        (a0, g0, h0)
+    } else {
+        plain
+    }
+}
+
+/// [`dare`] for a single input (R = r > 0) on stack arrays; `M` = 2 N. See the section
+/// comment.
+pub(crate) fn dare_siso<const N: usize, const M: usize>(
+    a: &Sq<N>,
+    b: &Col<N>,
+    q: &Sq<N>,
+    r: f64,
+) -> Option<Siso<N>> {
+    let (g, _) = siso_g(b, r)?;
+    let (a0, g0, h0) = dare_start_small::<N, M>(a, &g, q);
+    let (mut x, _) = sda_core(a0, g0, h0).ok()?;
+    small::symmetrize(&mut x);
+    // K = (R + B^T X B)^-1 B^T X A through the factor of R + B^T X B, as `dare_residual`
+    let xb = small::mul_v(&x, b);
+    let rbxb = r + b.iter().zip(&xb).map(|(u, v)| u * v).sum::<f64>();
+    if rbxb.is_nan() || rbxb <= 0.0 {
+        return None;
+    }
+    let l = rbxb.sqrt();
+    let k = small::mul_tv(a, &xb).map(|v| v / l / l);
+    // residual A^T X A - X - A^T X B K + Q over dare_residual_scale
+    let xa = small::mul(&x, a);
+    let corr = small::outer(&small::mul_tv(&xa, b), &k);
+    let mut res = small::sub(&small::sub(&small::mul_tn(a, &xa), &x), &corr);
+    small::add_assign(&mut res, q);
+    let (an, xn) = (small::norm(a), small::norm(&x));
+    let scale = small::norm(q) + xn + an * an * xn + an * xn * small::norm_v(b) * small::norm_v(&k);
+    let relative = if scale > 0.0 {
+        small::norm(&res) / scale
+    } else {
+        0.0
+    };
+    if relative.is_nan() || relative > POLISH_THRESHOLD {
+        return None;
+    }
+    let poles = siso_poles(a, b, &k, Time::Discrete)?;
+    Some(Siso { x, k, poles })
 }

@@ -5,7 +5,7 @@
 // Index loops: the elimination reads clearer as the textbook's subscripts.
 #![allow(clippy::needless_range_loop)]
 
-use nalgebra::DMatrix;
+use nalgebra::{Complex, DMatrix};
 
 pub(crate) type Sq<const N: usize> = [[f64; N]; N];
 
@@ -138,6 +138,248 @@ pub(crate) fn solve2<const N: usize>(mut w: Sq<N>, b1: &mut Sq<N>, b2: &mut Sq<N
         }
     }
     true
+}
+
+/// A vector of N entries.
+pub(crate) type Col<const N: usize> = [f64; N];
+
+/// The N x N identity.
+#[inline(always)]
+pub(crate) fn identity<const N: usize>() -> Sq<N> {
+    let mut m = [[0.0; N]; N];
+    for (i, col) in m.iter_mut().enumerate() {
+        col[i] = 1.0;
+    }
+    m
+}
+
+/// X + s I in place.
+#[inline(always)]
+pub(crate) fn add_identity<const N: usize>(x: &mut Sq<N>, s: f64) {
+    for (i, col) in x.iter_mut().enumerate() {
+        col[i] += s;
+    }
+}
+
+/// s X.
+#[inline(always)]
+pub(crate) fn scale<const N: usize>(x: &Sq<N>, s: f64) -> Sq<N> {
+    x.map(|col| col.map(|v| v * s))
+}
+
+/// X - Y.
+#[inline(always)]
+pub(crate) fn sub<const N: usize>(x: &Sq<N>, y: &Sq<N>) -> Sq<N> {
+    let mut out = *x;
+    for (oc, yc) in out.iter_mut().zip(y) {
+        for (u, v) in oc.iter_mut().zip(yc) {
+            *u -= v;
+        }
+    }
+    out
+}
+
+/// u v^T.
+#[inline(always)]
+pub(crate) fn outer<const N: usize>(u: &Col<N>, v: &Col<N>) -> Sq<N> {
+    v.map(|vc| u.map(|ur| ur * vc))
+}
+
+/// A v.
+#[inline(always)]
+pub(crate) fn mul_v<const N: usize>(a: &Sq<N>, v: &Col<N>) -> Col<N> {
+    let mut out = [0.0; N];
+    for (col, &vc) in a.iter().zip(v) {
+        for (o, &x) in out.iter_mut().zip(col) {
+            *o += x * vc;
+        }
+    }
+    out
+}
+
+/// A^T v (v^T A as a column).
+#[inline(always)]
+pub(crate) fn mul_tv<const N: usize>(a: &Sq<N>, v: &Col<N>) -> Col<N> {
+    a.map(|col| col.iter().zip(v).map(|(x, y)| x * y).sum())
+}
+
+/// Euclidean norm of a vector.
+#[inline(always)]
+pub(crate) fn norm_v<const N: usize>(v: &Col<N>) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+/// True when every entry is finite.
+#[inline(always)]
+pub(crate) fn finite<const N: usize>(x: &Sq<N>) -> bool {
+    x.iter().flatten().all(|v| v.is_finite())
+}
+
+/// Overwrites the K columns of `b` (N x K, column-major) with W^-1 `b` (Gaussian elimination
+/// with partial pivoting, the pivot rule of `nalgebra::LU`); false if W is singular.
+#[inline(always)]
+pub(crate) fn solve<const N: usize, const K: usize>(mut w: Sq<N>, b: &mut [[f64; N]; K]) -> bool {
+    for k in 0..N {
+        let mut p = k;
+        let mut best = w[k][k].abs();
+        for i in k + 1..N {
+            if w[k][i].abs() > best {
+                best = w[k][i].abs();
+                p = i;
+            }
+        }
+        if w[k][p] == 0.0 {
+            return false;
+        }
+        if p != k {
+            for c in 0..N {
+                w[c].swap(k, p);
+            }
+            for col in b.iter_mut() {
+                col.swap(k, p);
+            }
+        }
+        let inv = 1.0 / w[k][k];
+        for i in k + 1..N {
+            let l = w[k][i] * inv;
+            for c in k + 1..N {
+                w[c][i] -= l * w[c][k];
+            }
+            for col in b.iter_mut() {
+                col[i] -= l * col[k];
+            }
+        }
+    }
+    for k in (0..N).rev() {
+        let inv = 1.0 / w[k][k];
+        for col in b.iter_mut() {
+            col[k] *= inv;
+            for i in 0..k {
+                col[i] -= w[k][i] * col[k];
+            }
+        }
+    }
+    true
+}
+
+/// W^-1, or `None` if W is singular.
+#[inline(always)]
+pub(crate) fn inverse<const N: usize>(w: &Sq<N>) -> Option<Sq<N>> {
+    let mut x = identity::<N>();
+    solve(*w, &mut x).then_some(x)
+}
+
+/// Eigenvalues of a real N x N matrix (nalgebra's real Schur form on stack storage for
+/// N = 1..=3, the dynamic one above); `None` if an entry is not finite or QR did not converge.
+pub(crate) fn eigenvalues<const N: usize>(a: &Sq<N>) -> Option<[Complex<f64>; N]> {
+    if !finite(a) {
+        return None;
+    }
+    let mut out = [Complex::new(0.0, 0.0); N];
+    macro_rules! fixed {
+        ($m:ty) => {{
+            let m = <$m>::from_fn(|r, c| a[c][r]);
+            let schur = nalgebra::Schur::try_new(m, f64::EPSILON, 200 * N)?;
+            for (o, z) in out.iter_mut().zip(schur.complex_eigenvalues().iter()) {
+                *o = *z;
+            }
+        }};
+    }
+    match N {
+        1 => out[0] = Complex::new(a[0][0], 0.0),
+        2 => fixed!(nalgebra::Matrix2<f64>),
+        3 => fixed!(nalgebra::Matrix3<f64>),
+        _ => {
+            let ev = super::linalg::eigenvalues(&to_dm(a))?;
+            out.copy_from_slice(&ev);
+        }
+    }
+    Some(out)
+}
+
+/// Column 1-norm.
+fn norm1<const N: usize>(x: &Sq<N>) -> f64 {
+    x.iter()
+        .map(|c| c.iter().map(|v| v.abs()).sum::<f64>())
+        .fold(0.0, f64::max)
+}
+
+/// Y + s X.
+#[inline(always)]
+fn axpy<const N: usize>(y: &mut Sq<N>, s: f64, x: &Sq<N>) {
+    for (yc, xc) in y.iter_mut().zip(x) {
+        for (u, v) in yc.iter_mut().zip(xc) {
+            *u += s * v;
+        }
+    }
+}
+
+/// e^A: the Padé scaling and squaring of [`crate::model::expm`] (Higham 2005, Algorithm
+/// 2.3; same degrees, thresholds and coefficients) on stack storage. `None` if the Padé
+/// denominator is singular or the result not finite.
+pub(crate) fn expm<const N: usize>(a: &Sq<N>) -> Option<Sq<N>> {
+    use crate::model::{PADE3, PADE5, PADE7, PADE9, PADE13, THETA};
+    let nrm = norm1(a);
+    let a2 = mul(a, a);
+    let (u, v, squarings) = if nrm <= THETA[3] {
+        let coeffs: &[f64] = if nrm <= THETA[0] {
+            &PADE3
+        } else if nrm <= THETA[1] {
+            &PADE5
+        } else if nrm <= THETA[2] {
+            &PADE7
+        } else {
+            &PADE9
+        };
+        let mut pow = identity::<N>();
+        let (mut uo, mut ve) = ([[0.0; N]; N], [[0.0; N]; N]);
+        for j in 0..coeffs.len() / 2 {
+            if j > 0 {
+                pow = mul(&pow, &a2);
+            }
+            axpy(&mut ve, coeffs[2 * j], &pow);
+            axpy(&mut uo, coeffs[2 * j + 1], &pow);
+        }
+        (mul(a, &uo), ve, 0)
+    } else {
+        let s = (nrm / THETA[4]).log2().ceil().max(0.0) as i32;
+        let sc = 0.5f64.powi(s);
+        let a1 = scale(a, sc);
+        let a2 = scale(&a2, sc * sc);
+        let a4 = mul(&a2, &a2);
+        let a6 = mul(&a4, &a2);
+        let b = &PADE13;
+        let mut w1 = scale(&a6, b[13]);
+        axpy(&mut w1, b[11], &a4);
+        axpy(&mut w1, b[9], &a2);
+        let mut w2 = scale(&a6, b[7]);
+        axpy(&mut w2, b[5], &a4);
+        axpy(&mut w2, b[3], &a2);
+        add_identity(&mut w2, b[1]);
+        let mut w = mul(&a6, &w1);
+        add_assign(&mut w, &w2);
+        let u = mul(&a1, &w);
+        let mut z1 = scale(&a6, b[12]);
+        axpy(&mut z1, b[10], &a4);
+        axpy(&mut z1, b[8], &a2);
+        let mut z2 = scale(&a6, b[6]);
+        axpy(&mut z2, b[4], &a4);
+        axpy(&mut z2, b[2], &a2);
+        add_identity(&mut z2, b[0]);
+        let mut v = mul(&a6, &z1);
+        add_assign(&mut v, &z2);
+        (u, v, s)
+    };
+    // r = (V - U)^-1 (V + U)
+    let mut r = v;
+    add_assign(&mut r, &u);
+    if !solve(sub(&v, &u), &mut r) {
+        return None;
+    }
+    for _ in 0..squarings {
+        r = mul(&r, &r);
+    }
+    finite(&r).then_some(r)
 }
 
 #[cfg(test)]

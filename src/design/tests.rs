@@ -518,3 +518,97 @@ proptest! {
         prop_assert!(res.norm() <= 1e-9 * (2.0 * (&a * &x).norm() + q.norm()));
     }
 }
+
+/// Every number of two designs (as their `--json` objects) agrees: matrices and pole lists
+/// entrywise within `tol` of their largest entry, scalars within `tol` relative.
+fn assert_designs_agree(got: &Design, want: &Design, tol: f64) {
+    fn numbers(v: &serde_json::Value, out: &mut Vec<f64>) {
+        match v {
+            serde_json::Value::Number(x) => out.push(x.as_f64().unwrap_or(f64::NAN)),
+            serde_json::Value::Array(items) => items.iter().for_each(|i| numbers(i, out)),
+            _ => {}
+        }
+    }
+    fn walk(path: &str, g: &serde_json::Value, w: &serde_json::Value, tol: f64) {
+        match (g, w) {
+            (serde_json::Value::Object(go), serde_json::Value::Object(wo)) => {
+                assert_eq!(go.len(), wo.len(), "{path}: keys");
+                for (k, wv) in wo {
+                    let gv = go.get(k).unwrap_or_else(|| panic!("{path}.{k} missing"));
+                    walk(&format!("{path}.{k}"), gv, wv, tol);
+                }
+            }
+            (serde_json::Value::Array(_) | serde_json::Value::Number(_), _) => {
+                let (mut gn, mut wn) = (Vec::new(), Vec::new());
+                numbers(g, &mut gn);
+                numbers(w, &mut wn);
+                assert_eq!(gn.len(), wn.len(), "{path}: length");
+                let size = wn.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+                for (k, (a, b)) in gn.iter().zip(&wn).enumerate() {
+                    assert!(
+                        (a - b).abs() <= tol * size,
+                        "{path}[{k}]: {a:e} vs {b:e} (largest {size:e})"
+                    );
+                }
+            }
+            _ => assert_eq!(g, w, "{path}"),
+        }
+    }
+    let g = serde_json::to_value(got).expect("design serializes");
+    let w = serde_json::to_value(want).expect("design serializes");
+    walk("design", &g, &w, tol);
+}
+
+fn bluerov2_spec() -> DesignSpec {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/bluerov2-heavy.toml");
+    let config = crate::config::Config::from_file(&path).expect("bluerov2-heavy.toml loads");
+    crate::plan::design_spec(&config)
+}
+
+fn paper_spec() -> DesignSpec {
+    let config = crate::config::Config::builtin_default().expect("built-in config");
+    crate::plan::design_spec(&config)
+}
+
+#[test]
+fn per_dof_design_equals_the_general_path() {
+    for (name, spec) in [
+        ("paper AUV", paper_spec()),
+        ("BlueROV2", bluerov2_spec()),
+        ("small", small_spec()),
+    ] {
+        let inp = super::full::Inputs::new(&spec).unwrap();
+        assert!(
+            super::per_dof::solve(&spec, &inp).is_some(),
+            "{name}: the per-DOF path declined"
+        );
+        let fast = design_full(&spec).unwrap();
+        let whole = super::full::design_full_whole(&spec).unwrap();
+        assert_designs_agree(&fast, &whole, 1e-11);
+    }
+}
+
+#[test]
+fn coupled_dofs_take_the_general_path() {
+    let mut spec = small_spec();
+    spec.m[(0, 1)] = 0.5;
+    spec.m[(1, 0)] = 0.5;
+    let inp = super::full::Inputs::new(&spec).unwrap();
+    assert!(super::per_dof::solve(&spec, &inp).is_none());
+    let mut spec = small_spec();
+    spec.q[(0, 3)] = 0.1;
+    spec.q[(3, 0)] = 0.1;
+    let inp = super::full::Inputs::new(&spec).unwrap();
+    assert!(super::per_dof::solve(&spec, &inp).is_none());
+    // a DOF's own position-velocity weight is no coupling
+    let mut spec = small_spec();
+    spec.q[(0, 2)] = 0.1;
+    spec.q[(2, 0)] = 0.1;
+    let inp = super::full::Inputs::new(&spec).unwrap();
+    assert!(super::per_dof::solve(&spec, &inp).is_some());
+    assert_designs_agree(
+        &design_full(&spec).unwrap(),
+        &super::full::design_full_whole(&spec).unwrap(),
+        1e-11,
+    );
+}
