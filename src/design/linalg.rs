@@ -21,13 +21,12 @@ pub fn poles_list(ev: &[Complex<f64>]) -> Vec<[f64; 2]> {
 }
 
 /// The order of [`poles_list`].
-pub(crate) fn sort_poles(mut v: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
-    let key = |p: &[f64; 2]| ((p[0] * 1e9).round(), p[1]);
-    v.sort_by(|a, b| {
-        let (ka, kb) = (key(a), key(b));
-        ka.0.total_cmp(&kb.0).then(ka.1.total_cmp(&kb.1))
-    });
-    v
+pub(crate) fn sort_poles(v: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    // the rounded key once per pole, not per comparison
+    let mut keyed: Vec<(f64, [f64; 2])> =
+        v.into_iter().map(|p| ((p[0] * 1e9).round(), p)).collect();
+    keyed.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1[1].total_cmp(&b.1[1])));
+    keyed.into_iter().map(|(_, p)| p).collect()
 }
 
 /// Connected components of the graph on `n` nodes with the given edges, each as its sorted

@@ -108,33 +108,48 @@ fn smith_core<const N: usize>(mut ak: Sq<N>, mut x: Sq<N>) -> Option<Sq<N>> {
 }
 
 /// [`dlyap`] for one block of N states on stack arrays (a per-DOF closed loop of
-/// `super::per_dof`): the shifted Smith iteration of [`stein`] and the same residual test.
-/// `None` on any failure; the caller then solves the whole equation with [`dlyap`], which
-/// names the error.
-pub(crate) fn dlyap_small<const N: usize>(a: &Sq<N>, q: &Sq<N>) -> Option<Sq<N>> {
-    let mut ami = *a;
-    small::add_identity(&mut ami, -1.0);
-    let gamma = 0.5 * small::norm(&ami) / (N.max(1) as f64).sqrt();
-    let shifted = if gamma > 1e-12 && gamma < 1.0 {
-        let alpha = (1.0 - gamma) / (1.0 + gamma);
-        let mut e = small::scale(a, -alpha);
-        small::add_identity(&mut e, 1.0);
-        small::inverse(&e).and_then(|einv| {
-            let mut am = *a;
-            small::add_identity(&mut am, -alpha);
-            let psi = small::mul(&am, &einv);
-            let mut qs = small::mul(&small::mul(&einv, q), &small::transpose(&einv));
-            qs = small::scale(&qs, 1.0 - alpha * alpha);
-            small::symmetrize(&mut qs);
-            (small::finite(&psi) && small::finite(&qs)).then_some((psi, qs))
-        })
-    } else {
-        None
-    };
-    let x = match shifted {
-        Some((psi, qs)) => smith_core(psi, qs)?,
-        None => smith_core(*a, *q)?,
-    };
+/// `super::per_dof`), `M` = N (N + 1) / 2: the Stein equation X - A X A^T = Q written for the
+/// M entries of X on and above the diagonal (its vech/Kronecker form) and solved directly by
+/// LU with partial pivoting, which for N = 4, 5 costs about a third of the doubling's
+/// products; then [`dlyap`]'s residual test. `None` on any failure; the caller then solves
+/// the whole equation with [`dlyap`], which names the error.
+#[allow(clippy::needless_range_loop)] // subscripts read as the equation's indices
+pub(crate) fn dlyap_small<const N: usize, const M: usize>(a: &Sq<N>, q: &Sq<N>) -> Option<Sq<N>> {
+    debug_assert_eq!(M, N * (N + 1) / 2);
+    // unknown u <-> (i, j), i <= j, in column order of the upper triangle
+    let mut pairs = [(0usize, 0usize); M];
+    let mut at = [[0usize; N]; N];
+    let mut u = 0;
+    for j in 0..N {
+        for i in 0..=j {
+            pairs[u] = (i, j);
+            at[i][j] = u;
+            at[j][i] = u;
+            u += 1;
+        }
+    }
+    // row (i, j): X_ij - sum_kl A_ik A_jl X_kl = Q_ij; a[c][r] = A_rc
+    let mut k = [[0.0; M]; M];
+    let mut rhs = [[0.0; M]; 1];
+    for (row, &(i, j)) in pairs.iter().enumerate() {
+        k[row][row] = 1.0;
+        for kk in 0..N {
+            let aik = a[kk][i];
+            for l in 0..N {
+                k[at[kk][l]][row] -= aik * a[l][j];
+            }
+        }
+        rhs[0][row] = q[j][i];
+    }
+    if !small::solve(k, &mut rhs) {
+        return None;
+    }
+    let mut x = [[0.0; N]; N];
+    for (c, col) in x.iter_mut().enumerate() {
+        for (r, v) in col.iter_mut().enumerate() {
+            *v = rhs[0][at[r][c]];
+        }
+    }
     let axa = small::mul(&small::mul(a, &x), &small::transpose(a));
     let mut res = small::sub(&axa, &x);
     small::add_assign(&mut res, q);
@@ -311,4 +326,55 @@ pub(crate) fn dlyap_raw(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f6
     stein(a, q).ok_or(LyapunovError::NoConvergence {
         iterations: MAX_DOUBLING,
     })
+}
+
+/// The Stein-type Sylvester equation X = F X E^T + C for an R x C block X on stack arrays
+/// (the cross term of a block triangular closed loop, `super::per_dof`), `M` = R C: its
+/// Kronecker form (I - E (x) F) vec X = vec C solved directly by LU with partial pivoting,
+/// then the residual test of [`dlyap`] (||X - F X E^T - C|| over
+/// ||F X E^T|| + ||X|| + ||C||). `None` on any failure.
+#[allow(clippy::needless_range_loop)] // subscripts read as the equation's indices
+pub(crate) fn sylvester_small<const R: usize, const C: usize, const M: usize>(
+    f: &Sq<R>,
+    e: &Sq<C>,
+    c: &small::Mat<R, C>,
+) -> Option<small::Mat<R, C>> {
+    debug_assert_eq!(M, R * C);
+    // unknown (i, j) at j R + i; row (i, j): X_ij - sum_kl F_ik E_jl X_kl = C_ij
+    let mut k = [[0.0; M]; M];
+    let mut rhs = [[0.0; M]; 1];
+    for j in 0..C {
+        for i in 0..R {
+            let row = j * R + i;
+            k[row][row] = 1.0;
+            for l in 0..C {
+                let ejl = e[l][j];
+                for kk in 0..R {
+                    k[l * R + kk][row] -= f[kk][i] * ejl;
+                }
+            }
+            rhs[0][row] = c[j][i];
+        }
+    }
+    if !small::solve(k, &mut rhs) {
+        return None;
+    }
+    let mut x = [[0.0; R]; C];
+    for (j, col) in x.iter_mut().enumerate() {
+        col.copy_from_slice(&rhs[0][j * R..(j + 1) * R]);
+    }
+    let fxe = small::mat_mul(&small::mat_mul(f, &x), &small::mat_t(e));
+    let mut res = x;
+    for ((rc, fc), cc) in res.iter_mut().zip(&fxe).zip(c) {
+        for ((r, fv), cv) in rc.iter_mut().zip(fc).zip(cc) {
+            *r -= fv + cv;
+        }
+    }
+    let scale = small::mat_norm(&fxe) + small::mat_norm(&x) + small::mat_norm(c);
+    let relative = if scale > 0.0 {
+        small::mat_norm(&res) / scale
+    } else {
+        0.0
+    };
+    (relative <= LYAPUNOV_RESIDUAL_TOL).then_some(x)
 }

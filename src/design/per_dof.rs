@@ -17,8 +17,8 @@ use nalgebra::{Complex, DMatrix};
 use super::full::{DesignSpec, Inputs, Solved};
 use super::gains::{Dlqe, Dlqr, Lqe, Lqr};
 use super::linalg::poles_list;
-use super::lyapunov::dlyap_small;
-use super::riccati::{Siso, care_siso, dare_siso};
+use super::lyapunov::{dlyap_small, sylvester_small};
+use super::riccati::{Siso, care_siso, care_siso_2, dare_siso};
 use super::small::{self, Col, Sq};
 use crate::model::Zoh;
 
@@ -116,11 +116,11 @@ fn solve_dof(spec: &DesignSpec, inp: &Inputs, i: usize) -> Option<DofSolved> {
 
     // continuous: regulators, and the filter as the regulator of (A^T, C^T, Bw W Bw^T, V)
     let reg = care_siso(&a3, &b3, &q3, r)?;
-    let plain = care_siso(&a2, &b2, &q2, r)?;
+    let plain = care_siso_2(&a2, &b2, &q2, r)?;
     let bw = pick_col(&inp.model.bw, &xi, i);
     let mut w = small::outer(&bw.map(|v| v * inp.w[(i, i)]), &bw);
     small::symmetrize(&mut w);
-    let kf = care_siso(&small::transpose(&a2), &c2, &w, inp.v[(i, i)])?;
+    let kf = care_siso_2(&small::transpose(&a2), &c2, &w, inp.v[(i, i)])?;
 
     // ZOH: expm([[A_aug, B_aug], [0, 0]] dt) = [[Ad, Bd], [0, 1]]
     let mut big = [[0.0; 4]; 4];
@@ -165,8 +165,8 @@ fn solve_dof(spec: &DesignSpec, inp: &Inputs, i: usize) -> Option<DofSolved> {
         vd,
         l: &l,
     };
-    let sx = lp.cov::<5>(&kx, Some(dreg.k[2]), dt)?;
-    let sx_plain = lp.cov::<4>(&dplain.k, None, dt)?;
+    let sx = lp.cov::<3, 6, 6>(&kx, Some(dreg.k[2]), dt)?;
+    let sx_plain = lp.cov::<2, 4, 3>(&dplain.k, None, dt)?;
     Some(DofSolved {
         reg,
         plain,
@@ -195,52 +195,80 @@ struct Loop<'a> {
 }
 
 impl Loop<'_> {
-    /// `closed_loop_cov` of [`super::full`] for one DOF: z = [x; e; x_hat-] (N = 5) or
-    /// [x; x_hat-] without the integrator (N = 4, `ke = None`); the leading 2 x 2 block.
-    fn cov<const N: usize>(&self, kx: &Col<2>, ke: Option<f64>, dt_s: f64) -> Option<Sq<2>> {
-        let (ie, ih) = (2, N - 2);
-        let lc = small::outer(self.l, self.c);
-        let ilc = small::sub(&small::identity::<2>(), &lc);
+    /// The stationary covariance of x in the implemented discrete loop (`closed_loop_cov` of
+    /// [`super::full`]: measurement update, u = -Kx x_hat+ - Ke e, e+ = e - dt y) for one
+    /// DOF, by the separation structure: in z = [x; e; eps] with eps = x - x_hat- the a-priori
+    /// filter error, x_hat+ = x - (I - L C) eps + L v and
+    ///
+    /// [x; e]+ = F [x; e] + H eps + noise, eps+ = E eps + w - Ad L v,
+    /// F = [[Ad - Bd Kx, -Bd Ke], [-dt C, 1]], H = [Bd Kx (I - L C); 0], E = Ad (I - L C),
+    ///
+    /// a block triangular loop, so its Stein equation splits into E's (X22), a Sylvester
+    /// equation for the cross block X12 and F's (X11), with 3, 2 R and R (R + 1) / 2 unknowns
+    /// instead of the 15 of the whole; Cov(x) is the leading block of X11. `ke = None` drops
+    /// the integrator (R = 2). `MY` = 2 R, `MS` = R (R + 1) / 2.
+    fn cov<const R: usize, const MY: usize, const MS: usize>(
+        &self,
+        kx: &Col<2>,
+        ke: Option<f64>,
+        dt_s: f64,
+    ) -> Option<Sq<2>> {
+        let ilc = small::sub(&small::identity::<2>(), &small::outer(self.l, self.c));
         let bkx = small::outer(self.bd, kx);
+        let e = small::mul(self.ad, &ilc);
+        let hx = small::mul(&bkx, &ilc);
         let ambk = small::sub(self.ad, &bkx);
-        let blocks = [
-            (0, 0, small::sub(self.ad, &small::mul(&bkx, &lc))),
-            (0, ih, small::scale(&small::mul(&bkx, &ilc), -1.0)),
-            (ih, 0, small::mul(&ambk, &lc)),
-            (ih, ih, small::mul(&ambk, &ilc)),
-        ];
-        let mut phi = [[0.0; N]; N];
-        for (r0, c0, blk) in blocks {
-            for c in 0..2 {
-                for r in 0..2 {
-                    phi[c0 + c][r0 + r] = blk[c][r];
-                }
-            }
-        }
-        // noise input for v: [-Bd Kx L; -dt; (Ad - Bd Kx) L]
-        let mut gv = [0.0; N];
-        let (top, bottom) = (small::mul_v(&bkx, self.l), small::mul_v(&ambk, self.l));
-        for r in 0..2 {
-            gv[r] = -top[r];
-            gv[ih + r] = bottom[r];
-        }
-        if let Some(ke) = ke {
-            for r in 0..2 {
-                let bke = -(self.bd[r] * ke);
-                phi[ie][r] = bke;
-                phi[ie][ih + r] = bke;
-                phi[r][ie] = self.c[r] * -dt_s;
-            }
-            phi[ie][ie] = 1.0;
-            gv[ie] = -dt_s;
-        }
-        let mut qcl = small::outer(&gv.map(|v| v * self.vd), &gv);
+        let (mut f, mut h) = ([[0.0; R]; R], [[0.0; R]; 2]);
         for c in 0..2 {
             for r in 0..2 {
-                qcl[c][r] += self.wd[c][r];
+                f[c][r] = ambk[c][r];
+                h[c][r] = hx[c][r];
             }
         }
-        dlyap_small(&phi, &qcl).map(|s| lead2(&s))
+        // noise input for v: [-Bd Kx L; -dt] on [x; e], -Ad L on eps; w enters x and eps
+        let (bkl, al) = (small::mul_v(&bkx, self.l), small::mul_v(self.ad, self.l));
+        let mut g1 = [0.0; R];
+        g1[0] = -bkl[0];
+        g1[1] = -bkl[1];
+        if let Some(ke) = ke {
+            for r in 0..2 {
+                f[2][r] = -(self.bd[r] * ke);
+                f[r][2] = self.c[r] * -dt_s;
+            }
+            f[2][2] = 1.0;
+            g1[2] = -dt_s;
+        }
+        let g2 = [-al[0], -al[1]];
+        let (mut q11, mut q12) = ([[0.0; R]; R], [[0.0; R]; 2]);
+        for c in 0..R {
+            for r in 0..R {
+                q11[c][r] = g1[r] * self.vd * g1[c];
+            }
+        }
+        for c in 0..2 {
+            for r in 0..R {
+                q12[c][r] = g1[r] * self.vd * g2[c];
+            }
+            for r in 0..2 {
+                q11[c][r] += self.wd[c][r];
+                q12[c][r] += self.wd[c][r];
+            }
+        }
+        let mut q22 = small::outer(&g2.map(|v| v * self.vd), &g2);
+        small::add_assign(&mut q22, self.wd);
+
+        let x22 = dlyap_small::<2, 3>(&e, &q22)?;
+        let mut c12 = small::mat_mul(&small::mat_mul(&h, &x22), &small::transpose(&e));
+        small::mat_add(&mut c12, &q12);
+        let x12 = sylvester_small::<R, 2, MY>(&f, &e, &c12)?;
+        let fxh = small::mat_mul(&small::mat_mul(&f, &x12), &small::mat_t(&h));
+        let mut c11 = small::mat_mul(&small::mat_mul(&h, &x22), &small::mat_t(&h));
+        small::mat_add(&mut c11, &fxh);
+        small::mat_add(&mut c11, &small::mat_t(&fxh));
+        small::mat_add(&mut c11, &q11);
+        small::symmetrize(&mut c11);
+        let x11 = dlyap_small::<R, MS>(&f, &c11)?;
+        Some(lead2(&x11))
     }
 }
 

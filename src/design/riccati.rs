@@ -941,3 +941,67 @@ pub(crate) fn dare_siso<const N: usize, const M: usize>(
     let poles = siso_poles(a, b, &k, Time::Discrete)?;
     Some(Siso { x, k, poles })
 }
+
+/// [`care_siso`] for a DOF's 2-state plant: the closed forms below when the problem has
+/// their structure (checked exactly like the doubling's result), the doubling otherwise.
+pub(crate) fn care_siso_2(a: &Sq<2>, b: &Col<2>, q: &Sq<2>, r: f64) -> Option<Siso<2>> {
+    let (g, l) = siso_g(b, r)?;
+    care2_regulator(a, b, q, r)
+        .or_else(|| care2_filter(a, b, q, r))
+        .and_then(|x| care_siso_accept(a, b, q, &g, l, x))
+        .or_else(|| care_siso(a, b, q, r))
+}
+
+/// CARE of the damped double integrator A = [[0, 1], [0, -alpha]], B = [0, b] with any
+/// Q = [[q1, q12], [q12, q2]], q1 > 0 (a DOF's plain regulator). With beta = b^2 / R and
+/// X = [[x1, x2], [x2, x3]] the equation's entries read
+/// (1,1) q1 - beta x2^2 = 0, (2,2) 2 (x2 - alpha x3) - beta x3^2 + q2 = 0,
+/// (1,2) x1 - alpha x2 - beta x2 x3 + q12 = 0; A - B K has the characteristic polynomial
+/// s^2 + (alpha + beta x3) s + beta x2, so the stabilizing roots are x2 > 0 and
+/// alpha + beta x3 = sqrt(alpha^2 + beta (2 x2 + q2)) > 0.
+pub(super) fn care2_regulator(a: &Sq<2>, b: &Col<2>, q: &Sq<2>, r: f64) -> Option<Sq<2>> {
+    let alpha = -a[1][1];
+    if !(a[0] == [0.0, 0.0] && a[1][0] == 1.0 && b[0] == 0.0 && q[0][0] > 0.0) {
+        return None;
+    }
+    let beta = b[1] * b[1] / r;
+    let x2 = (q[0][0] / beta).sqrt();
+    let c = 2.0 * x2 + q[1][1];
+    let root = (alpha * alpha + beta * c).sqrt();
+    // the root without cancellation
+    let x3 = if alpha >= 0.0 {
+        c / (alpha + root)
+    } else {
+        (root - alpha) / beta
+    };
+    let x1 = alpha * x2 + beta * x2 * x3 - q[1][0];
+    let x = [[x1, x2], [x2, x3]];
+    small::finite(&x).then_some(x)
+}
+
+/// The dual CARE of a DOF's filter: A^T, C^T = [c, 0] and W = [[0, 0], [0, w]], w > 0 (the
+/// disturbance enters with the force), i.e. A S + S A^T - S C^T C S / V + W = 0 with
+/// v = V / c^2. With S = [[s1, s2], [s2, s3]]: (1,1) 2 s2 = s1^2 / v,
+/// (1,2) s3 = s2 (alpha + s1 / v), and (2,2) -2 alpha s3 - s2^2 / v + w = 0 becomes
+/// (s1^2 / (2 v) + alpha s1)^2 = w v; the stabilizing root has s1 > 0.
+pub(super) fn care2_filter(a: &Sq<2>, b: &Col<2>, q: &Sq<2>, r: f64) -> Option<Sq<2>> {
+    let alpha = -a[1][1];
+    let w = q[1][1];
+    if !(a[0] == [0.0, 1.0] && a[1][0] == 0.0 && b[1] == 0.0 && b[0] != 0.0)
+        || !(q[0] == [0.0, 0.0] && q[1][0] == 0.0 && w > 0.0)
+    {
+        return None;
+    }
+    let v = r / (b[0] * b[0]);
+    let t2v = 2.0 * v * (w * v).sqrt();
+    let root = (alpha * alpha * v * v + t2v).sqrt();
+    let s1 = if alpha >= 0.0 {
+        t2v / (alpha * v + root)
+    } else {
+        root - alpha * v
+    };
+    let s2 = s1 * s1 / (2.0 * v);
+    let s3 = s2 * (alpha + s1 / v);
+    let x = [[s1, s2], [s2, s3]];
+    small::finite(&x).then_some(x)
+}

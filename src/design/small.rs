@@ -269,32 +269,190 @@ pub(crate) fn inverse<const N: usize>(w: &Sq<N>) -> Option<Sq<N>> {
     solve(*w, &mut x).then_some(x)
 }
 
-/// Eigenvalues of a real N x N matrix (nalgebra's real Schur form on stack storage for
-/// N = 1..=3, the dynamic one above); `None` if an entry is not finite or QR did not converge.
+/// Eigenvalues of a real N x N matrix: closed forms for N <= 3 ([`eigenvalues3`]), the real
+/// Schur form of `linalg` above; `None` if an entry is not finite or QR did not converge.
 pub(crate) fn eigenvalues<const N: usize>(a: &Sq<N>) -> Option<[Complex<f64>; N]> {
     if !finite(a) {
         return None;
     }
     let mut out = [Complex::new(0.0, 0.0); N];
-    macro_rules! fixed {
-        ($m:ty) => {{
-            let m = <$m>::from_fn(|r, c| a[c][r]);
-            let schur = nalgebra::Schur::try_new(m, f64::EPSILON, 200 * N)?;
-            for (o, z) in out.iter_mut().zip(schur.complex_eigenvalues().iter()) {
-                *o = *z;
-            }
-        }};
-    }
     match N {
         1 => out[0] = Complex::new(a[0][0], 0.0),
-        2 => fixed!(nalgebra::Matrix2<f64>),
-        3 => fixed!(nalgebra::Matrix3<f64>),
+        2 => {
+            // [[p, q], [r, s]]: (p + s) / 2 +- sqrt(((p - s) / 2)^2 + q r), the larger real
+            // root first and the other from the determinant (no cancellation)
+            let (p, q, r, s) = (a[0][0], a[1][0], a[0][1], a[1][1]);
+            let half = 0.5 * (p + s);
+            let disc = (0.5 * (p - s)).powi(2) + q * r;
+            if disc >= 0.0 {
+                let root = disc.sqrt();
+                let big = half + root.copysign(half);
+                let other = if big != 0.0 {
+                    (p * s - q * r) / big
+                } else {
+                    half - root.copysign(half)
+                };
+                out[0] = Complex::new(big, 0.0);
+                out[1] = Complex::new(other, 0.0);
+            } else {
+                let im = (-disc).sqrt();
+                out[0] = Complex::new(half, im);
+                out[1] = Complex::new(half, -im);
+            }
+        }
+        3 => {
+            let a3 = [0, 1, 2].map(|c| [a[c][0], a[c][1], a[c][2]]);
+            match eigenvalues3(&a3) {
+                Some(ev) => out.copy_from_slice(&ev),
+                None => {
+                    let m = nalgebra::Matrix3::from_fn(|r, c| a3[c][r]);
+                    let schur = nalgebra::Schur::try_new(m, f64::EPSILON, 600)?;
+                    out.copy_from_slice(schur.complex_eigenvalues().as_slice());
+                }
+            }
+        }
         _ => {
             let ev = super::linalg::eigenvalues(&to_dm(a))?;
             out.copy_from_slice(&ev);
         }
     }
     Some(out)
+}
+
+/// Eigenvalues of a 3 x 3 matrix from its characteristic polynomial, centred first on
+/// tr(A) / 3 so that a cluster (the poles of a discrete loop near z = 1) becomes roots of
+/// similar size around 0. The depressed cubic t^3 + p t + q = 0 is solved by Cardano's
+/// formula (one real root; the larger cube root first, so no cancellation) or the
+/// trigonometric one (three real roots), and each real root gets two Newton steps on the
+/// cubic. Accurate to a few ulps of ||A|| for the well-separated poles of a regulator or
+/// filter (`tests::eigenvalues3_match_schur`). `None` when the roots are close to a multiple
+/// root (the polynomial's roots then carry only sqrt(eps) of accuracy; the caller uses the
+/// Schur form) or not finite.
+fn eigenvalues3(a: &Sq<3>) -> Option<[Complex<f64>; 3]> {
+    let sigma = (a[0][0] + a[1][1] + a[2][2]) / 3.0;
+    let mut b = *a;
+    add_identity(&mut b, -sigma);
+    // b_rc = b[c][r]; t^3 + c2 t^2 + c1 t + c0 = det(t I - B)
+    let c2 = -(b[0][0] + b[1][1] + b[2][2]);
+    let c1 = b[0][0] * b[1][1] - b[1][0] * b[0][1] + b[0][0] * b[2][2] - b[2][0] * b[0][2]
+        + b[1][1] * b[2][2]
+        - b[2][1] * b[1][2];
+    let det = b[0][0] * (b[1][1] * b[2][2] - b[2][1] * b[1][2])
+        - b[1][0] * (b[0][1] * b[2][2] - b[2][1] * b[0][2])
+        + b[2][0] * (b[0][1] * b[1][2] - b[1][1] * b[0][2]);
+    let c0 = -det;
+    let f = |t: f64| ((t + c2) * t + c1) * t + c0;
+    let df = |t: f64| (3.0 * t + 2.0 * c2) * t + c1;
+    let polish = |mut t: f64| {
+        for _ in 0..2 {
+            let d = df(t);
+            if d != 0.0 {
+                let next = t - f(t) / d;
+                if next.is_finite() && f(next).abs() <= f(t).abs() {
+                    t = next;
+                }
+            }
+        }
+        t
+    };
+    // t = s - c2 / 3: s^3 + p s + q = 0
+    let shift = -c2 / 3.0;
+    let p = c1 - c2 * c2 / 3.0;
+    let q = (2.0 * c2 * c2 * c2 - 9.0 * c2 * c1) / 27.0 + c0;
+    let disc = (q / 2.0).powi(2) + (p / 3.0).powi(3);
+    if disc.abs() <= 1e-6 * ((q / 2.0).powi(2) + (p / 3.0).abs().powi(3)) {
+        return None;
+    }
+    let out = if disc > 0.0 {
+        let u = (-q / 2.0 - disc.sqrt().copysign(q)).cbrt();
+        let v = if u != 0.0 { -p / (3.0 * u) } else { 0.0 };
+        let t1 = polish(u + v + shift);
+        // the other two: t^2 + e1 t + e0 = cubic / (t - t1)
+        let e1 = c2 + t1;
+        let e0 = if t1 != 0.0 { -c0 / t1 } else { c1 + t1 * e1 };
+        let re = -e1 / 2.0;
+        let im2 = e0 - re * re;
+        let t1 = Complex::new(sigma + t1, 0.0);
+        if im2 > 0.0 {
+            let im = im2.sqrt();
+            [
+                t1,
+                Complex::new(sigma + re, im),
+                Complex::new(sigma + re, -im),
+            ]
+        } else {
+            let root = (-im2).sqrt();
+            let big = re + root.copysign(re);
+            let other = if big != 0.0 {
+                e0 / big
+            } else {
+                re - root.copysign(re)
+            };
+            [
+                t1,
+                Complex::new(sigma + big, 0.0),
+                Complex::new(sigma + other, 0.0),
+            ]
+        }
+    } else {
+        let m = 2.0 * (-p / 3.0).sqrt();
+        let arg = (3.0 * q / (p * m)).clamp(-1.0, 1.0);
+        let theta = arg.acos() / 3.0;
+        let tau = 2.0 * std::f64::consts::PI / 3.0;
+        [0.0, 1.0, 2.0]
+            .map(|k| Complex::new(sigma + polish(m * (theta - tau * k).cos() + shift), 0.0))
+    };
+    out.iter()
+        .all(|z| z.re.is_finite() && z.im.is_finite())
+        .then_some(out)
+}
+
+/// An R x C matrix on the stack, column-major (`m[c][r]`); `Sq<N>` is `Mat<N, N>`.
+pub(crate) type Mat<const R: usize, const C: usize> = [[f64; R]; C];
+
+/// A B for rectangular blocks.
+#[inline(always)]
+pub(crate) fn mat_mul<const R: usize, const K: usize, const C: usize>(
+    a: &Mat<R, K>,
+    b: &Mat<K, C>,
+) -> Mat<R, C> {
+    let mut out = [[0.0; R]; C];
+    for (o, bc) in out.iter_mut().zip(b) {
+        for (p, &bp) in bc.iter().enumerate() {
+            for (x, &ap) in o.iter_mut().zip(&a[p]) {
+                *x += ap * bp;
+            }
+        }
+    }
+    out
+}
+
+/// A^T for a rectangular block.
+#[inline(always)]
+pub(crate) fn mat_t<const R: usize, const C: usize>(a: &Mat<R, C>) -> Mat<C, R> {
+    let mut out = [[0.0; C]; R];
+    for (c, col) in a.iter().enumerate() {
+        for (r, &v) in col.iter().enumerate() {
+            out[r][c] = v;
+        }
+    }
+    out
+}
+
+/// X + Y for rectangular blocks, in place.
+#[inline(always)]
+pub(crate) fn mat_add<const R: usize, const C: usize>(x: &mut Mat<R, C>, y: &Mat<R, C>) {
+    for (xc, yc) in x.iter_mut().zip(y) {
+        for (u, v) in xc.iter_mut().zip(yc) {
+            *u += v;
+        }
+    }
+}
+
+/// Frobenius norm of a rectangular block.
+#[inline(always)]
+pub(crate) fn mat_norm<const R: usize, const C: usize>(x: &Mat<R, C>) -> f64 {
+    x.iter().flatten().map(|v| v * v).sum::<f64>().sqrt()
 }
 
 /// Column 1-norm.
@@ -385,6 +543,54 @@ pub(crate) fn expm<const N: usize>(a: &Sq<N>) -> Option<Sq<N>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn eigenvalues3_match_schur() {
+        let sorted = |mut v: Vec<Complex<f64>>| {
+            v.sort_by(|a, b| a.re.total_cmp(&b.re).then(a.im.total_cmp(&b.im)));
+            v
+        };
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let mut cases: Vec<Sq<3>> = vec![
+            // a continuous integral regulator's closed loop, and the discrete one near z = 1
+            [[0.0, -0.16, -1.0], [1.0, -0.63, 0.0], [0.0, 0.004, 0.0]],
+            [
+                [1.0, -0.0032, -0.02],
+                [0.02, 0.9874, 0.0],
+                [0.0, 0.00008, 1.0],
+            ],
+            // three real roots, a double root, diagonal
+            [[2.0, 0.0, 0.0], [1.0, 3.0, 0.0], [0.5, 0.2, -1.0]],
+            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 2.0]],
+        ];
+        for _ in 0..2000 {
+            cases.push([
+                [next(), next(), next()],
+                [next(), next(), next()],
+                [next(), next(), next()],
+            ]);
+        }
+        // the loops' poles are distinct: the closed form itself answers
+        assert!(eigenvalues3(&cases[0]).is_some() && eigenvalues3(&cases[1]).is_some());
+        assert!(
+            eigenvalues3(&cases[3]).is_none(),
+            "a double root goes to the Schur form"
+        );
+        for a in &cases {
+            let got = sorted(eigenvalues(a).unwrap().to_vec());
+            let want = sorted(crate::design::linalg::eigenvalues(&to_dm(a)).unwrap());
+            let size = norm(a);
+            for (g, w) in got.iter().zip(&want) {
+                assert!((g - w).norm() <= 1e-9 * size, "{a:?}: {got:?} vs {want:?}");
+            }
+        }
+    }
 
     #[test]
     fn kernels_match_nalgebra() {

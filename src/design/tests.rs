@@ -612,3 +612,51 @@ fn coupled_dofs_take_the_general_path() {
         1e-11,
     );
 }
+
+#[test]
+fn closed_form_two_state_cares_equal_the_doubling() {
+    use super::riccati::{care_siso, care2_filter, care2_regulator};
+    use super::small;
+    // (alpha = d / m, b = 1 / m, weights, R): the paper AUV's surge, BlueROV2's undamped
+    // sway (alpha = 0), a fast light DOF, a position-velocity cross weight
+    for (alpha, b, q1, q12, q2, r) in [
+        (0.05, 1.0 / 1297.7, 1.0, 0.0, 1.0, 1e-5),
+        (0.0, 1.0 / 20.6, 1.0, 0.0, 1.0, 0.00125),
+        (3.0, 2.0, 5.0, 0.0, 0.1, 0.3),
+        (0.2, 0.5, 2.0, 0.4, 1.0, 0.01),
+    ] {
+        let a: small::Sq<2> = [[0.0, 0.0], [1.0, -alpha]];
+        let q = [[q1, q12], [q12, q2]];
+        let x = care2_regulator(&a, &[0.0, b], &q, r).expect("regulator structure");
+        let want = care_siso(&a, &[0.0, b], &q, r).expect("doubling").x;
+        let diff = small::norm(&small::sub(&x, &want));
+        assert!(
+            diff <= 1e-12 * small::norm(&want),
+            "regulator {alpha} {b}: {diff:e}"
+        );
+        // the filter's dual: (A^T, C^T, W = diag(0, w), V)
+        let w = (b * 100.0).powi(2) * 0.02;
+        let at = small::transpose(&a);
+        let wq = [[0.0, 0.0], [0.0, w]];
+        let s = care2_filter(&at, &[1.0, 0.0], &wq, 5e-5).expect("filter structure");
+        let want = care_siso(&at, &[1.0, 0.0], &wq, 5e-5).expect("doubling").x;
+        let diff = small::norm(&small::sub(&s, &want));
+        assert!(
+            diff <= 1e-12 * small::norm(&want),
+            "filter {alpha} {b}: {diff:e}"
+        );
+    }
+    // other structures are declined (the doubling solves them)
+    let a: small::Sq<2> = [[0.0, 0.0], [1.0, -0.1]];
+    assert!(care2_regulator(&a, &[0.0, 1.0], &[[0.0, 0.0], [0.0, 1.0]], 1.0).is_none());
+    assert!(
+        care2_regulator(
+            &[[0.5, 0.0], [1.0, -0.1]],
+            &[0.0, 1.0],
+            &small::identity(),
+            1.0
+        )
+        .is_none()
+    );
+    assert!(care2_filter(&a, &[1.0, 0.0], &[[1.0, 0.0], [0.0, 1.0]], 1.0).is_none());
+}
