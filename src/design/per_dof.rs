@@ -18,7 +18,7 @@ use super::full::{DesignSpec, Inputs, Solved};
 use super::gains::{Dlqe, Dlqr, Lqe, Lqr};
 use super::linalg::poles_list;
 use super::lyapunov::{dlyap_small, sylvester_small};
-use super::riccati::{Siso, care_siso, care_siso_2, dare_siso};
+use super::riccati::{Siso, care_siso_2, care_siso_3, dare_siso};
 use super::small::{self, Col, Sq};
 use crate::model::Zoh;
 
@@ -115,7 +115,7 @@ fn solve_dof(spec: &DesignSpec, inp: &Inputs, i: usize) -> Option<DofSolved> {
     let r = spec.r[(i, i)];
 
     // continuous: regulators, and the filter as the regulator of (A^T, C^T, Bw W Bw^T, V)
-    let reg = care_siso(&a3, &b3, &q3, r)?;
+    let reg = care_siso_3(&a3, &b3, &q3, r)?;
     let plain = care_siso_2(&a2, &b2, &q2, r)?;
     let bw = pick_col(&inp.model.bw, &xi, i);
     let mut w = small::outer(&bw.map(|v| v * inp.w[(i, i)]), &bw);

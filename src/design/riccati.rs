@@ -1005,3 +1005,61 @@ pub(super) fn care2_filter(a: &Sq<2>, b: &Col<2>, q: &Sq<2>, r: f64) -> Option<S
     let x = [[s1, s2], [s2, s3]];
     small::finite(&x).then_some(x)
 }
+
+/// [`care_siso`] for a DOF's integral-augmented plant: [`care3_integral`] when the problem
+/// has its structure (checked exactly like the doubling's result), the doubling otherwise.
+pub(crate) fn care_siso_3(a: &Sq<3>, b: &Col<3>, q: &Sq<3>, r: f64) -> Option<Siso<3>> {
+    let (g, l) = siso_g(b, r)?;
+    care3_integral(a, b, q, r)
+        .and_then(|x| care_siso_accept(a, b, q, &g, l, x))
+        .or_else(|| care_siso(a, b, q, r))
+}
+
+/// CARE of a DOF's integral-augmented plant (paper eq. 12 and 15) in closed form: states
+/// (eta, nu, e), A = [[0, 1, 0], [0, -alpha, 0], [-1, 0, 0]], B = [0, b, 0],
+/// Q = [[q1, q12, 0], [q12, q2, 0], [0, 0, qe]], qe > 0.
+///
+/// Spectral factorization (the return-difference equality of SISO LQR, e.g. Anderson &
+/// Moore, *Optimal Control: Linear Quadratic Methods*, sec. 5.2): with
+/// (sI - A)^-1 B = b [s, s^2, -1] / (s^2 (s + alpha)) and beta = b^2 / R, the closed-loop
+/// polynomial d(s) satisfies d(s) d(-s) = a(s) a(-s) + beta n(-s)^T Q n(s)
+/// = -s^6 + (alpha^2 + beta q2) s^4 - beta q1 s^2 + beta qe (q12 drops out), a cubic in
+/// w = -s^2 whose roots give the poles s = -sqrt(-w). Matching d(s) = s^3 + d2 s^2 + d1 s + d0
+/// with det(sI - A + B K) = s^3 + (alpha + b k2) s^2 + b k1 s - b k3 gives K; X's row for nu
+/// is R K / b, and the equation's (u,e), (x,e), (x,u) entries give the rest:
+/// x13 = x23 d2, x33 = -beta x12 x23, x11 = x23 + x12 d2 - q12.
+pub(super) fn care3_integral(a: &Sq<3>, b: &Col<3>, q: &Sq<3>, r: f64) -> Option<Sq<3>> {
+    let alpha = -a[1][1];
+    let shaped = a[0] == [0.0, 0.0, -1.0]
+        && a[1][0] == 1.0
+        && a[1][2] == 0.0
+        && a[2] == [0.0, 0.0, 0.0]
+        && b[0] == 0.0
+        && b[2] == 0.0
+        && b[1] != 0.0
+        && q[2][0] == 0.0
+        && q[2][1] == 0.0
+        && q[2][2] > 0.0;
+    if !shaped {
+        return None;
+    }
+    let (bb, q1, q12, q2, qe) = (b[1], q[0][0], q[1][0], q[1][1], q[2][2]);
+    let beta = bb * bb / r;
+    let w = small::cubic_roots(alpha * alpha + beta * q2, beta * q1, beta * qe)?;
+    let s = w.map(|wk| -(-wk).sqrt());
+    if s.iter().any(|z| z.re.is_nan() || z.re >= 0.0) {
+        return None;
+    }
+    let d2 = -(s[0] + s[1] + s[2]).re;
+    let d1 = (s[0] * s[1] + s[0] * s[2] + s[1] * s[2]).re;
+    let d0 = -(s[0] * s[1] * s[2]).re;
+    // K = [d1, d2 - alpha, -d0] / b, and X's nu row R K / b
+    let x12 = r * d1 / (bb * bb);
+    let x22 = r * (d2 - alpha) / (bb * bb);
+    let x23 = -r * d0 / (bb * bb);
+    let x13 = x23 * d2;
+    let x33 = -beta * x12 * x23;
+    let x11 = x23 + x12 * d2 - q12;
+    let x = [[x11, x12, x13], [x12, x22, x23], [x13, x23, x33]];
+    small::finite(&x).then_some(x)
+}

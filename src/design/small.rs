@@ -341,6 +341,12 @@ fn eigenvalues3(a: &Sq<3>) -> Option<[Complex<f64>; 3]> {
         - b[1][0] * (b[0][1] * b[2][2] - b[2][1] * b[0][2])
         + b[2][0] * (b[0][1] * b[1][2] - b[1][1] * b[0][2]);
     let c0 = -det;
+    cubic_roots(c2, c1, c0).map(|t| t.map(|z| Complex::new(sigma + z.re, z.im)))
+}
+
+/// The roots of t^3 + c2 t^2 + c1 t + c0 (see [`eigenvalues3`]); `None` near a multiple
+/// root or when not finite.
+pub(crate) fn cubic_roots(c2: f64, c1: f64, c0: f64) -> Option<[Complex<f64>; 3]> {
     let f = |t: f64| ((t + c2) * t + c1) * t + c0;
     let df = |t: f64| (3.0 * t + 2.0 * c2) * t + c1;
     let polish = |mut t: f64| {
@@ -372,14 +378,10 @@ fn eigenvalues3(a: &Sq<3>) -> Option<[Complex<f64>; 3]> {
         let e0 = if t1 != 0.0 { -c0 / t1 } else { c1 + t1 * e1 };
         let re = -e1 / 2.0;
         let im2 = e0 - re * re;
-        let t1 = Complex::new(sigma + t1, 0.0);
+        let t1 = Complex::new(t1, 0.0);
         if im2 > 0.0 {
             let im = im2.sqrt();
-            [
-                t1,
-                Complex::new(sigma + re, im),
-                Complex::new(sigma + re, -im),
-            ]
+            [t1, Complex::new(re, im), Complex::new(re, -im)]
         } else {
             let root = (-im2).sqrt();
             let big = re + root.copysign(re);
@@ -388,19 +390,14 @@ fn eigenvalues3(a: &Sq<3>) -> Option<[Complex<f64>; 3]> {
             } else {
                 re - root.copysign(re)
             };
-            [
-                t1,
-                Complex::new(sigma + big, 0.0),
-                Complex::new(sigma + other, 0.0),
-            ]
+            [t1, Complex::new(big, 0.0), Complex::new(other, 0.0)]
         }
     } else {
         let m = 2.0 * (-p / 3.0).sqrt();
         let arg = (3.0 * q / (p * m)).clamp(-1.0, 1.0);
         let theta = arg.acos() / 3.0;
         let tau = 2.0 * std::f64::consts::PI / 3.0;
-        [0.0, 1.0, 2.0]
-            .map(|k| Complex::new(sigma + polish(m * (theta - tau * k).cos() + shift), 0.0))
+        [0.0, 1.0, 2.0].map(|k| Complex::new(polish(m * (theta - tau * k).cos() + shift), 0.0))
     };
     out.iter()
         .all(|z| z.re.is_finite() && z.im.is_finite())

@@ -660,3 +660,30 @@ fn closed_form_two_state_cares_equal_the_doubling() {
     );
     assert!(care2_filter(&a, &[1.0, 0.0], &[[1.0, 0.0], [0.0, 1.0]], 1.0).is_none());
 }
+
+#[test]
+fn closed_form_integral_care_equals_the_doubling() {
+    use super::riccati::{care_siso, care3_integral};
+    use super::small;
+    // (alpha, b, q1, q12, q2, qe, R): paper AUV surge and yaw, BlueROV2 sway (alpha = 0),
+    // a heavy integral weight, a position-velocity cross weight
+    for (alpha, b, q1, q12, q2, qe, r) in [
+        (0.05, 1.0 / 1297.7, 1.0, 0.0, 1.0, 0.01, 1e-5),
+        (0.2, 1.0 / 628.1, 1.0, 0.0, 1.0, 0.01, 2.78e-5),
+        (0.0, 1.0 / 20.6, 1.0, 0.0, 1.0, 0.01, 0.00125),
+        (1.5, 0.3, 2.0, 0.0, 0.5, 10.0, 0.1),
+        (0.3, 0.5, 2.0, 0.4, 1.0, 0.2, 0.01),
+    ] {
+        let a: small::Sq<3> = [[0.0, 0.0, -1.0], [1.0, -alpha, 0.0], [0.0; 3]];
+        let bv = [0.0, b, 0.0];
+        let q = [[q1, q12, 0.0], [q12, q2, 0.0], [0.0, 0.0, qe]];
+        let x = care3_integral(&a, &bv, &q, r).expect("integral structure");
+        let want = care_siso(&a, &bv, &q, r).expect("doubling").x;
+        let diff = small::norm(&small::sub(&x, &want));
+        assert!(diff <= 1e-11 * small::norm(&want), "{alpha} {b}: {diff:e}");
+    }
+    // no integral weight: no stabilizing solution, declined (the general path names it)
+    let a: small::Sq<3> = [[0.0, 0.0, -1.0], [1.0, -0.1, 0.0], [0.0; 3]];
+    let q0 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0; 3]];
+    assert!(care3_integral(&a, &[0.0, 1.0, 0.0], &q0, 1.0).is_none());
+}
