@@ -21,12 +21,36 @@ pub fn poles_list(ev: &[Complex<f64>]) -> Vec<[f64; 2]> {
 }
 
 /// The order of [`poles_list`].
-pub(crate) fn sort_poles(v: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
-    // the rounded key once per pole, not per comparison
-    let mut keyed: Vec<(f64, [f64; 2])> =
-        v.into_iter().map(|p| ((p[0] * 1e9).round(), p)).collect();
-    keyed.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1[1].total_cmp(&b.1[1])));
-    keyed.into_iter().map(|(_, p)| p).collect()
+pub(crate) fn sort_poles(mut v: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    // insertion sort (stable; at most 3 poles per DOF, a few dozen), each rounded key
+    // computed once (`round` is a library call without SSE4.1)
+    let (mut stack, mut heap) = ([0.0f64; 32], Vec::new());
+    let keys: &mut [f64] = if v.len() <= stack.len() {
+        &mut stack[..v.len()]
+    } else {
+        heap.resize(v.len(), 0.0);
+        &mut heap
+    };
+    for (k, p) in keys.iter_mut().zip(&v) {
+        *k = (p[0] * 1e9).round();
+    }
+    for i in 1..v.len() {
+        let (p, kp) = (v[i], keys[i]);
+        let mut j = i;
+        while j > 0
+            && kp
+                .total_cmp(&keys[j - 1])
+                .then(p[1].total_cmp(&v[j - 1][1]))
+                .is_lt()
+        {
+            v[j] = v[j - 1];
+            keys[j] = keys[j - 1];
+            j -= 1;
+        }
+        v[j] = p;
+        keys[j] = kp;
+    }
+    v
 }
 
 /// Connected components of the graph on `n` nodes with the given edges, each as its sorted

@@ -16,7 +16,7 @@ use nalgebra::{Complex, DMatrix};
 
 use super::full::{DesignSpec, Inputs, Solved};
 use super::gains::{Dlqe, Dlqr, Lqe, Lqr};
-use super::linalg::poles_list;
+use super::linalg::sort_poles;
 use super::lyapunov::{dlyap_small, sylvester_small};
 use super::riccati::{Siso, care_siso_2, care_siso_3, dare_siso};
 use super::small::{self, Col, Sq};
@@ -122,17 +122,24 @@ fn solve_dof(spec: &DesignSpec, inp: &Inputs, i: usize) -> Option<DofSolved> {
     small::symmetrize(&mut w);
     let kf = care_siso_2(&small::transpose(&a2), &c2, &w, inp.v[(i, i)])?;
 
-    // ZOH: expm([[A_aug, B_aug], [0, 0]] dt) = [[Ad, Bd], [0, 1]]
-    let mut big = [[0.0; 4]; 4];
-    for c in 0..3 {
-        for r in 0..3 {
-            big[c][r] = a3[c][r] * dt;
+    let (ad, bd) = match zoh_integral(&a3, &b3, dt) {
+        Some(z) => z,
+        None => {
+            // expm([[A_aug, B_aug], [0, 0]] dt) = [[Ad, Bd], [0, 1]]
+            let mut big = [[0.0; 4]; 4];
+            for c in 0..3 {
+                for r in 0..3 {
+                    big[c][r] = a3[c][r] * dt;
+                }
+                big[3][c] = b3[c] * dt;
+            }
+            let e = small::expm(&big)?;
+            (
+                [0, 1, 2].map(|c| [e[c][0], e[c][1], e[c][2]]),
+                [e[3][0], e[3][1], e[3][2]],
+            )
         }
-        big[3][c] = b3[c] * dt;
-    }
-    let e = small::expm(&big)?;
-    let ad = [0, 1, 2].map(|c| [e[c][0], e[c][1], e[c][2]]);
-    let bd = [e[3][0], e[3][1], e[3][2]];
+    };
     let (ad2, bd2) = (lead2(&ad), [bd[0], bd[1]]);
 
     // discrete regulators and filter (Gw = Bd disturbance_std)
@@ -182,6 +189,58 @@ fn solve_dof(spec: &DesignSpec, inp: &Inputs, i: usize) -> Option<DofSolved> {
         sx,
         sx_plain,
     })
+}
+
+/// phi_k(z) = sum_j (-z)^j / (j + k)! for k = 1, 2, 3: the ZOH integrals of e^{-alpha s}
+/// (int_0^h e^{-alpha s} ds = h phi_1(alpha h), and so on). The series for z < 1 (20 terms
+/// leave < 1e-19), the closed forms through expm1 above (their cancellation is at most a
+/// few ulps there).
+fn phi123(z: f64) -> [f64; 3] {
+    if z.abs() < 1.0 {
+        let mut out = [0.0; 3];
+        for (k, o) in out.iter_mut().enumerate() {
+            // term_j = (-z)^j / (j + k + 1)!
+            let mut term = 1.0 / [1.0, 2.0, 6.0][k];
+            for j in 0..20 {
+                *o += term;
+                term *= -z / (j + k + 2) as f64;
+            }
+        }
+        out
+    } else {
+        let em = (-z).exp_m1(); // e^{-z} - 1
+        [
+            -em / z,
+            (z + em) / (z * z),
+            (z * z / 2.0 - z - em) / (z * z * z),
+        ]
+    }
+}
+
+/// The exact ZOH of a DOF's integral-augmented plant (states eta, nu, e; paper eq. 3 and
+/// 12) in closed form, when A_aug = [[0, 1, 0], [0, -alpha, 0], [-1, 0, 0]] and
+/// B_aug = [0, b, 0]: with rho = e^{-alpha h} and phi_k = h^k phi_k(alpha h),
+/// Ad = [[1, phi_1, 0], [0, rho, 0], [-h, -phi_2, 1]], Bd = b [phi_2, phi_1, -phi_3]
+/// (integrate nu, then eta, then e_dot = -eta over one step). `None` for any other
+/// structure (the Padé expm then runs).
+fn zoh_integral(a: &Sq<3>, b: &Col<3>, h: f64) -> Option<(Sq<3>, Col<3>)> {
+    let alpha = -a[1][1];
+    let shaped = a[0] == [0.0, 0.0, -1.0]
+        && a[1][0] == 1.0
+        && a[1][2] == 0.0
+        && a[2] == [0.0, 0.0, 0.0]
+        && b[0] == 0.0
+        && b[2] == 0.0;
+    if !shaped {
+        return None;
+    }
+    let [p1, p2, p3] = phi123(alpha * h);
+    let (f1, f2, f3) = (h * p1, h * h * p2, h * h * h * p3);
+    let rho = (-alpha * h).exp();
+    // columns: d/d eta, d/d nu, d/d e
+    let ad = [[1.0, 0.0, -h], [f1, rho, -f2], [0.0, 0.0, 1.0]];
+    let bd = [b[1] * f2, b[1] * f1, -b[1] * f3];
+    (small::finite(&ad) && bd.iter().all(|v| v.is_finite())).then_some((ad, bd))
 }
 
 /// One DOF's discrete plant, noise and filter gain.
@@ -320,7 +379,8 @@ pub(super) fn solve(spec: &DesignSpec, inp: &Inputs) -> Option<Solved> {
         poles: Vec::new(),
     };
     let (mut wd, mut sx, mut sx_plain) = (z(), z(), z());
-    let mut poles: [Vec<Complex<f64>>; 6] = Default::default();
+    // regulators 3 n, 2 n, filter 2 n poles (continuous, then discrete)
+    let mut poles: [Vec<[f64; 2]>; 6] = [3, 2, 2, 3, 2, 2].map(|k| Vec::with_capacity(k * n));
     for (i, d) in dofs.iter().enumerate() {
         let xi = [i, n + i];
         let ai = [i, n + i, 2 * n + i];
@@ -351,10 +411,10 @@ pub(super) fn solve(spec: &DesignSpec, inp: &Inputs) -> Option<Solved> {
             &d.dkf.poles,
         ];
         for (all, p) in poles.iter_mut().zip(each) {
-            all.extend_from_slice(p);
+            all.extend(p.iter().map(|z| [z.re, z.im]));
         }
     }
-    let [p_reg, p_plain, p_kf, p_dreg, p_dplain, p_dkf] = poles.map(|p| poles_list(&p));
+    let [p_reg, p_plain, p_kf, p_dreg, p_dplain, p_dkf] = poles.map(sort_poles);
     (reg.poles, plain.poles, kf.poles) = (p_reg, p_plain, p_kf);
     (dreg.poles, dplain.poles, dkf.poles) = (p_dreg, p_dplain, p_dkf);
     Some(Solved {
@@ -369,4 +429,47 @@ pub(super) fn solve(spec: &DesignSpec, inp: &Inputs) -> Option<Solved> {
         sx,
         sx_plain,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn closed_form_zoh_equals_the_pade_expm() {
+        // alpha h across the series / closed-form boundary at 1, alpha = 0 included
+        for (alpha, h) in [
+            (0.0, 0.02),
+            (0.05, 0.02),
+            (0.69, 0.02),
+            (45.0, 0.02),
+            (49.0, 0.02),
+            (51.0, 0.02),
+            (3.0, 1.0),
+            (0.4, 60.0),
+        ] {
+            let b = 0.37;
+            let a: Sq<3> = [[0.0, 0.0, -1.0], [1.0, -alpha, 0.0], [0.0; 3]];
+            let (ad, bd) = zoh_integral(&a, &[0.0, b, 0.0], h).expect("structure");
+            let mut big = [[0.0; 4]; 4];
+            for c in 0..3 {
+                for r in 0..3 {
+                    big[c][r] = a[c][r] * h;
+                }
+            }
+            big[3][1] = b * h;
+            let e = small::expm(&big).expect("expm");
+            let scale = small::norm(&e);
+            for c in 0..3 {
+                for r in 0..3 {
+                    let d = (ad[c][r] - e[c][r]).abs();
+                    assert!(d <= 1e-14 * scale, "Ad {alpha} {h} ({r},{c}): {d:e}");
+                }
+                let d = (bd[c] - e[3][c]).abs();
+                assert!(d <= 1e-14 * scale.max(1.0), "Bd {alpha} {h} {c}: {d:e}");
+            }
+        }
+        let coupled: Sq<3> = [[0.0, 0.1, -1.0], [1.0, -0.2, 0.0], [0.0; 3]];
+        assert!(zoh_integral(&coupled, &[0.0, 1.0, 0.0], 0.02).is_none());
+    }
 }
