@@ -246,8 +246,14 @@ fn sda_core<const N: usize>(
                 relative_change: f64::INFINITY,
             });
         }
+        let prev = last;
         last = if hn > 0.0 { dn / hn } else { 0.0 };
-        if dn <= DOUBLING_TOL * hn {
+        // Quadratic convergence: the error left after a step is about the square of the
+        // step's relative size, so a step below sqrt(DOUBLING_TOL) that is clearly
+        // superlinear (below prev^1.5) leaves less than DOUBLING_TOL; the caller's residual
+        // test checks the result either way.
+        let settled = last <= DOUBLING_TOL.sqrt() && last <= prev.powf(1.5);
+        if dn <= DOUBLING_TOL * hn || settled {
             return Ok((h, it));
         }
     }
