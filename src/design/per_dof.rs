@@ -18,7 +18,7 @@ use super::full::{DesignSpec, Inputs, Solved};
 use super::gains::{Dlqe, Dlqr, Lqe, Lqr};
 use super::linalg::sort_poles;
 use super::lyapunov::{dlyap_small, sylvester_small};
-use super::riccati::{Siso, care_siso_2, care_siso_3, dare_siso};
+use super::riccati::{Siso, care_siso_2, care_siso_3, dare_siso, dare_siso_2};
 use super::small::{self, Col, Sq};
 use crate::model::Zoh;
 
@@ -145,11 +145,11 @@ fn solve_dof(spec: &DesignSpec, inp: &Inputs, i: usize) -> Option<DofSolved> {
     // discrete regulators and filter (Gw = Bd disturbance_std)
     let rd = r * dt;
     let dreg = dare_siso::<3, 6>(&ad, &bd, &small::scale(&q3, dt), rd)?;
-    let dplain = dare_siso::<2, 4>(&ad2, &bd2, &small::scale(&q2, dt), rd)?;
+    let dplain = dare_siso_2(&ad2, &bd2, &small::scale(&q2, dt), rd)?;
     let gw = bd2.map(|v| v * spec.disturbance_std[i]);
     let wd = small::outer(&gw, &gw);
     let vd = inp.vd[(i, i)];
-    let dkf = dare_siso::<2, 4>(&small::transpose(&ad2), &c2, &wd, vd)?;
+    let dkf = dare_siso_2(&small::transpose(&ad2), &c2, &wd, vd)?;
     // L = P- C^T (C P- C^T + Vd)^-1 and P+ = (I - L C) P-, as `dlqe`
     let pct = small::mul_v(&dkf.x, &c2);
     let innov = c2[0] * pct[0] + c2[1] * pct[1] + vd;
@@ -434,6 +434,54 @@ pub(super) fn solve(spec: &DesignSpec, inp: &Inputs) -> Option<Solved> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn closed_form_two_state_dares_equal_the_doubling() {
+        use crate::design::riccati::dare2_closed;
+        // (alpha, b, h, weights): paper AUV surge and yaw, BlueROV2 sway (alpha = 0, rho = 1),
+        // a fast DOF, a position-velocity cross weight
+        for (alpha, b, h, q1, q12, q2, r) in [
+            (0.05, 1.0 / 1297.7, 0.02, 1.0, 0.0, 1.0, 1e-5),
+            (0.2, 1.0 / 628.1, 0.02, 1.0, 0.0, 1.0, 2.78e-5),
+            (0.0, 1.0 / 20.6, 0.02, 1.0, 0.0, 1.0, 0.00125),
+            (3.0, 0.5, 0.1, 5.0, 0.0, 0.1, 0.3),
+            (0.3, 0.5, 0.05, 2.0, 0.4, 1.0, 0.01),
+        ] {
+            let a3: Sq<3> = [[0.0, 0.0, -1.0], [1.0, -alpha, 0.0], [0.0; 3]];
+            let (ad, bd) = zoh_integral(&a3, &[0.0, b, 0.0], h).expect("structure");
+            let (ad2, bd2) = (lead2(&ad), [bd[0], bd[1]]);
+            let q = small::scale(&[[q1, q12], [q12, q2]], h);
+            // the plain regulator, and the filter's dual (Ad^T, C^T, Wd = Gw Gw^T, Vd)
+            let gw = bd2.map(|v| v * 100.0);
+            let cases = [
+                (ad2, bd2, q, r * h),
+                (
+                    small::transpose(&ad2),
+                    [1.0, 0.0],
+                    small::outer(&gw, &gw),
+                    0.05f64.powi(2),
+                ),
+            ];
+            for (a, bv, qq, rr) in cases {
+                let got = dare2_closed(&a, &bv, &qq, rr).expect("closed form");
+                let want = dare_siso::<2, 4>(&a, &bv, &qq, rr).expect("doubling");
+                let dx = small::norm(&small::sub(&got.x, &want.x));
+                assert!(
+                    dx <= 1e-10 * small::norm(&want.x),
+                    "{alpha} {b}: X off by {dx:e}"
+                );
+                let dk = small::norm_v(&[got.k[0] - want.k[0], got.k[1] - want.k[1]]);
+                assert!(
+                    dk <= 1e-10 * small::norm_v(&want.k),
+                    "{alpha} {b}: K off by {dk:e}"
+                );
+            }
+        }
+        // another structure is declined
+        let other = [[0.9, 0.1], [0.1, 0.8]];
+        assert!(dare2_closed(&other, &[0.0, 1.0], &small::identity(), 1.0).is_none());
+        assert!(dare_siso_2(&other, &[0.0, 1.0], &small::identity(), 1.0).is_some());
+    }
 
     #[test]
     fn closed_form_zoh_equals_the_pade_expm() {

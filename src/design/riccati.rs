@@ -921,7 +921,20 @@ pub(crate) fn dare_siso<const N: usize, const M: usize>(
     let (a0, g0, h0) = dare_start_small::<N, M>(a, &g, q);
     let (mut x, _) = sda_core(a0, g0, h0).ok()?;
     small::symmetrize(&mut x);
-    // K = (R + B^T X B)^-1 B^T X A through the factor of R + B^T X B, as `dare_residual`
+    dare_siso_accept(a, b, q, r, x)
+}
+
+/// The checks of [`accept`] on a single-input DARE candidate X: its gain
+/// K = (R + B^T X B)^-1 B^T X A (through the factor of R + B^T X B, as `dare_residual`),
+/// the residual A^T X A - X - A^T X B K + Q over [`dare_residual_scale`] at most
+/// POLISH_THRESHOLD, and A - B K Schur stable.
+fn dare_siso_accept<const N: usize>(
+    a: &Sq<N>,
+    b: &Col<N>,
+    q: &Sq<N>,
+    r: f64,
+    x: Sq<N>,
+) -> Option<Siso<N>> {
     let xb = small::mul_v(&x, b);
     let rbxb = r + b.iter().zip(&xb).map(|(u, v)| u * v).sum::<f64>();
     if rbxb.is_nan() || rbxb <= 0.0 {
@@ -929,7 +942,6 @@ pub(crate) fn dare_siso<const N: usize, const M: usize>(
     }
     let l = rbxb.sqrt();
     let k = small::mul_tv(a, &xb).map(|v| v / l / l);
-    // residual A^T X A - X - A^T X B K + Q over dare_residual_scale
     let xa = small::mul(&x, a);
     let corr = small::outer(&small::mul_tv(&xa, b), &k);
     let mut res = small::sub(&small::sub(&small::mul_tn(a, &xa), &x), &corr);
@@ -946,6 +958,111 @@ pub(crate) fn dare_siso<const N: usize, const M: usize>(
     }
     let poles = siso_poles(a, b, &k, Time::Discrete)?;
     Some(Siso { x, k, poles })
+}
+
+/// [`dare_siso`] for a DOF's 2-state discrete plant: the gain of [`dare2_gain`] when the
+/// problem has its structure, X from the closed loop's Stein equation
+/// X = (A - B K)^T X (A - B K) + Q + R K^T K, checked like the doubling's result; the
+/// doubling otherwise.
+pub(crate) fn dare_siso_2(a: &Sq<2>, b: &Col<2>, q: &Sq<2>, r: f64) -> Option<Siso<2>> {
+    dare2_closed(a, b, q, r).or_else(|| dare_siso::<2, 4>(a, b, q, r))
+}
+
+/// The closed-form half of [`dare_siso_2`]; `None` when it does not apply or fails a check.
+pub(super) fn dare2_closed(a: &Sq<2>, b: &Col<2>, q: &Sq<2>, r: f64) -> Option<Siso<2>> {
+    let k = dare2_gain(a, b, q, r)?;
+    let acl = small::sub(a, &small::outer(b, &k));
+    let mut qk = small::outer(&k.map(|v| v * r), &k);
+    small::add_assign(&mut qk, q);
+    let mut x = super::lyapunov::dlyap_small::<2, 3>(&small::transpose(&acl), &qk)?;
+    small::symmetrize(&mut x);
+    dare_siso_accept(a, b, q, r, x)
+}
+
+/// The stabilizing gain of a 2-state single-input DARE by discrete spectral factorization,
+/// for the two structures of a DOF's ZOH plant (rho = e^{-alpha h}, phi = its velocity
+/// integral): the regulator, A = [[1, phi], [0, rho]] with any B = [b1, b2] and Q, and the
+/// filter's dual, A = [[1, 0], [phi, rho]], B = [c1, 0] with any Q (= Wd).
+///
+/// The return difference of discrete SISO LQR, R a(z) a(1/z) + n(1/z)^T Q n(z) =
+/// (R + B^T X B) d(z) d(1/z) with a(z) = det(zI - A), n(z) = adj(zI - A) B and
+/// d(z) = det(zI - A + B K), is a polynomial in v = z + 1/z - 2 = (z - 1)^2 / z because
+/// (z - 1)(1/z - 1) = -v and (z - rho)(1/z - rho) = (1 - rho)^2 - rho v; written in v (and
+/// delta = z - 1) nothing cancels for the poles near z = 1 that a short step gives. Its two
+/// roots give the stable poles 1 + delta, delta^2 - v delta - v = 0, and K follows from
+/// matching d(z) = (z - z1)(z - z2) (the coefficients in the code). `None` for any other
+/// structure or a degenerate case.
+fn dare2_gain(a: &Sq<2>, b: &Col<2>, q: &Sq<2>, r: f64) -> Option<Col<2>> {
+    if !(r.is_finite() && r > 0.0) {
+        return None;
+    }
+    let (q1, q12, q2) = (q[0][0], q[1][0], q[1][1]);
+    let regulator = a[0] == [1.0, 0.0];
+    let filter = a[1][0] == 0.0 && a[0][0] == 1.0 && b[1] == 0.0 && b[0] != 0.0;
+    let (phi, rho) = if regulator {
+        (a[1][0], a[1][1])
+    } else if filter {
+        (a[0][1], a[1][1])
+    } else {
+        return None;
+    };
+    let omr = 1.0 - rho;
+    // p(v) = c2 v^2 + c1 v + c0
+    let (c2, c1, c0) = if regulator {
+        let (b1, b2) = (b[0], b[1]);
+        let c = phi * b2 - rho * b1;
+        (
+            r * rho,
+            -r * omr * omr + q1 * b1 * c - q2 * b2 * b2 - q12 * b2 * (b1 - c),
+            q1 * (b1 + c) * (b1 + c),
+        )
+    } else {
+        let cc = b[0] * b[0];
+        (
+            r * rho,
+            -r * omr * omr + cc * (q12 * phi - q1 * rho),
+            cc * (q1 * omr * omr + 2.0 * q12 * phi * omr + q2 * phi * phi),
+        )
+    };
+    if !(c2 > 0.0 && c0 > 0.0) {
+        return None;
+    }
+    let disc = c1 * c1 - 4.0 * c2 * c0;
+    let v = if disc >= 0.0 {
+        let qq = -0.5 * (c1 + disc.sqrt().copysign(c1));
+        [Complex::new(qq / c2, 0.0), Complex::new(c0 / qq, 0.0)]
+    } else {
+        let im = 0.5 * (-disc).sqrt() / c2;
+        let re = -0.5 * c1 / c2;
+        [Complex::new(re, im), Complex::new(re, -im)]
+    };
+    // delta = (v +- sqrt(v^2 + 4 v)) / 2, the one inside the unit circle
+    let delta = v.map(|v| {
+        let s = small::csqrt(v * (v + 4.0));
+        let (d1, d2) = ((v + s) * 0.5, (v - s) * 0.5);
+        if (d1 + 1.0).norm_sqr() < (d2 + 1.0).norm_sqr() {
+            d1
+        } else {
+            d2
+        }
+    });
+    if delta.iter().any(|d| !((d + 1.0).norm_sqr() < 1.0)) {
+        return None;
+    }
+    let sum = (delta[0] + delta[1]).re;
+    let prod = (delta[0] * delta[1]).re;
+    let k = if regulator {
+        // k1 (b1 + c) = delta1 delta2, k1 b1 + k2 b2 = -(1 - rho) - delta1 - delta2
+        let (b1, b2) = (b[0], b[1]);
+        let bc = b1 + phi * b2 - rho * b1;
+        let k1 = prod / bc;
+        [k1, (-omr - sum - k1 * b1) / b2]
+    } else {
+        // k1 c1 = -(1 - rho) - delta1 - delta2, k2 phi c1 = (1 - rho + delta1)(1 - rho + delta2)
+        let k2 = ((delta[0] + omr) * (delta[1] + omr)).re / (phi * b[0]);
+        [(-omr - sum) / b[0], k2]
+    };
+    k.iter().all(|v| v.is_finite()).then_some(k)
 }
 
 /// [`care_siso`] for a DOF's 2-state plant: the closed forms below when the problem has
@@ -1052,7 +1169,7 @@ pub(super) fn care3_integral(a: &Sq<3>, b: &Col<3>, q: &Sq<3>, r: f64) -> Option
     let (bb, q1, q12, q2, qe) = (b[1], q[0][0], q[1][0], q[1][1], q[2][2]);
     let beta = bb * bb / r;
     let w = small::cubic_roots(alpha * alpha + beta * q2, beta * q1, beta * qe)?;
-    let s = w.map(|wk| -(-wk).sqrt());
+    let s = w.map(|wk| -small::csqrt(-wk));
     if s.iter().any(|z| z.re.is_nan() || z.re >= 0.0) {
         return None;
     }

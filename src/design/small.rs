@@ -452,6 +452,26 @@ pub(crate) fn mat_norm<const R: usize, const C: usize>(x: &Mat<R, C>) -> f64 {
     x.iter().flatten().map(|v| v * v).sum::<f64>().sqrt()
 }
 
+/// The principal square root of a complex number with real square roots only (no polar
+/// form: `Complex::sqrt` goes through atan2, hypot and sincos).
+#[inline]
+pub(crate) fn csqrt(z: Complex<f64>) -> Complex<f64> {
+    if z.im == 0.0 {
+        return if z.re >= 0.0 {
+            Complex::new(z.re.sqrt(), z.im)
+        } else {
+            Complex::new(0.0, (-z.re).sqrt().copysign(z.im))
+        };
+    }
+    let m = z.re.hypot(z.im);
+    let t = (0.5 * (m + z.re.abs())).sqrt();
+    if z.re >= 0.0 {
+        Complex::new(t, z.im / (2.0 * t))
+    } else {
+        Complex::new(z.im.abs() / (2.0 * t), t.copysign(z.im))
+    }
+}
+
 /// Column 1-norm.
 fn norm1<const N: usize>(x: &Sq<N>) -> f64 {
     x.iter()
@@ -586,6 +606,27 @@ mod tests {
             for (g, w) in got.iter().zip(&want) {
                 assert!((g - w).norm() <= 1e-9 * size, "{a:?}: {got:?} vs {want:?}");
             }
+        }
+    }
+
+    #[test]
+    fn csqrt_matches_the_polar_form() {
+        for (re, im) in [
+            (4.0, 0.0),
+            (-4.0, 0.0),
+            (-4.0, -0.0),
+            (0.0, 2.0),
+            (3.0, -4.0),
+            (-3.0, 4.0),
+            (-1e-9, 3e-12),
+            (1e-300, 1e-300),
+        ] {
+            let z = Complex::new(re, im);
+            let (got, want) = (csqrt(z), z.sqrt());
+            assert!(
+                (got - want).norm() <= 1e-15 * want.norm(),
+                "{z}: {got} vs {want}"
+            );
         }
     }
 
