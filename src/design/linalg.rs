@@ -23,7 +23,7 @@ pub fn poles_list(ev: &[Complex<f64>]) -> Vec<[f64; 2]> {
 /// The order of [`poles_list`].
 pub(crate) fn sort_poles(mut v: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
     // insertion sort (stable; at most 3 poles per DOF, a few dozen), each rounded key
-    // computed once (`round` is a library call without SSE4.1)
+    // computed once
     let (mut stack, mut heap) = ([0.0f64; 32], Vec::new());
     let keys: &mut [f64] = if v.len() <= stack.len() {
         &mut stack[..v.len()]
@@ -32,7 +32,7 @@ pub(crate) fn sort_poles(mut v: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
         &mut heap
     };
     for (k, p) in keys.iter_mut().zip(&v) {
-        *k = (p[0] * 1e9).round();
+        *k = round_half_away(p[0] * 1e9);
     }
     for i in 1..v.len() {
         let (p, kp) = (v[i], keys[i]);
@@ -51,6 +51,25 @@ pub(crate) fn sort_poles(mut v: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
         keys[j] = kp;
     }
     v
+}
+
+/// `f64::round` (half away from zero, the sign of zero kept) by a truncating conversion:
+/// `round` is a library call on x86-64 without SSE4.1. Exact for every finite value (from
+/// 2^52 on every double is an integer); NaN stays NaN.
+fn round_half_away(y: f64) -> f64 {
+    if y.is_nan() || y.abs() >= 4_503_599_627_370_496.0 {
+        return y;
+    }
+    let t = y as i64 as f64;
+    let f = y - t;
+    let r = if f >= 0.5 {
+        t + 1.0
+    } else if f <= -0.5 {
+        t - 1.0
+    } else {
+        t
+    };
+    r.copysign(y)
 }
 
 /// Connected components of the graph on `n` nodes with the given edges, each as its sorted
@@ -567,6 +586,29 @@ pub(crate) fn mul<'a, 'b>(a: impl Into<Cols<'a>>, b: impl Into<Cols<'b>>) -> DMa
 #[cfg(test)]
 mod kernel_tests {
     use super::*;
+
+    #[test]
+    fn round_half_away_is_f64_round() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut cases = vec![
+            0.5, -0.5, 1.5, -1.5, 2.5, 0.49999999999999994, -0.3, -0.0, 0.0, 4.5e15, -4.6e15,
+            1e300, f64::MAX, f64::MIN_POSITIVE, 4503599627370495.5, -4503599627370495.5,
+        ];
+        for _ in 0..20000 {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            let x = f64::from_bits(seed);
+            if x.is_finite() {
+                cases.push(x);
+                cases.push((x * 1e-300).clamp(-1e12, 1e12));
+            }
+        }
+        for y in cases {
+            assert_eq!(round_half_away(y).to_bits(), y.round().to_bits(), "{y:e} {} {}", round_half_away(y), y.round());
+        }
+        assert!(round_half_away(f64::NAN).is_nan());
+    }
 
     #[test]
     fn gemm_matches_nalgebra_for_every_tile_shape_and_the_large_path() {

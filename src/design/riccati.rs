@@ -786,7 +786,8 @@ fn siso_poles<const N: usize>(
     let ev = small::eigenvalues(&small::sub(a, &small::outer(b, k)))?;
     let stable = match time {
         Time::Continuous => spectral_abscissa(&ev) < 0.0,
-        Time::Discrete => spectral_radius(&ev) < 1.0,
+        // |z|^2 < 1: the spectral radius test without a hypot per pole
+        Time::Discrete => ev.iter().all(|z| z.norm_sqr() < 1.0),
     };
     stable.then_some(ev)
 }
@@ -1046,7 +1047,7 @@ fn dare2_gain(a: &Sq<2>, b: &Col<2>, q: &Sq<2>, r: f64) -> Option<Col<2>> {
             d2
         }
     });
-    if delta.iter().any(|d| !((d + 1.0).norm_sqr() < 1.0)) {
+    if delta.iter().any(|d| (d + 1.0).norm_sqr().is_nan() || (d + 1.0).norm_sqr() >= 1.0) {
         return None;
     }
     let sum = (delta[0] + delta[1]).re;

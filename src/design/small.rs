@@ -463,7 +463,13 @@ pub(crate) fn csqrt(z: Complex<f64>) -> Complex<f64> {
             Complex::new(0.0, (-z.re).sqrt().copysign(z.im))
         };
     }
-    let m = z.re.hypot(z.im);
+    // |z| by hypot only where squaring could overflow or underflow
+    let big = z.re.abs().max(z.im.abs());
+    let m = if (1e-150..1e150).contains(&big) {
+        (z.re * z.re + z.im * z.im).sqrt()
+    } else {
+        z.re.hypot(z.im)
+    };
     let t = (0.5 * (m + z.re.abs())).sqrt();
     if z.re >= 0.0 {
         Complex::new(t, z.im / (2.0 * t))
