@@ -591,8 +591,22 @@ mod kernel_tests {
     fn round_half_away_is_f64_round() {
         let mut seed = 0x9e37_79b9_7f4a_7c15u64;
         let mut cases = vec![
-            0.5, -0.5, 1.5, -1.5, 2.5, 0.49999999999999994, -0.3, -0.0, 0.0, 4.5e15, -4.6e15,
-            1e300, f64::MAX, f64::MIN_POSITIVE, 4503599627370495.5, -4503599627370495.5,
+            0.5,
+            -0.5,
+            1.5,
+            -1.5,
+            2.5,
+            0.49999999999999994,
+            -0.3,
+            -0.0,
+            0.0,
+            4.5e15,
+            -4.6e15,
+            1e300,
+            f64::MAX,
+            f64::MIN_POSITIVE,
+            4503599627370495.5,
+            -4503599627370495.5,
         ];
         for _ in 0..20000 {
             seed ^= seed << 13;
@@ -605,7 +619,13 @@ mod kernel_tests {
             }
         }
         for y in cases {
-            assert_eq!(round_half_away(y).to_bits(), y.round().to_bits(), "{y:e} {} {}", round_half_away(y), y.round());
+            assert_eq!(
+                round_half_away(y).to_bits(),
+                y.round().to_bits(),
+                "{y:e} {} {}",
+                round_half_away(y),
+                y.round()
+            );
         }
         assert!(round_half_away(f64::NAN).is_nan());
     }

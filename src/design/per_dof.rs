@@ -18,7 +18,7 @@ use super::full::{DesignSpec, Inputs, Solved};
 use super::gains::{Dlqe, Dlqr, Lqe, Lqr};
 use super::linalg::sort_poles;
 use super::lyapunov::{dlyap_small, sylvester_small};
-use super::riccati::{Siso, care_siso_2, care_siso_3, dare_siso, dare_siso_2};
+use super::riccati::{Siso, care_siso_2, care_siso_3, dare_siso_2, dare_siso_3};
 use super::small::{self, Col, Sq};
 use crate::model::Zoh;
 
@@ -144,7 +144,7 @@ fn solve_dof(spec: &DesignSpec, inp: &Inputs, i: usize) -> Option<DofSolved> {
 
     // discrete regulators and filter (Gw = Bd disturbance_std)
     let rd = r * dt;
-    let dreg = dare_siso::<3, 6>(&ad, &bd, &small::scale(&q3, dt), rd)?;
+    let dreg = dare_siso_3(&ad, &bd, &small::scale(&q3, dt), rd)?;
     let dplain = dare_siso_2(&ad2, &bd2, &small::scale(&q2, dt), rd)?;
     let gw = bd2.map(|v| v * spec.disturbance_std[i]);
     let wd = small::outer(&gw, &gw);
@@ -437,7 +437,7 @@ mod tests {
 
     #[test]
     fn closed_form_two_state_dares_equal_the_doubling() {
-        use crate::design::riccati::dare2_closed;
+        use crate::design::riccati::{dare_siso, dare2_closed};
         // (alpha, b, h, weights): paper AUV surge and yaw, BlueROV2 sway (alpha = 0, rho = 1),
         // a fast DOF, a position-velocity cross weight
         for (alpha, b, h, q1, q12, q2, r) in [
@@ -481,6 +481,39 @@ mod tests {
         let other = [[0.9, 0.1], [0.1, 0.8]];
         assert!(dare2_closed(&other, &[0.0, 1.0], &small::identity(), 1.0).is_none());
         assert!(dare_siso_2(&other, &[0.0, 1.0], &small::identity(), 1.0).is_some());
+    }
+
+    #[test]
+    fn closed_form_integral_dare_equals_the_doubling() {
+        use crate::design::riccati::{dare_siso, dare3_closed};
+        for (alpha, b, h, q1, q12, q2, qe, r) in [
+            (0.05, 1.0 / 1297.7, 0.02, 1.0, 0.0, 1.0, 0.01, 1e-5),
+            (0.2, 1.0 / 628.1, 0.02, 1.0, 0.0, 1.0, 0.01, 2.78e-5),
+            (0.0, 1.0 / 20.6, 0.02, 1.0, 0.0, 1.0, 0.01, 0.00125),
+            (3.0, 0.5, 0.1, 5.0, 0.0, 0.1, 2.0, 0.3),
+            (0.3, 0.5, 0.05, 2.0, 0.4, 1.0, 0.2, 0.01),
+        ] {
+            let a3: Sq<3> = [[0.0, 0.0, -1.0], [1.0, -alpha, 0.0], [0.0; 3]];
+            let (ad, bd) = zoh_integral(&a3, &[0.0, b, 0.0], h).expect("structure");
+            let q = small::scale(&[[q1, q12, 0.0], [q12, q2, 0.0], [0.0, 0.0, qe]], h);
+            let got = dare3_closed(&ad, &bd, &q, r * h).expect("closed form");
+            let want = dare_siso::<3, 6>(&ad, &bd, &q, r * h).expect("doubling");
+            let dx = small::norm(&small::sub(&got.x, &want.x));
+            assert!(
+                dx <= 1e-10 * small::norm(&want.x),
+                "{alpha} {b}: X off by {dx:e}"
+            );
+            let dk: f64 = got
+                .k
+                .iter()
+                .zip(&want.k)
+                .map(|(u, v)| (u - v).powi(2))
+                .sum();
+            assert!(
+                dk.sqrt() <= 1e-10 * small::norm_v(&want.k),
+                "{alpha} {b}: K off"
+            );
+        }
     }
 
     #[test]

@@ -1047,7 +1047,10 @@ fn dare2_gain(a: &Sq<2>, b: &Col<2>, q: &Sq<2>, r: f64) -> Option<Col<2>> {
             d2
         }
     });
-    if delta.iter().any(|d| (d + 1.0).norm_sqr().is_nan() || (d + 1.0).norm_sqr() >= 1.0) {
+    if delta
+        .iter()
+        .any(|d| (d + 1.0).norm_sqr().is_nan() || (d + 1.0).norm_sqr() >= 1.0)
+    {
         return None;
     }
     let sum = (delta[0] + delta[1]).re;
@@ -1186,4 +1189,120 @@ pub(super) fn care3_integral(a: &Sq<3>, b: &Col<3>, q: &Sq<3>, r: f64) -> Option
     let x11 = x23 + x12 * d2 - q12;
     let x = [[x11, x12, x13], [x12, x22, x23], [x13, x23, x33]];
     small::finite(&x).then_some(x)
+}
+
+/// [`dare_siso`] for a DOF's 3-state (integral-augmented) discrete plant: [`dare3_closed`],
+/// the doubling when it declines.
+pub(crate) fn dare_siso_3(a: &Sq<3>, b: &Col<3>, q: &Sq<3>, r: f64) -> Option<Siso<3>> {
+    dare3_closed(a, b, q, r).or_else(|| dare_siso::<3, 6>(a, b, q, r))
+}
+
+/// Product of two polynomials in v (coefficients from v^0), truncated to degree 3.
+fn poly_mul(p: &[f64; 4], q: &[f64; 4]) -> [f64; 4] {
+    let mut out = [0.0; 4];
+    for (i, &pi) in p.iter().enumerate() {
+        for (j, &qj) in q.iter().enumerate().take(4 - i) {
+            out[i + j] += pi * qj;
+        }
+    }
+    out
+}
+
+/// A 3-state single-input DARE by discrete spectral factorization in delta = z - 1, for
+/// any A, B, Q and R > 0 whose closed-loop poles are distinct (the doubling takes the rest).
+///
+/// With Delta = A - I (Faddeev-LeVerrier: c1 = tr Delta, c2 its principal 2 x 2 minors,
+/// c3 = det Delta), a(z) = det(delta I - Delta) = delta^3 - c1 delta^2 + c2 delta - c3 and
+/// n(z) = adj(delta I - Delta) B = delta^2 B + delta (Delta B - c1 B)
+/// + (Delta^2 B - c1 Delta B + c2 B), all from Delta's entries (no cancellation near z = 1).
+/// The return difference R a(z) a(1/z) + n(1/z)^T Q n(z) = (R + B^T X B) d(z) d(1/z) is
+/// sum_jk C_jk delta*^j delta^k with C_jk = R e_j e_k + m_j^T Q m_k, delta* = 1/z - 1, and
+/// delta delta* = -v, delta^m + delta*^m = s_m (s_0 = 2, s_1 = v, s_m = v (s_{m-1} + s_{m-2}))
+/// make it a cubic in v = z + 1/z - 2. Its roots give the stable poles 1 + delta_k
+/// (delta^2 - v delta - v = 0), and K solves the matching d(z) = a(z) + K n(z) coefficient
+/// by coefficient; X follows from the closed loop's Stein equation, then the doubling's checks.
+pub(super) fn dare3_closed(a: &Sq<3>, b: &Col<3>, q: &Sq<3>, r: f64) -> Option<Siso<3>> {
+    if !(r.is_finite() && r > 0.0) {
+        return None;
+    }
+    let mut d = *a;
+    small::add_identity(&mut d, -1.0);
+    let c1 = d[0][0] + d[1][1] + d[2][2];
+    let c2 = d[0][0] * d[1][1] - d[1][0] * d[0][1] + d[0][0] * d[2][2] - d[2][0] * d[0][2]
+        + d[1][1] * d[2][2]
+        - d[2][1] * d[1][2];
+    let c3 = d[0][0] * (d[1][1] * d[2][2] - d[2][1] * d[1][2])
+        - d[1][0] * (d[0][1] * d[2][2] - d[2][1] * d[0][2])
+        + d[2][0] * (d[0][1] * d[1][2] - d[1][1] * d[0][2]);
+    // a(delta) = sum e_k delta^k; n(delta) = sum m_k delta^k
+    let e = [-c3, c2, -c1, 1.0];
+    let db = small::mul_v(&d, b);
+    let ddb = small::mul_v(&d, &db);
+    let m: [Col<3>; 4] = [
+        [0, 1, 2].map(|i| ddb[i] - c1 * db[i] + c2 * b[i]),
+        [0, 1, 2].map(|i| db[i] - c1 * b[i]),
+        *b,
+        [0.0; 3],
+    ];
+    let s_m: [[f64; 4]; 4] = [
+        [2.0, 0.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 2.0, 1.0, 0.0],
+        [0.0, 0.0, 3.0, 1.0],
+    ];
+    let mut p = [0.0; 4];
+    for j in 0..4 {
+        let qm = small::mul_v(q, &m[j]);
+        // (-v)^j
+        let mut pj = [0.0; 4];
+        pj[j] = if j % 2 == 0 { 1.0 } else { -1.0 };
+        for k in j..4 {
+            let cjk = r * e[j] * e[k] + m[k].iter().zip(&qm).map(|(x, y)| x * y).sum::<f64>();
+            let basis = if k == j {
+                pj
+            } else {
+                poly_mul(&pj, &s_m[k - j])
+            };
+            for (pi, bi) in p.iter_mut().zip(basis) {
+                *pi += cjk * bi;
+            }
+        }
+    }
+    if p[3] == 0.0 || !p.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let v = small::cubic_roots(p[2] / p[3], p[1] / p[3], p[0] / p[3])?;
+    let delta = v.map(|v| {
+        let s = small::csqrt(v * (v + 4.0));
+        let (d1, d2) = ((v + s) * 0.5, (v - s) * 0.5);
+        if (d1 + 1.0).norm_sqr() < (d2 + 1.0).norm_sqr() {
+            d1
+        } else {
+            d2
+        }
+    });
+    if delta
+        .iter()
+        .any(|z| (z + 1.0).norm_sqr().is_nan() || (z + 1.0).norm_sqr() >= 1.0)
+    {
+        return None;
+    }
+    // d(delta) = delta^3 - sigma1 delta^2 + sigma2 delta - sigma3
+    let sigma1 = (delta[0] + delta[1] + delta[2]).re;
+    let sigma2 = (delta[0] * delta[1] + delta[0] * delta[2] + delta[1] * delta[2]).re;
+    let sigma3 = (delta[0] * delta[1] * delta[2]).re;
+    let target = [-sigma3, sigma2, -sigma1];
+    // rows k = 0, 1, 2: m_k^T K = target_k - e_k (column-major: column i holds (m_k)_i)
+    let mat: Sq<3> = [0, 1, 2].map(|i| [m[0][i], m[1][i], m[2][i]]);
+    let mut rhs = [[target[0] - e[0], target[1] - e[1], target[2] - e[2]]];
+    if !small::solve(mat, &mut rhs) {
+        return None;
+    }
+    let k = rhs[0];
+    let acl = small::sub(a, &small::outer(b, &k));
+    let mut qk = small::outer(&k.map(|v| v * r), &k);
+    small::add_assign(&mut qk, q);
+    let mut x = super::lyapunov::dlyap_small::<3, 6>(&small::transpose(&acl), &qk)?;
+    small::symmetrize(&mut x);
+    dare_siso_accept(a, b, q, r, x)
 }
