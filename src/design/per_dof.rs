@@ -171,6 +171,7 @@ fn solve_dof(spec: &DesignSpec, inp: &Inputs, i: usize) -> Option<DofSolved> {
         wd: &wd,
         vd,
         l: &l,
+        p_prior: &dkf.x,
     };
     let sx = lp.cov::<3, 6, 6>(&kx, Some(dreg.k[2]), dt)?;
     let sx_plain = lp.cov::<2, 4, 3>(&dplain.k, None, dt)?;
@@ -251,6 +252,8 @@ struct Loop<'a> {
     wd: &'a Sq<2>,
     vd: f64,
     l: &'a Col<2>,
+    /// The filter's a-priori error covariance (its DARE solution).
+    p_prior: &'a Sq<2>,
 }
 
 impl Loop<'_> {
@@ -262,9 +265,10 @@ impl Loop<'_> {
     /// [x; e]+ = F [x; e] + H eps + noise, eps+ = E eps + w - Ad L v,
     /// F = [[Ad - Bd Kx, -Bd Ke], [-dt C, 1]], H = [Bd Kx (I - L C); 0], E = Ad (I - L C),
     ///
-    /// a block triangular loop, so its Stein equation splits into E's (X22), a Sylvester
-    /// equation for the cross block X12 and F's (X11), with 3, 2 R and R (R + 1) / 2 unknowns
-    /// instead of the 15 of the whole; Cov(x) is the leading block of X11. `ke = None` drops
+    /// a block triangular loop, so its Stein equation splits into E's (X22: the filter's
+    /// a-priori covariance), a Sylvester equation for the cross block X12 and F's (X11), with
+    /// 2 R and R (R + 1) / 2 unknowns instead of the 15 of the whole; Cov(x) is the leading
+    /// block of X11. `ke = None` drops
     /// the integrator (R = 2). `MY` = 2 R, `MS` = R (R + 1) / 2.
     fn cov<const R: usize, const MY: usize, const MS: usize>(
         &self,
@@ -313,10 +317,11 @@ impl Loop<'_> {
                 q12[c][r] += self.wd[c][r];
             }
         }
-        let mut q22 = small::outer(&g2.map(|v| v * self.vd), &g2);
-        small::add_assign(&mut q22, self.wd);
 
-        let x22 = dlyap_small::<2, 3>(&e, &q22)?;
+        // X22 = E X22 E^T + Wd + Ad L Vd L^T Ad^T is the a-priori filter covariance: for the
+        // optimal L, (I - L C) P (I - L C)^T + L Vd L^T = (I - L C) P (Joseph form), so the
+        // filter DARE P = Ad (I - L C) P Ad^T + Wd is this equation.
+        let x22 = *self.p_prior;
         let mut c12 = small::mat_mul(&small::mat_mul(&h, &x22), &small::transpose(&e));
         small::mat_add(&mut c12, &q12);
         let x12 = sylvester_small::<R, 2, MY>(&f, &e, &c12)?;
@@ -338,9 +343,6 @@ pub(super) fn solve(spec: &DesignSpec, inp: &Inputs) -> Option<Solved> {
         return None;
     }
     let n = spec.dofs.len();
-    let dofs = (0..n)
-        .map(|i| solve_dof(spec, inp, i))
-        .collect::<Option<Vec<_>>>()?;
     let (nx, na) = (2 * n, 3 * n);
     let z = || DMatrix::zeros(nx, nx);
     let mut reg = Lqr {
@@ -381,7 +383,8 @@ pub(super) fn solve(spec: &DesignSpec, inp: &Inputs) -> Option<Solved> {
     let (mut wd, mut sx, mut sx_plain) = (z(), z(), z());
     // regulators 3 n, 2 n, filter 2 n poles (continuous, then discrete)
     let mut poles: [Vec<[f64; 2]>; 6] = [3, 2, 2, 3, 2, 2].map(|k| Vec::with_capacity(k * n));
-    for (i, d) in dofs.iter().enumerate() {
+    for i in 0..n {
+        let d = solve_dof(spec, inp, i)?;
         let xi = [i, n + i];
         let ai = [i, n + i, 2 * n + i];
         put(&mut reg.s, &ai, &d.reg.x);

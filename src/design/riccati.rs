@@ -1213,12 +1213,13 @@ fn poly_mul(p: &[f64; 4], q: &[f64; 4]) -> [f64; 4] {
 ///
 /// With Delta = A - I (Faddeev-LeVerrier: c1 = tr Delta, c2 its principal 2 x 2 minors,
 /// c3 = det Delta), a(z) = det(delta I - Delta) = delta^3 - c1 delta^2 + c2 delta - c3 and
-/// n(z) = adj(delta I - Delta) B = delta^2 B + delta (Delta B - c1 B)
-/// + (Delta^2 B - c1 Delta B + c2 B), all from Delta's entries (no cancellation near z = 1).
-/// The return difference R a(z) a(1/z) + n(1/z)^T Q n(z) = (R + B^T X B) d(z) d(1/z) is
-/// sum_jk C_jk delta*^j delta^k with C_jk = R e_j e_k + m_j^T Q m_k, delta* = 1/z - 1, and
-/// delta delta* = -v, delta^m + delta*^m = s_m (s_0 = 2, s_1 = v, s_m = v (s_{m-1} + s_{m-2}))
-/// make it a cubic in v = z + 1/z - 2. Its roots give the stable poles 1 + delta_k
+/// n(z) = adj(delta I - Delta) B = delta^2 m_2 + delta m_1 + m_0 with m_2 = B,
+/// m_1 = Delta B - c1 B and m_0 = Delta^2 B - c1 Delta B + c2 B, all from Delta's entries
+/// (no cancellation near z = 1). The return difference
+/// R a(z) a(1/z) + n(1/z)^T Q n(z) = (R + B^T X B) d(z) d(1/z) is the sum over j, k of
+/// C_jk delta*^j delta^k with C_jk = R e_j e_k + m_j^T Q m_k and delta* = 1/z - 1; since
+/// delta delta* = -v and delta^m + delta*^m = s_m (s_0 = 2, s_1 = v,
+/// s_m = v (s_(m-1) + s_(m-2))) it is a cubic in v = z + 1/z - 2. Its roots give the stable poles 1 + delta_k
 /// (delta^2 - v delta - v = 0), and K solves the matching d(z) = a(z) + K n(z) coefficient
 /// by coefficient; X follows from the closed loop's Stein equation, then the doubling's checks.
 pub(super) fn dare3_closed(a: &Sq<3>, b: &Col<3>, q: &Sq<3>, r: f64) -> Option<Siso<3>> {
