@@ -187,6 +187,8 @@ fn core_is_bit_exact() {
 /// Hashes of the runs above. The step's speed work (425f50a, afd0eee) was bit-identical on
 /// a909894's design; the per-block doubling of d26e3b7 moved the design's last bits (largest
 /// relative change of any `holdfast design --json` entry 4e-10, on a 4e-10 entry), which the
-/// pieces' f64 hash sees and the core's f32 commands do not.
-const PIECES_HASH: u64 = 0xb302_d630_4a28_460d;
+/// pieces' f64 hash sees and the core's f32 commands do not. The per-DOF design of 2026-12-17
+/// (src/design/per_dof.rs) moved them again: at most 1.5e-14 of any `--json` matrix's largest
+/// entry for the paper AUV (1.0e-14 for BlueROV2) against d88220f's general path.
+const PIECES_HASH: u64 = 0x5c78_7463_df9d_c089;
 const CORE_HASH: u64 = 0x4888_f0f0_d66a_ad71;
