@@ -108,13 +108,30 @@ fn smith_core<const N: usize>(mut ak: Sq<N>, mut x: Sq<N>) -> Option<Sq<N>> {
 }
 
 /// [`dlyap`] for one block of N states on stack arrays (a per-DOF closed loop of
-/// `super::per_dof`), `M` = N (N + 1) / 2: the Stein equation X - A X A^T = Q written for the
-/// M entries of X on and above the diagonal (its vech/Kronecker form) and solved directly by
-/// LU with partial pivoting, which for N = 4, 5 costs about a third of the doubling's
-/// products; then [`dlyap`]'s residual test. `None` on any failure; the caller then solves
-/// the whole equation with [`dlyap`], which names the error.
-#[allow(clippy::needless_range_loop)] // subscripts read as the equation's indices
+/// `super::per_dof`), `M` = N (N + 1) / 2: [`stein_direct`], then [`dlyap`]'s residual test.
+/// `None` on any failure; the caller then solves the whole equation with [`dlyap`], which
+/// names the error.
 pub(crate) fn dlyap_small<const N: usize, const M: usize>(a: &Sq<N>, q: &Sq<N>) -> Option<Sq<N>> {
+    let x = stein_direct::<N, M>(a, q)?;
+    let axa = small::mul(&small::mul(a, &x), &small::transpose(a));
+    let mut res = small::sub(&axa, &x);
+    small::add_assign(&mut res, q);
+    let scale = small::norm(&axa) + small::norm(&x) + small::norm(q);
+    let relative = if scale > 0.0 {
+        small::norm(&res) / scale
+    } else {
+        0.0
+    };
+    (relative <= LYAPUNOV_RESIDUAL_TOL).then_some(x)
+}
+
+/// The Stein equation X = A X A^T + Q for N states on stack arrays, `M` = N (N + 1) / 2:
+/// written for the M entries of X on and above the diagonal (its vech/Kronecker form) and
+/// solved directly by LU with partial pivoting, which for N <= 5 costs a fraction of the
+/// doubling's products. No residual test: for callers that check a stronger equation on the
+/// result (the Riccati closed forms); `None` if the system is singular.
+#[allow(clippy::needless_range_loop)] // subscripts read as the equation's indices
+pub(crate) fn stein_direct<const N: usize, const M: usize>(a: &Sq<N>, q: &Sq<N>) -> Option<Sq<N>> {
     debug_assert_eq!(M, N * (N + 1) / 2);
     // unknown u <-> (i, j), i <= j, in column order of the upper triangle
     let mut pairs = [(0usize, 0usize); M];
@@ -150,16 +167,7 @@ pub(crate) fn dlyap_small<const N: usize, const M: usize>(a: &Sq<N>, q: &Sq<N>) 
             *v = rhs[0][at[r][c]];
         }
     }
-    let axa = small::mul(&small::mul(a, &x), &small::transpose(a));
-    let mut res = small::sub(&axa, &x);
-    small::add_assign(&mut res, q);
-    let scale = small::norm(&axa) + small::norm(&x) + small::norm(q);
-    let relative = if scale > 0.0 {
-        small::norm(&res) / scale
-    } else {
-        0.0
-    };
-    (relative <= LYAPUNOV_RESIDUAL_TOL).then_some(x)
+    Some(x)
 }
 
 /// Smith on the Moebius-shifted Stein equation: with E = I - alpha A and

@@ -975,7 +975,7 @@ pub(super) fn dare2_closed(a: &Sq<2>, b: &Col<2>, q: &Sq<2>, r: f64) -> Option<S
     let acl = small::sub(a, &small::outer(b, &k));
     let mut qk = small::outer(&k.map(|v| v * r), &k);
     small::add_assign(&mut qk, q);
-    let mut x = super::lyapunov::dlyap_small::<2, 3>(&small::transpose(&acl), &qk)?;
+    let mut x = super::lyapunov::stein_direct::<2, 3>(&small::transpose(&acl), &qk)?;
     small::symmetrize(&mut x);
     dare_siso_accept(a, b, q, r, x)
 }
@@ -1303,7 +1303,7 @@ pub(super) fn dare3_closed(a: &Sq<3>, b: &Col<3>, q: &Sq<3>, r: f64) -> Option<S
     let acl = small::sub(a, &small::outer(b, &k));
     let mut qk = small::outer(&k.map(|v| v * r), &k);
     small::add_assign(&mut qk, q);
-    let mut x = super::lyapunov::dlyap_small::<3, 6>(&small::transpose(&acl), &qk)?;
+    let mut x = super::lyapunov::stein_direct::<3, 6>(&small::transpose(&acl), &qk)?;
     small::symmetrize(&mut x);
     dare_siso_accept(a, b, q, r, x)
 }
