@@ -9,6 +9,10 @@
 //! | [`lyap`], [`dlyap`] | Lyapunov equations of stable matrices |
 //! | [`design_full`] | [`DesignSpec`] -> [`Design`] (serializes to the `--json` object) |
 //! | [`step_response`] | setpoint step metrics of the discrete law |
+//!
+//! A design whose DOFs are not coupled is solved per DOF on stack arrays (`per_dof`: closed
+//! forms and spectral factorizations of the 2- and 3-state equations); the general solvers
+//! above take any coupling and decide every error.
 
 mod full;
 mod gains;
