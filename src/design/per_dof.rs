@@ -18,7 +18,9 @@ use super::full::{DesignSpec, Inputs, Solved};
 use super::gains::{Dlqe, Dlqr, Lqe, Lqr};
 use super::linalg::sort_poles;
 use super::lyapunov::{dlyap_small, sylvester_small};
-use super::riccati::{Siso, care_siso_2, care_siso_3, dare_siso_2, dare_siso_3};
+use super::riccati::{
+    Siso, care_siso_2, care_siso_3, dare_siso_2, dare_siso_3, integral_plant_alpha,
+};
 use super::small::{self, Col, Sq};
 use crate::model::Zoh;
 
@@ -225,16 +227,7 @@ fn phi123(z: f64) -> [f64; 3] {
 /// (integrate nu, then eta, then e_dot = -eta over one step). `None` for any other
 /// structure (the Padé expm then runs).
 fn zoh_integral(a: &Sq<3>, b: &Col<3>, h: f64) -> Option<(Sq<3>, Col<3>)> {
-    let alpha = -a[1][1];
-    let shaped = a[0] == [0.0, 0.0, -1.0]
-        && a[1][0] == 1.0
-        && a[1][2] == 0.0
-        && a[2] == [0.0, 0.0, 0.0]
-        && b[0] == 0.0
-        && b[2] == 0.0;
-    if !shaped {
-        return None;
-    }
+    let alpha = integral_plant_alpha(a, b)?;
     let [p1, p2, p3] = phi123(alpha * h);
     let (f1, f2, f3) = (h * p1, h * h * p2, h * h * h * p3);
     let rho = (-alpha * h).exp();

@@ -961,6 +961,35 @@ fn dare_siso_accept<const N: usize>(
     Some(Siso { x, k, poles })
 }
 
+/// The stable poles z = 1 + delta of the pairs (z, 1/z) behind the roots v of a return
+/// difference in v = z + 1/z - 2: delta = (v +- sqrt(v^2 + 4 v)) / 2 (delta^2 - v delta - v
+/// = 0), the one inside the unit circle; `None` if one is not strictly inside.
+fn stable_deltas<const N: usize>(v: [Complex<f64>; N]) -> Option<[Complex<f64>; N]> {
+    let delta = v.map(|v| {
+        let s = small::csqrt(v * (v + 4.0));
+        let (d1, d2) = ((v + s) * 0.5, (v - s) * 0.5);
+        if (d1 + 1.0).norm_sqr() < (d2 + 1.0).norm_sqr() {
+            d1
+        } else {
+            d2
+        }
+    });
+    let inside = delta.iter().all(|d| (d + 1.0).norm_sqr() < 1.0);
+    inside.then_some(delta)
+}
+
+/// The decay rate alpha of a DOF's integral-augmented plant (states eta, nu, e; paper eq. 3
+/// and 12) when A = [[0, 1, 0], [0, -alpha, 0], [-1, 0, 0]] and B = [0, b, 0] exactly.
+pub(crate) fn integral_plant_alpha(a: &Sq<3>, b: &Col<3>) -> Option<f64> {
+    let shaped = a[0] == [0.0, 0.0, -1.0]
+        && a[1][0] == 1.0
+        && a[1][2] == 0.0
+        && a[2] == [0.0, 0.0, 0.0]
+        && b[0] == 0.0
+        && b[2] == 0.0;
+    shaped.then_some(-a[1][1])
+}
+
 /// [`dare_siso`] for a DOF's 2-state discrete plant: the gain of [`dare2_gain`] when the
 /// problem has its structure, X from the closed loop's Stein equation
 /// X = (A - B K)^T X (A - B K) + Q + R K^T K, checked like the doubling's result; the
@@ -1037,22 +1066,7 @@ fn dare2_gain(a: &Sq<2>, b: &Col<2>, q: &Sq<2>, r: f64) -> Option<Col<2>> {
         let re = -0.5 * c1 / c2;
         [Complex::new(re, im), Complex::new(re, -im)]
     };
-    // delta = (v +- sqrt(v^2 + 4 v)) / 2, the one inside the unit circle
-    let delta = v.map(|v| {
-        let s = small::csqrt(v * (v + 4.0));
-        let (d1, d2) = ((v + s) * 0.5, (v - s) * 0.5);
-        if (d1 + 1.0).norm_sqr() < (d2 + 1.0).norm_sqr() {
-            d1
-        } else {
-            d2
-        }
-    });
-    if delta
-        .iter()
-        .any(|d| (d + 1.0).norm_sqr().is_nan() || (d + 1.0).norm_sqr() >= 1.0)
-    {
-        return None;
-    }
+    let delta = stable_deltas(v)?;
     let sum = (delta[0] + delta[1]).re;
     let prod = (delta[0] * delta[1]).re;
     let k = if regulator {
@@ -1156,17 +1170,8 @@ pub(crate) fn care_siso_3(a: &Sq<3>, b: &Col<3>, q: &Sq<3>, r: f64) -> Option<Si
 /// is R K / b, and the equation's (u,e), (x,e), (x,u) entries give the rest:
 /// x13 = x23 d2, x33 = -beta x12 x23, x11 = x23 + x12 d2 - q12.
 pub(super) fn care3_integral(a: &Sq<3>, b: &Col<3>, q: &Sq<3>, r: f64) -> Option<Sq<3>> {
-    let alpha = -a[1][1];
-    let shaped = a[0] == [0.0, 0.0, -1.0]
-        && a[1][0] == 1.0
-        && a[1][2] == 0.0
-        && a[2] == [0.0, 0.0, 0.0]
-        && b[0] == 0.0
-        && b[2] == 0.0
-        && b[1] != 0.0
-        && q[2][0] == 0.0
-        && q[2][1] == 0.0
-        && q[2][2] > 0.0;
+    let alpha = integral_plant_alpha(a, b)?;
+    let shaped = b[1] != 0.0 && q[2][0] == 0.0 && q[2][1] == 0.0 && q[2][2] > 0.0;
     if !shaped {
         return None;
     }
@@ -1273,21 +1278,7 @@ pub(super) fn dare3_closed(a: &Sq<3>, b: &Col<3>, q: &Sq<3>, r: f64) -> Option<S
         return None;
     }
     let v = small::cubic_roots(p[2] / p[3], p[1] / p[3], p[0] / p[3])?;
-    let delta = v.map(|v| {
-        let s = small::csqrt(v * (v + 4.0));
-        let (d1, d2) = ((v + s) * 0.5, (v - s) * 0.5);
-        if (d1 + 1.0).norm_sqr() < (d2 + 1.0).norm_sqr() {
-            d1
-        } else {
-            d2
-        }
-    });
-    if delta
-        .iter()
-        .any(|z| (z + 1.0).norm_sqr().is_nan() || (z + 1.0).norm_sqr() >= 1.0)
-    {
-        return None;
-    }
+    let delta = stable_deltas(v)?;
     // d(delta) = delta^3 - sigma1 delta^2 + sigma2 delta - sigma3
     let sigma1 = (delta[0] + delta[1] + delta[2]).re;
     let sigma2 = (delta[0] * delta[1] + delta[0] * delta[2] + delta[1] * delta[2]).re;
