@@ -361,12 +361,12 @@ pub fn van_loan(
 
 /// Padé coefficients b_0..b_m for m = 3, 5, 7, 9, 13 (Higham 2005, Table 10.4 of "Functions
 /// of Matrices").
-pub(crate) const PADE3: [f64; 4] = [120.0, 60.0, 12.0, 1.0];
-pub(crate) const PADE5: [f64; 6] = [30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0];
-pub(crate) const PADE7: [f64; 8] = [
+const PADE3: [f64; 4] = [120.0, 60.0, 12.0, 1.0];
+const PADE5: [f64; 6] = [30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0];
+const PADE7: [f64; 8] = [
     17297280.0, 8648640.0, 1995840.0, 277200.0, 25200.0, 1512.0, 56.0, 1.0,
 ];
-pub(crate) const PADE9: [f64; 10] = [
+const PADE9: [f64; 10] = [
     17643225600.0,
     8821612800.0,
     2075673600.0,
@@ -378,7 +378,7 @@ pub(crate) const PADE9: [f64; 10] = [
     90.0,
     1.0,
 ];
-pub(crate) const PADE13: [f64; 14] = [
+const PADE13: [f64; 14] = [
     64764752532480000.0,
     32382376266240000.0,
     7771770303897600.0,
@@ -396,7 +396,7 @@ pub(crate) const PADE13: [f64; 14] = [
 ];
 /// theta_m: largest 1-norm for which the [m/m] Padé approximant is accurate to unit
 /// roundoff in double precision (Higham 2005, Table 2.3).
-pub(crate) const THETA: [f64; 5] = [
+const THETA: [f64; 5] = [
     1.495585217958292e-2,
     2.53939833006323e-1,
     9.504178996162932e-1,

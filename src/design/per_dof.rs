@@ -124,24 +124,8 @@ fn solve_dof(spec: &DesignSpec, inp: &Inputs, i: usize) -> Option<DofSolved> {
     small::symmetrize(&mut w);
     let kf = care_siso_2(&small::transpose(&a2), &c2, &w, inp.v[(i, i)])?;
 
-    let (ad, bd) = match zoh_integral(&a3, &b3, dt) {
-        Some(z) => z,
-        None => {
-            // expm([[A_aug, B_aug], [0, 0]] dt) = [[Ad, Bd], [0, 1]]
-            let mut big = [[0.0; 4]; 4];
-            for c in 0..3 {
-                for r in 0..3 {
-                    big[c][r] = a3[c][r] * dt;
-                }
-                big[3][c] = b3[c] * dt;
-            }
-            let e = small::expm(&big)?;
-            (
-                [0, 1, 2].map(|c| [e[c][0], e[c][1], e[c][2]]),
-                [e[3][0], e[3][1], e[3][2]],
-            )
-        }
-    };
+    // A DOF block of `Inputs::aug` always has the integral plant's shape (eq. 3, 12)
+    let (ad, bd) = zoh_integral(&a3, &b3, dt)?;
     let (ad2, bd2) = (lead2(&ad), [bd[0], bd[1]]);
 
     // discrete regulators and filter (Gw = Bd disturbance_std)
@@ -225,7 +209,7 @@ fn phi123(z: f64) -> [f64; 3] {
 /// B_aug = [0, b, 0]: with rho = e^{-alpha h} and phi_k = h^k phi_k(alpha h),
 /// Ad = [[1, phi_1, 0], [0, rho, 0], [-h, -phi_2, 1]], Bd = b [phi_2, phi_1, -phi_3]
 /// (integrate nu, then eta, then e_dot = -eta over one step). `None` for any other
-/// structure (the Padé expm then runs).
+/// structure.
 fn zoh_integral(a: &Sq<3>, b: &Col<3>, h: f64) -> Option<(Sq<3>, Col<3>)> {
     let alpha = integral_plant_alpha(a, b)?;
     let [p1, p2, p3] = phi123(alpha * h);
@@ -528,14 +512,14 @@ mod tests {
             let b = 0.37;
             let a: Sq<3> = [[0.0, 0.0, -1.0], [1.0, -alpha, 0.0], [0.0; 3]];
             let (ad, bd) = zoh_integral(&a, &[0.0, b, 0.0], h).expect("structure");
-            let mut big = [[0.0; 4]; 4];
+            let mut big = nalgebra::DMatrix::zeros(4, 4);
             for c in 0..3 {
                 for r in 0..3 {
-                    big[c][r] = a[c][r] * h;
+                    big[(r, c)] = a[c][r] * h;
                 }
             }
-            big[3][1] = b * h;
-            let e = small::expm(&big).expect("expm");
+            big[(1, 3)] = b * h;
+            let e = small::from_dm::<4>(&crate::model::expm(&big).expect("expm"));
             let scale = small::norm(&e);
             for c in 0..3 {
                 for r in 0..3 {
