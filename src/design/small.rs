@@ -88,56 +88,11 @@ pub(crate) fn add_assign<const N: usize>(x: &mut Sq<N>, y: &Sq<N>) {
     }
 }
 
-/// Overwrites `b1`, `b2` with W^-1 `b1`, W^-1 `b2` (Gaussian elimination with partial
-/// pivoting, the pivot rule of `nalgebra::LU`); false if W is singular (a zero pivot).
+/// Overwrites `b1`, `b2` with W^-1 `b1`, W^-1 `b2` ([`solve_blocks`]); false if W is
+/// singular (a zero pivot).
 #[inline(always)]
-pub(crate) fn solve2<const N: usize>(mut w: Sq<N>, b1: &mut Sq<N>, b2: &mut Sq<N>) -> bool {
-    for k in 0..N {
-        let mut p = k;
-        let mut best = w[k][k].abs();
-        for i in k + 1..N {
-            if w[k][i].abs() > best {
-                best = w[k][i].abs();
-                p = i;
-            }
-        }
-        if w[k][p] == 0.0 {
-            return false;
-        }
-        if p != k {
-            for c in 0..N {
-                w[c].swap(k, p);
-                b1[c].swap(k, p);
-                b2[c].swap(k, p);
-            }
-        }
-        let inv = 1.0 / w[k][k];
-        for i in k + 1..N {
-            let l = w[k][i] * inv;
-            for c in k + 1..N {
-                w[c][i] -= l * w[c][k];
-            }
-            for c in 0..N {
-                b1[c][i] -= l * b1[c][k];
-                b2[c][i] -= l * b2[c][k];
-            }
-        }
-    }
-    for k in (0..N).rev() {
-        let inv = 1.0 / w[k][k];
-        for c in 0..N {
-            b1[c][k] *= inv;
-            b2[c][k] *= inv;
-        }
-        for i in 0..k {
-            let u = w[k][i];
-            for c in 0..N {
-                b1[c][i] -= u * b1[c][k];
-                b2[c][i] -= u * b2[c][k];
-            }
-        }
-    }
-    true
+pub(crate) fn solve2<const N: usize>(w: Sq<N>, b1: &mut Sq<N>, b2: &mut Sq<N>) -> bool {
+    solve_blocks(w, [b1, b2])
 }
 
 /// A vector of N entries.
@@ -215,10 +170,22 @@ pub(crate) fn finite<const N: usize>(x: &Sq<N>) -> bool {
     x.iter().flatten().all(|v| v.is_finite())
 }
 
-/// Overwrites the K columns of `b` (N x K, column-major) with W^-1 `b` (Gaussian elimination
-/// with partial pivoting, the pivot rule of `nalgebra::LU`); false if W is singular.
+/// Overwrites the K columns of `b` (N x K, column-major) with W^-1 `b` ([`solve_blocks`]);
+/// false if W is singular.
 #[inline(always)]
-pub(crate) fn solve<const N: usize, const K: usize>(mut w: Sq<N>, b: &mut [[f64; N]; K]) -> bool {
+pub(crate) fn solve<const N: usize, const K: usize>(w: Sq<N>, b: &mut [[f64; N]; K]) -> bool {
+    solve_blocks(w, [b])
+}
+
+/// Overwrites every column of the B blocks of right-hand sides (each N x K, column-major)
+/// with W^-1 times it: Gaussian elimination with partial pivoting (the pivot rule of
+/// `nalgebra::LU`), each row operation applied to W and then to every column in turn;
+/// false if W is singular (a zero pivot).
+#[inline(always)]
+fn solve_blocks<const N: usize, const K: usize, const B: usize>(
+    mut w: Sq<N>,
+    mut bs: [&mut [[f64; N]; K]; B],
+) -> bool {
     for k in 0..N {
         let mut p = k;
         let mut best = w[k][k].abs();
@@ -235,8 +202,10 @@ pub(crate) fn solve<const N: usize, const K: usize>(mut w: Sq<N>, b: &mut [[f64;
             for c in 0..N {
                 w[c].swap(k, p);
             }
-            for col in b.iter_mut() {
-                col.swap(k, p);
+            for b in bs.iter_mut() {
+                for col in b.iter_mut() {
+                    col.swap(k, p);
+                }
             }
         }
         let inv = 1.0 / w[k][k];
@@ -245,17 +214,21 @@ pub(crate) fn solve<const N: usize, const K: usize>(mut w: Sq<N>, b: &mut [[f64;
             for c in k + 1..N {
                 w[c][i] -= l * w[c][k];
             }
-            for col in b.iter_mut() {
-                col[i] -= l * col[k];
+            for b in bs.iter_mut() {
+                for col in b.iter_mut() {
+                    col[i] -= l * col[k];
+                }
             }
         }
     }
     for k in (0..N).rev() {
         let inv = 1.0 / w[k][k];
-        for col in b.iter_mut() {
-            col[k] *= inv;
-            for i in 0..k {
-                col[i] -= w[k][i] * col[k];
+        for b in bs.iter_mut() {
+            for col in b.iter_mut() {
+                col[k] *= inv;
+                for i in 0..k {
+                    col[i] -= w[k][i] * col[k];
+                }
             }
         }
     }
