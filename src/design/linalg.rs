@@ -129,6 +129,12 @@ pub(crate) fn scatter(x: &mut DMatrix<f64>, rows: &[usize], cols: &[usize], bloc
     }
 }
 
+/// A residual's norm over its equation's scale (0 for a zero scale: every term is zero).
+#[inline]
+pub(crate) fn relative_residual(res_norm: f64, scale: f64) -> f64 {
+    if scale > 0.0 { res_norm / scale } else { 0.0 }
+}
+
 /// (X + X^T) / 2 in place.
 pub(crate) fn symmetrize(x: &mut DMatrix<f64>) {
     let n = x.nrows();

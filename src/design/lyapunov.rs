@@ -13,8 +13,8 @@ use nalgebra::{DMatrix, LU};
 use thiserror::Error;
 
 use super::linalg::{
-    Cols, LuWork, add_identity, components, eigenvalues, gemm, mul, nonzeros, scatter, select,
-    spectral_abscissa, spectral_radius, symmetrize, transpose_into,
+    Cols, LuWork, add_identity, components, eigenvalues, gemm, mul, nonzeros, relative_residual,
+    scatter, select, spectral_abscissa, spectral_radius, symmetrize, transpose_into,
 };
 use super::small::{self, Sq};
 use crate::model::{MatrixError, check_square};
@@ -117,11 +117,7 @@ pub(crate) fn dlyap_small<const N: usize, const M: usize>(a: &Sq<N>, q: &Sq<N>) 
     let mut res = small::sub(&axa, &x);
     small::add_assign(&mut res, q);
     let scale = small::norm(&axa) + small::norm(&x) + small::norm(q);
-    let relative = if scale > 0.0 {
-        small::norm(&res) / scale
-    } else {
-        0.0
-    };
+    let relative = relative_residual(small::norm(&res), scale);
     (relative <= LYAPUNOV_RESIDUAL_TOL).then_some(x)
 }
 
@@ -266,7 +262,7 @@ pub fn dlyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, Lyapuno
     let axa = mul(&mul(a, &x), &a.transpose());
     let res = &axa - &x + q;
     let scale = axa.norm() + x.norm() + q.norm();
-    let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    let relative = relative_residual(res.norm(), scale);
     if relative.is_nan() || relative > LYAPUNOV_RESIDUAL_TOL {
         return Err(not_stable_or(a, true, LyapunovError::Residual { relative }));
     }
@@ -282,7 +278,7 @@ pub fn lyap(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, Lyapunov
     let ax = mul(a, &x);
     let res = &ax + ax.transpose() + q;
     let scale = 2.0 * ax.norm() + q.norm();
-    let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    let relative = relative_residual(res.norm(), scale);
     if relative.is_nan() || relative > LYAPUNOV_RESIDUAL_TOL {
         return Err(not_stable_or(
             a,
@@ -379,10 +375,6 @@ pub(crate) fn sylvester_small<const R: usize, const C: usize, const M: usize>(
         }
     }
     let scale = small::mat_norm(&fxe) + small::mat_norm(&x) + small::mat_norm(c);
-    let relative = if scale > 0.0 {
-        small::mat_norm(&res) / scale
-    } else {
-        0.0
-    };
+    let relative = relative_residual(small::mat_norm(&res), scale);
     (relative <= LYAPUNOV_RESIDUAL_TOL).then_some(x)
 }

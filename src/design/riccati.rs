@@ -18,8 +18,9 @@ use nalgebra::{Cholesky, Complex, DMatrix, Dyn, SVD};
 use thiserror::Error;
 
 use super::linalg::{
-    Cols, LuWork, add_identity, components, eigenvalues, gemm, mul, nonzeros, poles_list, scatter,
-    select, sort_poles, spectral_abscissa, spectral_radius, symmetrize, transpose_into,
+    Cols, LuWork, add_identity, components, eigenvalues, gemm, mul, nonzeros, poles_list,
+    relative_residual, scatter, select, sort_poles, spectral_abscissa, spectral_radius, symmetrize,
+    transpose_into,
 };
 use super::lyapunov::{dlyap_raw, lyap_raw};
 use super::small::{self, Col, Sq};
@@ -358,7 +359,7 @@ fn care_residual(
     let xgx = mul(&mul(x, g), x);
     let mut res = xa.transpose() + &xa - &xgx + q;
     let scale = care_residual_scale(a, g, q, x);
-    let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    let relative = relative_residual(res.norm(), scale);
     symmetrize(&mut res);
     (res, relative)
 }
@@ -384,7 +385,7 @@ fn dare_residual(
     let corr = mul(&mul(&xa.transpose(), b), &k);
     let mut res = &atxa - x - &corr + q;
     let scale = dare_residual_scale(a, b, q, x, &k);
-    let relative = if scale > 0.0 { res.norm() / scale } else { 0.0 };
+    let relative = relative_residual(res.norm(), scale);
     symmetrize(&mut res);
     Ok((k, res, relative))
 }
@@ -848,11 +849,7 @@ fn care_siso_accept<const N: usize>(
     small::add_assign(&mut res, q);
     let xn = small::norm(&x);
     let scale = small::norm(q) + 2.0 * small::norm(a) * xn + small::norm(g) * xn * xn;
-    let relative = if scale > 0.0 {
-        small::norm(&res) / scale
-    } else {
-        0.0
-    };
+    let relative = relative_residual(small::norm(&res), scale);
     if relative.is_nan() || relative > POLISH_THRESHOLD {
         return None;
     }
@@ -949,11 +946,7 @@ fn dare_siso_accept<const N: usize>(
     small::add_assign(&mut res, q);
     let (an, xn) = (small::norm(a), small::norm(&x));
     let scale = small::norm(q) + xn + an * an * xn + an * xn * small::norm_v(b) * small::norm_v(&k);
-    let relative = if scale > 0.0 {
-        small::norm(&res) / scale
-    } else {
-        0.0
-    };
+    let relative = relative_residual(small::norm(&res), scale);
     if relative.is_nan() || relative > POLISH_THRESHOLD {
         return None;
     }
