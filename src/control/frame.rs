@@ -144,17 +144,29 @@ impl DofLayout {
         let HeadingTrig { sin: s, cos: c } = psi.into();
         // T^T: (a, b) -> (c a + s b, -s a + c b); T: (a, b) -> (c a - s b, s a + c b)
         let s = if to_body { s } else { -s };
+        let rows = m.nrows();
+        let data = m.as_mut_slice();
         for &off in offs {
             let (i, j) = (off + ix, off + iy);
-            for col in 0..m.ncols() {
-                let (a, b) = (m[(i, col)], m[(j, col)]);
-                m[(i, col)] = c * a + s * b;
-                m[(j, col)] = -s * a + c * b;
+            // rows i and j (column-major: one pair per column)
+            for col in data.chunks_exact_mut(rows) {
+                let (a, b) = (col[i], col[j]);
+                col[i] = c * a + s * b;
+                col[j] = -s * a + c * b;
             }
-            for row in 0..m.nrows() {
-                let (a, b) = (m[(row, i)], m[(row, j)]);
-                m[(row, i)] = c * a + s * b;
-                m[(row, j)] = -s * a + c * b;
+            // columns i and j
+            let (lo, hi) = (i.min(j), i.max(j));
+            let (head, tail) = data.split_at_mut(hi * rows);
+            let (col_lo, col_hi) = (&mut head[lo * rows..(lo + 1) * rows], &mut tail[..rows]);
+            let (col_i, col_j) = if i < j {
+                (col_lo, col_hi)
+            } else {
+                (col_hi, col_lo)
+            };
+            for (x, y) in col_i.iter_mut().zip(col_j.iter_mut()) {
+                let (a, b) = (*x, *y);
+                *x = c * a + s * b;
+                *y = -s * a + c * b;
             }
         }
     }

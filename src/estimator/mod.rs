@@ -28,6 +28,8 @@
 //! on the same operands: the numbers are bit-identical to [`KalmanFilter::step`]
 //! (tests/step_exact.rs).
 
+mod kernels;
+
 use nalgebra::{DMatrix, DVector};
 
 use crate::config::Dof;
@@ -159,6 +161,8 @@ pub struct Innovation {
 #[derive(Debug, Clone)]
 pub struct KalmanFilter {
     m: KalmanMatrices,
+    /// `m.ad`'s non-zero entries (the time update's products skip the exact zeros).
+    ad: kernels::SparseRows,
     layout: DofLayout,
     gate_sigma: f64,
     /// Gaps longer than this many nominal steps restart the filter from the sample.
@@ -197,15 +201,13 @@ struct Work {
     /// Bd tau (2n).
     bu: DVector<f64>,
     pb: DMatrix<f64>,
-    tmp: DMatrix<f64>,
     /// NED measurement noise V (n x n).
     v: DMatrix<f64>,
     /// Innovation covariance S = C P C^T + V, then its Cholesky factor (n x n).
     s: DMatrix<f64>,
     /// K^T = S^-1 C P (n x 2n).
     kt: DMatrix<f64>,
-    /// V K^T (n x 2n).
-    vkt: DMatrix<f64>,
+
     /// Innovation and |nu_i| / sqrt(S_ii) of the last update (n).
     nu: DVector<f64>,
     normalized: DVector<f64>,
@@ -271,11 +273,9 @@ impl KalmanFilter {
             xb: DVector::zeros(2 * n),
             bu: DVector::zeros(2 * n),
             pb: DMatrix::zeros(2 * n, 2 * n),
-            tmp: DMatrix::zeros(2 * n, 2 * n),
             v: DMatrix::zeros(n, n),
             s: DMatrix::zeros(n, n),
             kt: DMatrix::zeros(n, 2 * n),
-            vkt: DMatrix::zeros(n, 2 * n),
             nu: DVector::zeros(n),
             normalized: DVector::zeros(n),
         };
@@ -286,6 +286,7 @@ impl KalmanFilter {
             valid: false,
         };
         Ok(KalmanFilter {
+            ad: kernels::SparseRows::new(&m.ad),
             m,
             layout,
             gate_sigma,
@@ -314,6 +315,7 @@ impl KalmanFilter {
         self.settle();
         self.ahead.valid = false;
         self.max_gap_steps = fresh.max_gap_steps;
+        self.ad = fresh.ad;
         self.m = fresh.m;
         Ok(())
     }
@@ -443,6 +445,7 @@ impl KalmanFilter {
         // The frame rotation T_s only mixes the (x, y) pair: applied in place
         // (`rotate_state_*`) rather than as dense 2n x 2n products.
         let psi = HeadingTrig::new(self.psi());
+        let n = self.layout.n();
         let w = &mut self.work;
         let a = &mut self.ahead;
         w.xb.copy_from(&self.x);
@@ -451,14 +454,18 @@ impl KalmanFilter {
         self.layout.rotate_state_cov(&mut w.pb, psi, true);
         // x_b+ = Ad x_b + Bd tau
         a.x.copy_from(&w.bu);
-        a.x.gemv(1.0, &self.m.ad, &w.xb, 1.0);
-        // P_b+ = Ad P_b Ad^T + Wd (a gemv/ger quadratic form; x_b is done, so its
-        // buffer is the workspace; beats two gemm calls at these sizes)
-        a.p.copy_from(&self.m.wd);
-        a.p.quadform_tr_with_workspace(&mut w.xb, 1.0, &self.m.ad, &w.pb, 1.0);
+        kernels::add_mul_vec(a.x.as_mut_slice(), &self.ad, w.xb.as_slice());
+        // P_b+ = Ad P_b Ad^T + Wd (x_b is done, so its buffer is the workspace)
+        kernels::quadform(
+            a.p.as_mut_slice(),
+            self.m.wd.as_slice(),
+            &self.ad,
+            w.pb.as_slice(),
+            n,
+        );
         self.layout.rotate_state_vec(&mut a.x, psi, false);
         self.layout.rotate_state_cov(&mut a.p, psi, false);
-        symmetrize(&mut a.p);
+        kernels::symmetrize(a.p.as_mut_slice(), n);
     }
 
     /// (x, P) <- the step in `ahead` (swapped: its buffers become the next step's output).
@@ -578,31 +585,27 @@ impl KalmanFilter {
             });
         }
         // K^T = S^-1 C P with C P the first n rows of P (C = [I 0], checked in `new`).
-        if !cholesky_in_place(&mut w.s) {
+        if !kernels::gain(
+            w.s.as_mut_slice(),
+            w.kt.as_mut_slice(),
+            self.p.as_slice(),
+            n,
+        ) {
             return Err(RejectReason::Singular);
         }
-        w.kt.copy_from(&self.p.rows(0, n));
-        cholesky_solve_in_place(&w.s, &mut w.kt);
         self.x.gemv_tr(1.0, &w.kt, nu, 1.0);
         self.ahead.valid = false;
         self.joseph_pending = true;
         Ok(())
     }
 
-    /// The covariance half of the update, from the K^T, V and a-priori P it left.
+    /// The covariance half of the update, from the K^T, V and a-priori P it left (Joseph
+    /// form, [`kernels::joseph`]).
     fn joseph(&mut self) {
         let n = self.n();
         let w = &mut self.work;
-        // Joseph form: P = (I - K C) P (I - K C)^T + K V K^T, each factor I - K C applied as
-        // a rank-n update: M (I - K C)^T = M - M C^T K^T with M C^T the first n columns of M
-        // (and likewise from the left).
-        w.tmp.copy_from(&self.p);
-        w.tmp.gemm_tr(-1.0, &w.kt, &self.p.rows(0, n), 1.0);
-        self.p.copy_from(&w.tmp);
-        self.p.gemm(-1.0, &w.tmp.columns(0, n), &w.kt, 1.0);
-        w.vkt.gemm(1.0, &w.v, &w.kt, 0.0);
-        self.p.gemm_tr(1.0, &w.kt, &w.vkt, 1.0);
-        symmetrize(&mut self.p);
+        kernels::joseph(self.p.as_mut_slice(), w.kt.as_slice(), w.v.as_slice(), n);
+        kernels::symmetrize(self.p.as_mut_slice(), n);
     }
 
     /// One sample: time update from the last sample with `tau_applied_body` held, then the
@@ -727,70 +730,6 @@ fn noise_ned_into(
     }
 }
 
-/// Cholesky factor L (S = L L^T) in the lower triangle of `s`, in place; false unless S is
-/// positive definite (a pivot <= 0 or NaN), as `nalgebra::Cholesky::new`. Column-oriented
-/// (left-looking) on the column-major storage.
-fn cholesky_in_place(s: &mut DMatrix<f64>) -> bool {
-    let n = s.nrows();
-    let a = s.as_mut_slice();
-    for j in 0..n {
-        // column j -= sum_k L[j, k] * column k (k < j), rows j..n
-        let (done, rest) = a.split_at_mut(j * n);
-        let col = &mut rest[j..n];
-        for lk in done.chunks_exact(n) {
-            let ljk = lk[j];
-            for (x, l) in col.iter_mut().zip(&lk[j..]) {
-                *x -= l * ljk;
-            }
-        }
-        let d = col[0];
-        if d.is_nan() || d <= 0.0 {
-            return false;
-        }
-        let ljj = d.sqrt();
-        col[0] = ljj;
-        for x in &mut col[1..] {
-            *x /= ljj;
-        }
-    }
-    true
-}
-
-/// Overwrites each column b of `x` with S^-1 b, L from [`cholesky_in_place`]:
-/// L y = b forward, then L^T x = y backward.
-fn cholesky_solve_in_place(l: &DMatrix<f64>, x: &mut DMatrix<f64>) {
-    let n = l.nrows();
-    let l = l.as_slice();
-    for col in x.as_mut_slice().chunks_exact_mut(n) {
-        for (k, lk) in l.chunks_exact(n).enumerate() {
-            let xk = col[k] / lk[k];
-            col[k] = xk;
-            for (xi, li) in col[k + 1..].iter_mut().zip(&lk[k + 1..]) {
-                *xi -= li * xk;
-            }
-        }
-        for (i, li) in l.chunks_exact(n).enumerate().rev() {
-            let mut v = col[i];
-            for (xk, lki) in col[i + 1..].iter().zip(&li[i + 1..]) {
-                v -= lki * xk;
-            }
-            col[i] = v / li[i];
-        }
-    }
-}
-
-/// P <- (P + P^T) / 2 in place (the diagonal is unchanged).
-fn symmetrize(p: &mut DMatrix<f64>) {
-    let n = p.nrows();
-    for c in 0..n {
-        for r in 0..c {
-            let m = (p[(r, c)] + p[(c, r)]) * 0.5;
-            p[(r, c)] = m;
-            p[(c, r)] = m;
-        }
-    }
-}
-
 fn check_values(
     y: &DVector<f64>,
     variance: Option<&DVector<f64>>,
@@ -826,21 +765,6 @@ mod tests {
 
     const DOFS: [Dof; 3] = [Dof::X, Dof::Y, Dof::Yaw];
     const DT_US: u64 = 20_000;
-
-    #[test]
-    fn in_place_cholesky_solve_matches_nalgebra_and_rejects_indefinite() {
-        let f = DMatrix::from_fn(4, 4, |r, c| ((r * 5 + c * 3) as f64).sin());
-        let s = &f * f.transpose() + DMatrix::identity(4, 4) * 0.3;
-        let b = DMatrix::from_fn(4, 7, |r, c| (r as f64 - 0.5 * c as f64).cos());
-        let mut l = s.clone();
-        assert!(cholesky_in_place(&mut l));
-        let mut x = b.clone();
-        cholesky_solve_in_place(&l, &mut x);
-        let want = s.clone().cholesky().unwrap().solve(&b);
-        assert!((&x - &want).norm() <= 1e-12 * want.norm());
-        let mut bad = s - DMatrix::identity(4, 4) * 100.0;
-        assert!(!cholesky_in_place(&mut bad));
-    }
 
     fn matrices(p0: DMatrix<f64>) -> KalmanMatrices {
         let (ad, bd) = paper::ad_bd();

@@ -1,0 +1,369 @@
+//! The filter's per-sample products on column-major slices (2n states, n measured DOFs).
+//!
+//! Each kernel is instantiated for n = 1..=6 (`by_dofs!`), so every loop has a length the
+//! compiler knows (unrolled, vectorized, no bounds checks), and sums every element in the
+//! order of the nalgebra call it replaces: the numbers are those of the dense calls
+//! (tests below, `==` element by element; tests/step_exact.rs bit for bit). The time
+//! update also skips Ad's exact zeros (a decoupled design's ZOH is per-DOF 2x2 blocks: 3n
+//! of its 4n^2 entries are non-zero); a skipped product is a signed zero added to a sum,
+//! which changes at most the sign of an exactly zero result.
+
+use nalgebra::DMatrix;
+
+/// A matrix's non-zero entries, row by row, columns ascending.
+#[derive(Debug, Clone)]
+pub(super) struct SparseRows {
+    /// Row i's entries are `entries[start[i]..start[i + 1]]`.
+    start: Vec<usize>,
+    /// (column, value).
+    entries: Vec<(usize, f64)>,
+}
+
+impl SparseRows {
+    pub(super) fn new(a: &DMatrix<f64>) -> SparseRows {
+        let mut start = Vec::with_capacity(a.nrows() + 1);
+        let mut entries = Vec::new();
+        for row in a.row_iter() {
+            start.push(entries.len());
+            entries.extend(row.iter().copied().enumerate().filter(|&(_, v)| v != 0.0));
+        }
+        start.push(entries.len());
+        SparseRows { start, entries }
+    }
+
+    fn row(&self, i: usize) -> &[(usize, f64)] {
+        &self.entries[self.start[i]..self.start[i + 1]]
+    }
+}
+
+/// Runs `$f::<n, 2n>` for n = 1..=6 (a [`DofLayout`](crate::control::frame::DofLayout)
+/// holds each of the six DOFs at most once), so every loop has a fixed length.
+macro_rules! by_dofs {
+    ($n:expr, $f:ident($($arg:expr),*)) => {
+        match $n {
+            1 => $f::<1, 2>($($arg),*),
+            2 => $f::<2, 4>($($arg),*),
+            3 => $f::<3, 6>($($arg),*),
+            4 => $f::<4, 8>($($arg),*),
+            5 => $f::<5, 10>($($arg),*),
+            6 => $f::<6, 12>($($arg),*),
+            n => unreachable!("{n} DOFs: a DofLayout holds at most six"),
+        }
+    };
+}
+
+/// A column-major R x C buffer as its columns.
+fn cols<const R: usize, const C: usize>(a: &[f64]) -> &[[f64; R]; C] {
+    <&[[f64; R]; C]>::try_from(a.as_chunks::<R>().0).expect("buffer sized at construction")
+}
+
+/// [`cols`], mutable.
+fn cols_mut<const R: usize, const C: usize>(a: &mut [f64]) -> &mut [[f64; R]; C] {
+    <&mut [[f64; R]; C]>::try_from(a.as_chunks_mut::<R>().0).expect("buffer sized at construction")
+}
+
+/// out <- Wd + Ad Pb Ad^T (2n x 2n), the time update's covariance (REPORT sec. 5). Each
+/// element is summed in the order of nalgebra's `quadform_tr_with_workspace` (W = Ad Pb over
+/// k ascending, then out = Wd + sum over j ascending of W[:, j] Ad[c, j]), here as axpys
+/// over Ad's non-zero rows: W^T[:, i] = sum_k Ad[i, k] Pb^T[:, k], then
+/// out[:, c] = Wd[:, c] + sum_j Ad[c, j] W[:, j].
+pub(super) fn quadform(out: &mut [f64], wd: &[f64], ad: &SparseRows, pb: &[f64], n: usize) {
+    by_dofs!(n, quadform_fixed(out, wd, ad, pb))
+}
+
+fn quadform_fixed<const N: usize, const M: usize>(
+    out: &mut [f64],
+    wd: &[f64],
+    ad: &SparseRows,
+    pb: &[f64],
+) {
+    let pbt = transpose(cols::<M, M>(pb));
+    let mut wt = [[0.0; M]; M];
+    for (i, wti) in wt.iter_mut().enumerate() {
+        for &(k, a) in ad.row(i) {
+            axpy(wti, a, &pbt[k]);
+        }
+    }
+    let w = transpose(&wt);
+    out.copy_from_slice(wd);
+    for (c, oc) in cols_mut::<M, M>(out).iter_mut().enumerate() {
+        for &(j, a) in ad.row(c) {
+            axpy(oc, a, &w[j]);
+        }
+    }
+}
+
+fn transpose<const M: usize>(a: &[[f64; M]; M]) -> [[f64; M]; M] {
+    let mut t = [[0.0; M]; M];
+    for (c, ac) in a.iter().enumerate() {
+        for (r, &x) in ac.iter().enumerate() {
+            t[r][c] = x;
+        }
+    }
+    t
+}
+
+/// x <- x + Ad xb (2n), nalgebra's `gemv` order (k ascending in each row).
+pub(super) fn add_mul_vec(x: &mut [f64], ad: &SparseRows, xb: &[f64]) {
+    for (i, xi) in x.iter_mut().enumerate() {
+        for &(k, a) in ad.row(i) {
+            *xi += a * xb[k];
+        }
+    }
+}
+
+/// Joseph form for C = [I 0] (REPORT sec. 5): P <- (I - K C) P (I - K C)^T + K V K^T, with
+/// kt = K^T (n x 2n) and v = V (n x n). Each factor I - K C is a rank-n update (M C^T = the
+/// first n columns of M); every element is summed in the order of
+/// `tmp.gemm_tr(-1, kt, P[0..n, :], 1)`, `P.gemm(-1, tmp[:, 0..n], kt, 1)`,
+/// `vkt.gemm(1, V, kt, 0)` and `P.gemm_tr(1, kt, vkt, 1)` (nalgebra's own loops for
+/// n <= 5), here as column axpys.
+pub(super) fn joseph(p: &mut [f64], kt: &[f64], v: &[f64], n: usize) {
+    by_dofs!(n, joseph_fixed(p, kt, v))
+}
+
+fn joseph_fixed<const N: usize, const M: usize>(p: &mut [f64], kt: &[f64], v: &[f64]) {
+    let p = cols_mut::<M, M>(p);
+    let kt = cols::<N, M>(kt);
+    let v = cols::<N, N>(v);
+    let mut k = [[0.0; M]; N];
+    for (r, ktr) in kt.iter().enumerate() {
+        for (ki, &x) in k.iter_mut().zip(ktr) {
+            ki[r] = x;
+        }
+    }
+    // tmp = P - K (C P): tmp[:, c] = P[:, c] - sum_i K[:, i] P[i, c] (the sum from +0)
+    let mut tmp = [[0.0; M]; M];
+    for (tc, pc) in tmp.iter_mut().zip(p.iter()) {
+        let mut acc = [0.0; M];
+        for (ki, &pic) in k.iter().zip(pc) {
+            axpy(&mut acc, pic, ki);
+        }
+        for ((t, &x), &a) in tc.iter_mut().zip(pc).zip(&acc) {
+            *t = x - a;
+        }
+    }
+    for ((pc, ktc), tc) in p.iter_mut().zip(kt).zip(&tmp) {
+        // P = tmp - (tmp C^T) K^T: P[:, c] = tmp[:, c] + sum_i (-tmp[:, i]) kt[i, c]
+        *pc = *tc;
+        for (ti, &x) in tmp.iter().zip(ktc) {
+            for (y, &t) in pc.iter_mut().zip(ti) {
+                *y += -t * x;
+            }
+        }
+        // (V K^T)[:, c] = V[:, 0] kt[0, c] + sum_{i >= 1} V[:, i] kt[i, c]
+        let mut vk = [0.0; N];
+        for (y, &x) in vk.iter_mut().zip(&v[0]) {
+            *y = x * ktc[0];
+        }
+        for (vi, &x) in v.iter().zip(ktc).skip(1) {
+            axpy(&mut vk, x, vi);
+        }
+        // P[:, c] += K (V K^T)[:, c] (the sum from +0)
+        let mut acc = [0.0; M];
+        for (ki, &x) in k.iter().zip(&vk) {
+            axpy(&mut acc, x, ki);
+        }
+        for (y, &a) in pc.iter_mut().zip(&acc) {
+            *y += a;
+        }
+    }
+}
+
+/// K^T = S^-1 C P for C = [I 0] (the gain K = P C^T S^-1 transposed, S symmetric): the
+/// Cholesky factor L of S (n x n) in place in `s`'s lower triangle, then each column of kt
+/// (n x 2n) = the column's first n entries of P, solved by L y = b, L^T x = y. False (kt
+/// unspecified) unless S is positive definite: a pivot <= 0 or NaN, as
+/// `nalgebra::Cholesky::new`.
+pub(super) fn gain(s: &mut [f64], kt: &mut [f64], p: &[f64], n: usize) -> bool {
+    by_dofs!(n, gain_fixed(s, kt, p))
+}
+
+fn gain_fixed<const N: usize, const M: usize>(s: &mut [f64], kt: &mut [f64], p: &[f64]) -> bool {
+    let l = cols_mut::<N, N>(s);
+    if !cholesky(l) {
+        return false;
+    }
+    for (b, pc) in cols_mut::<N, M>(kt).iter_mut().zip(cols::<M, M>(p)) {
+        b.copy_from_slice(&pc[..N]);
+        cholesky_solve(l, b);
+    }
+    true
+}
+
+/// Left-looking Cholesky on the columns: column j -= sum_{k < j} L[j, k] L[:, k] (rows j..),
+/// then divided by its pivot's square root.
+fn cholesky<const N: usize>(a: &mut [[f64; N]; N]) -> bool {
+    for j in 0..N {
+        let (done, rest) = a.split_at_mut(j);
+        let col = &mut rest[0];
+        for lk in done.iter() {
+            let ljk = lk[j];
+            for (x, l) in col[j..].iter_mut().zip(&lk[j..]) {
+                *x -= l * ljk;
+            }
+        }
+        let d = col[j];
+        if d.is_nan() || d <= 0.0 {
+            return false;
+        }
+        let ljj = d.sqrt();
+        col[j] = ljj;
+        for x in &mut col[j + 1..] {
+            *x /= ljj;
+        }
+    }
+    true
+}
+
+/// x <- S^-1 x with L from [`cholesky`]: L y = x forward, then L^T x = y backward.
+fn cholesky_solve<const N: usize>(l: &[[f64; N]; N], x: &mut [f64; N]) {
+    for (k, lk) in l.iter().enumerate() {
+        let xk = x[k] / lk[k];
+        x[k] = xk;
+        for (xi, li) in x[k + 1..].iter_mut().zip(&lk[k + 1..]) {
+            *xi -= li * xk;
+        }
+    }
+    for (i, li) in l.iter().enumerate().rev() {
+        let mut v = x[i];
+        for (xk, lki) in x[i + 1..].iter().zip(&li[i + 1..]) {
+            v -= lki * xk;
+        }
+        x[i] = v / li[i];
+    }
+}
+
+/// P <- (P + P^T) / 2 in place, 2n x 2n (the diagonal is unchanged).
+pub(super) fn symmetrize(p: &mut [f64], n: usize) {
+    by_dofs!(n, symmetrize_fixed(p))
+}
+
+// (r, c) and (c, r) are both indexed: a range loop reads plainest.
+#[allow(clippy::needless_range_loop)]
+fn symmetrize_fixed<const N: usize, const M: usize>(p: &mut [f64]) {
+    let p = cols_mut::<M, M>(p);
+    for c in 0..M {
+        for r in 0..c {
+            let m = (p[c][r] + p[r][c]) * 0.5;
+            p[c][r] = m;
+            p[r][c] = m;
+        }
+    }
+}
+
+/// y += a x (each element: y + x_i a).
+fn axpy<const L: usize>(y: &mut [f64; L], a: f64, x: &[f64; L]) {
+    for (yi, &xi) in y.iter_mut().zip(x) {
+        *yi += xi * a;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DVector;
+
+    /// Deterministic entries in [-1, 1), a fraction of them exact zeros (splitmix64).
+    fn filler(seed: u64, zeros: f64) -> impl FnMut(usize, usize) -> f64 {
+        let mut state = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ 0xd1b5_4a32_d192_ed03;
+        move |_, _| {
+            state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            let u = (z ^ (z >> 31)) as f64 / u64::MAX as f64;
+            if u < zeros { 0.0 } else { 2.0 * u - 1.0 }
+        }
+    }
+
+    /// Element by element `==` (so +0 equals -0: the one difference skipping zeros allows).
+    fn assert_same(got: &DMatrix<f64>, want: &DMatrix<f64>, what: &str, n: usize) {
+        for (g, w) in got.iter().zip(want.iter()) {
+            assert!(g == w, "{what}, n = {n}: {g:e} != {w:e}");
+        }
+    }
+
+    #[test]
+    fn kernels_give_the_numbers_of_the_dense_nalgebra_calls() {
+        for n in 1..=6 {
+            let m = 2 * n;
+            for seed in 0..20 {
+                let seed = seed + 100 * n as u64;
+                let ad = DMatrix::from_fn(m, m, filler(seed, 0.5));
+                let pb = DMatrix::from_fn(m, m, filler(seed + 1, 0.0));
+                let wd = DMatrix::from_fn(m, m, filler(seed + 2, 0.2));
+                let sparse = SparseRows::new(&ad);
+
+                let mut want = wd.clone();
+                let mut work = DVector::zeros(m);
+                want.quadform_tr_with_workspace(&mut work, 1.0, &ad, &pb, 1.0);
+                let mut got = DMatrix::zeros(m, m);
+                quadform(got.as_mut_slice(), wd.as_slice(), &sparse, pb.as_slice(), n);
+                assert_same(&got, &want, "quadform", n);
+
+                let xb = DVector::from_fn(m, filler(seed + 3, 0.0));
+                let mut want = DVector::from_fn(m, filler(seed + 4, 0.0));
+                let mut got = want.clone();
+                want.gemv(1.0, &ad, &xb, 1.0);
+                add_mul_vec(got.as_mut_slice(), &sparse, xb.as_slice());
+                assert!(got == want, "add_mul_vec, n = {n}");
+
+                // The Joseph update as the nalgebra calls it replaces.
+                let kt = DMatrix::from_fn(n, m, filler(seed + 5, 0.0));
+                let v = DMatrix::from_fn(n, n, filler(seed + 6, 0.0));
+                let p = pb.clone();
+                let mut tmp = p.clone();
+                tmp.gemm_tr(-1.0, &kt, &p.rows(0, n), 1.0);
+                let mut want = tmp.clone();
+                want.gemm(-1.0, &tmp.columns(0, n), &kt, 1.0);
+                let mut vkt = DMatrix::zeros(n, m);
+                vkt.gemm(1.0, &v, &kt, 0.0);
+                want.gemm_tr(1.0, &kt, &vkt, 1.0);
+                let mut got = p.clone();
+                joseph(got.as_mut_slice(), kt.as_slice(), v.as_slice(), n);
+                if n <= 5 {
+                    assert_same(&got, &want, "joseph", n);
+                } else {
+                    // nalgebra hands 12 x 12 x 6 products to matrixmultiply (another order)
+                    assert!(
+                        (&got - &want).amax() <= 1e-14 * want.amax(),
+                        "joseph, n = 6"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gain_matches_nalgebra_and_rejects_indefinite() {
+        let f = DMatrix::from_fn(4, 4, |r, c| ((r * 5 + c * 3) as f64).sin());
+        let s = &f * f.transpose() + DMatrix::identity(4, 4) * 0.3;
+        let p = DMatrix::from_fn(8, 8, |r, c| (r as f64 - 0.5 * c as f64).cos());
+        let mut l = s.clone();
+        let mut kt = DMatrix::zeros(4, 8);
+        assert!(gain(l.as_mut_slice(), kt.as_mut_slice(), p.as_slice(), 4));
+        let want = s
+            .clone()
+            .cholesky()
+            .unwrap()
+            .solve(&p.rows(0, 4).into_owned());
+        assert!((&kt - &want).norm() <= 1e-12 * want.norm());
+        let mut bad = s - DMatrix::identity(4, 4) * 100.0;
+        assert!(!gain(
+            bad.as_mut_slice(),
+            kt.as_mut_slice(),
+            p.as_slice(),
+            4
+        ));
+    }
+
+    #[test]
+    fn symmetrize_averages_the_triangles() {
+        let mut p = DMatrix::from_fn(6, 6, |r, c| (r * 6 + c) as f64);
+        symmetrize(p.as_mut_slice(), 3);
+        assert_eq!(p, p.transpose());
+        assert_eq!(p[(1, 4)], (10.0 + 25.0) / 2.0);
+        assert_eq!(p[(2, 2)], 14.0);
+    }
+}
