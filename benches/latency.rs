@@ -2,7 +2,12 @@
 //! beside a bare UDP echo measured by the same sender socket in the same run.
 //!
 //! `cargo bench --bench latency [-- --samples N --warmup N --block N --disarmed --no-stages
-//! --pin-apart]` (or `HOLDFAST_LATENCY_SAMPLES=N`, `HOLDFAST_LATENCY_PIN_APART=1`).
+//! --pin-apart --period-us N]` (or `HOLDFAST_LATENCY_SAMPLES=N`, `HOLDFAST_LATENCY_PIN_APART=1`).
+//! By default each sample goes out as soon as the last answer is in (a ping-pong: the work a
+//! responder does after its answer is charged to the next sample when both share a CPU, and
+//! the kernel may place them apart). `--period-us N` paces the samples, at most one every
+//! N us, as a vehicle's odometry comes at its rate (50 Hz: 20000): every responder is then
+//! asleep when a sample arrives and has finished what it does after its answer.
 //! `HOLDFAST_LATENCY_DAEMON=PATH` times another build of `holdfast` (an A/B against the echo
 //! of the same run). `--pin-apart` puts the bench on CPU 0 and the three responders on CPU 1 (`taskset`): on a
 //! 2-vCPU VM the unpinned placement is the hypervisor's (docs/benchmarks.md, "Latency"). The bench plays the vehicle (system 1, component 197):
@@ -62,6 +67,8 @@ struct Options {
     armed: bool,
     stages: bool,
     pin_apart: bool,
+    /// Pace the samples: at most one every this many us (0: back to back).
+    period_us: usize,
 }
 
 impl Options {
@@ -73,6 +80,7 @@ impl Options {
             armed: std::env::var_os("HOLDFAST_LATENCY_DISARMED").is_none(),
             stages: std::env::var_os("HOLDFAST_LATENCY_NO_STAGES").is_none(),
             pin_apart: std::env::var_os("HOLDFAST_LATENCY_PIN_APART").is_some(),
+            period_us: env_usize("HOLDFAST_LATENCY_PERIOD_US").unwrap_or(0),
         };
         let mut args = std::env::args().skip(1);
         while let Some(a) = args.next() {
@@ -88,12 +96,13 @@ impl Options {
                 "--disarmed" => o.armed = false,
                 "--no-stages" => o.stages = false,
                 "--pin-apart" => o.pin_apart = true,
+                "--period-us" => o.period_us = num("--period-us"),
                 // cargo bench passes --bench; libtest-style filters are ignored.
                 "--bench" => {}
                 "--help" | "-h" => {
                     println!(
-                        "latency [--samples N] [--warmup N] [--block N] [--disarmed] [--no-stages] [--pin-apart]\n\
-                         env: HOLDFAST_LATENCY_SAMPLES, _WARMUP, _BLOCK, _DISARMED, _NO_STAGES, _PIN_APART"
+                        "latency [--samples N] [--warmup N] [--block N] [--disarmed] [--no-stages] [--pin-apart] [--period-us N]\n\
+                         env: HOLDFAST_LATENCY_SAMPLES, _WARMUP, _BLOCK, _DISARMED, _NO_STAGES, _PIN_APART, _PERIOD_US"
                     );
                     std::process::exit(0);
                 }
@@ -383,6 +392,8 @@ struct Vehicle {
     /// Replies that arrived for an earlier sample (late after a timeout, or a duplicate).
     stale: u64,
     lost: usize,
+    /// `--period-us`: the earliest time of the next send.
+    pace: Option<(Duration, Instant)>,
 }
 
 #[derive(Clone, Copy, PartialEq)]
@@ -439,6 +450,15 @@ impl Vehicle {
 
     /// One round trip; `None` if no answer came within [`REPLY_DEADLINE`].
     fn round_trip(&mut self, target: Target) -> Option<Duration> {
+        if let Some((period, next)) = &mut self.pace {
+            // Wait out the period (not timed): every responder is asleep when a sample comes,
+            // as with a vehicle's odometry at its rate.
+            let now = Instant::now();
+            if *next > now {
+                std::thread::sleep(*next - now);
+            }
+            *next = Instant::now() + *period;
+        }
         let t = self.next_odometry();
         let to = match target {
             Target::Daemon => self.daemon,
@@ -677,6 +697,7 @@ fn run(opts: &Options) {
         rx: Box::new([0u8; 65536]),
         stale: 0,
         lost: 0,
+        pace: None,
     };
 
     // The echo servers are up once they answer (deadline 10 s).
@@ -721,10 +742,16 @@ fn run(opts: &Options) {
     let warm_lost = v.lost;
     v.lost = 0;
     v.stale = 0;
+    let pacing = if opts.period_us > 0 {
+        v.pace = Some((Duration::from_micros(opts.period_us as u64), Instant::now()));
+        format!("one sample every {} us at most", opts.period_us)
+    } else {
+        "back to back (each sample sent when the last answer is in)".to_string()
+    };
 
     println!(
         "daemon: {mode}; samples {} per side after {} warm-up, alternating blocks of {} \
-         (echo, tokio echo, daemon)",
+         (echo, tokio echo, daemon); {pacing}",
         opts.samples, opts.warmup, opts.block
     );
 
@@ -838,6 +865,7 @@ fn stage_costs(armed: bool) {
     use holdfast::types::{GcsRequest, Mode};
 
     const N: usize = 20_000;
+    const COLD: usize = 1000;
     let config = holdfast::config::Config::load(None).expect("built-in config");
     let mut core = Core::new(config, &Default::default()).expect("core");
     let mut decoder = Decoder::new();
@@ -855,15 +883,15 @@ fn stage_costs(armed: bool) {
         rx: Box::new([0u8; 65536]),
         stale: 0,
         lost: 0,
+        pace: None,
     };
     let gcs = Sender {
         system: 255,
         component: 190,
     };
-    let (mut dec, mut step, mut enc) = (Vec::new(), Vec::new(), Vec::new());
-    let mut to_cmd = Vec::new();
     let mut sink = 0usize;
-    for i in 0..(N + 500) {
+    // One sample through decode -> core -> encode: (decode, to the command, whole core, encode).
+    let mut sample = |i: usize| {
         if i == 200 && armed {
             let now = Instant::now();
             let _ = core.on_gcs(now, gcs, GcsRequest::Arm { force: false }, Some(400));
@@ -891,25 +919,49 @@ fn stage_costs(armed: bool) {
         let len = encoder.encode_with(&msg, |bytes| std::hint::black_box(bytes).len());
         let t3 = Instant::now();
         sink += len + s.out.len();
+        let sent = sent.expect("the command is handed over");
+        [t1 - t0, sent - t1, t2 - t1, t3 - t2]
+    };
+    let mut warm: [Vec<Duration>; 4] = Default::default();
+    for i in 0..(N + 500) {
+        let t = sample(i);
         if i >= 500 {
-            dec.push(t1 - t0);
-            step.push(t2 - t1);
-            to_cmd.push(sent.expect("the command is handed over") - t1);
-            enc.push(t3 - t2);
+            for (w, t) in warm.iter_mut().zip(t) {
+                w.push(t);
+            }
+        }
+    }
+    // The same path with the caches emptied before each sample (a 64 MiB buffer written
+    // through): what a sample costs when the vCPU comes back from a 20 ms sleep to caches
+    // other work has filled, as at a vehicle's 50 Hz.
+    let mut evict = vec![0u8; 64 << 20];
+    let mut cold: [Vec<Duration>; 4] = Default::default();
+    for i in 0..COLD {
+        for (j, b) in evict.iter_mut().step_by(64).enumerate() {
+            *b = b.wrapping_add(j as u8);
+        }
+        std::hint::black_box(&evict);
+        for (c, t) in cold.iter_mut().zip(sample(N + 500 + i)) {
+            c.push(t);
         }
     }
     std::hint::black_box(sink);
-    let (d, k, c, e) = (
-        summarize(&mut dec),
-        summarize(&mut to_cmd),
-        summarize(&mut step),
-        summarize(&mut enc),
-    );
-    println!();
-    println!(
-        "in-process stage costs, {N} calls each ({}), us: p50 / p99 / mean",
-        if armed { "armed POSHOLD" } else { "disarmed" }
-    );
+    let stats = |v: &mut [Vec<Duration>; 4]| {
+        let [d, k, c, e] = v;
+        [summarize(d), summarize(k), summarize(c), summarize(e)]
+    };
+    for (label, n, v) in [("warm", N, &mut warm), ("cold caches", COLD, &mut cold)] {
+        let [d, k, c, e] = stats(v);
+        println!();
+        println!(
+            "in-process stage costs, {label}, {n} calls each ({}), us: p50 / p99 / mean",
+            if armed { "armed POSHOLD" } else { "disarmed" }
+        );
+        stage_lines(&d, &k, &c, &e);
+    }
+}
+
+fn stage_lines(d: &Summary, k: &Summary, c: &Summary, e: &Summary) {
     let line = |name: &str, s: &Summary| {
         println!(
             "  {name:<58} {:>6.2} / {:>6.2} / {:>6.2}",
@@ -918,18 +970,18 @@ fn stage_costs(armed: bool) {
     };
     line(
         "decode (link::codec::Decoder::decode_each + convert::vehicle_frame)",
-        &d,
+        d,
     );
     line(
         "Core::on_odometry_with, to the command (the send's path)",
-        &k,
+        k,
     );
     line(
         "Core::on_odometry_with, whole (+ covariance, next predict)",
-        &c,
+        c,
     );
     line(
         "encode (convert::set_actuator_control_target + Encoder::encode_with)",
-        &e,
+        e,
     );
 }
