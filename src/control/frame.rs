@@ -131,8 +131,6 @@ impl DofLayout {
         self.rotate_cov_blocks(m, psi, to_body, &[0]);
     }
 
-    /// The plane rotation of the (x, y) pair applied to rows and columns `off + ix`,
-    /// `off + iy` for each offset.
     fn rotate_cov_blocks(
         &self,
         m: &mut DMatrix<f64>,
@@ -140,12 +138,32 @@ impl DofLayout {
         to_body: bool,
         offs: &[usize],
     ) {
+        let rows = m.nrows();
+        self.rotate_cov_slice(m.as_mut_slice(), rows, psi.into(), to_body, offs);
+    }
+
+    /// [`rotate_state_cov`](Self::rotate_state_cov) on a column-major 2n x 2n slice.
+    #[inline]
+    pub fn rotate_state_cov_slice(&self, m: &mut [f64], psi: HeadingTrig, to_body: bool) {
+        let n = self.n();
+        self.rotate_cov_slice(m, 2 * n, psi, to_body, &[0, n]);
+    }
+
+    /// The plane rotation of the (x, y) pair applied to rows and columns `off + ix`,
+    /// `off + iy` of a column-major slice with `rows` rows, for each offset.
+    #[inline]
+    fn rotate_cov_slice(
+        &self,
+        data: &mut [f64],
+        rows: usize,
+        psi: HeadingTrig,
+        to_body: bool,
+        offs: &[usize],
+    ) {
         let Some((ix, iy)) = self.xy else { return };
-        let HeadingTrig { sin: s, cos: c } = psi.into();
+        let HeadingTrig { sin: s, cos: c } = psi;
         // T^T: (a, b) -> (c a + s b, -s a + c b); T: (a, b) -> (c a - s b, s a + c b)
         let s = if to_body { s } else { -s };
-        let rows = m.nrows();
-        let data = m.as_mut_slice();
         for &off in offs {
             let (i, j) = (off + ix, off + iy);
             // rows i and j (column-major: one pair per column)
@@ -180,9 +198,15 @@ impl DofLayout {
         psi: impl Into<HeadingTrig>,
         to_body: bool,
     ) {
+        self.rotate_state_slice(v.as_mut_slice(), psi.into(), to_body);
+    }
+
+    /// [`rotate_state_vec`](Self::rotate_state_vec) on a 2n slice.
+    #[inline]
+    pub fn rotate_state_slice(&self, v: &mut [f64], psi: HeadingTrig, to_body: bool) {
         let Some((ix, iy)) = self.xy else { return };
         let n = self.n();
-        let HeadingTrig { sin: s, cos: c } = psi.into();
+        let HeadingTrig { sin: s, cos: c } = psi;
         let s = if to_body { s } else { -s };
         for off in [0, n] {
             let (i, j) = (off + ix, off + iy);

@@ -10,6 +10,8 @@
 
 use nalgebra::DMatrix;
 
+use crate::control::frame::{DofLayout, HeadingTrig};
+
 /// A matrix's non-zero entries, row by row, columns ascending.
 #[derive(Debug, Clone)]
 pub(super) struct SparseRows {
@@ -67,10 +69,6 @@ fn cols_mut<const R: usize, const C: usize>(a: &mut [f64]) -> &mut [[f64; R]; C]
 /// k ascending, then out = Wd + sum over j ascending of W[:, j] Ad[c, j]), here as axpys
 /// over Ad's non-zero rows: W^T[:, i] = sum_k Ad[i, k] Pb^T[:, k], then
 /// out[:, c] = Wd[:, c] + sum_j Ad[c, j] W[:, j].
-pub(super) fn quadform(out: &mut [f64], wd: &[f64], ad: &SparseRows, pb: &[f64], n: usize) {
-    by_dofs!(n, quadform_fixed(out, wd, ad, pb))
-}
-
 fn quadform_fixed<const N: usize, const M: usize>(
     out: &mut [f64],
     wd: &[f64],
@@ -101,6 +99,52 @@ fn transpose<const M: usize>(a: &[[f64; M]; M]) -> [[f64; M]; M] {
         }
     }
     t
+}
+
+/// The operands of one nominal time update (REPORT sec. 5) besides the state.
+pub(super) struct TimeUpdate<'a> {
+    pub ad: &'a SparseRows,
+    pub wd: &'a [f64],
+    /// Bd tau (2n).
+    pub bu: &'a [f64],
+    pub layout: &'a DofLayout,
+    /// T(psi_hat) of the state before the update.
+    pub psi: HeadingTrig,
+}
+
+/// One time update in NED through body-aligned coordinates: x_b = T_s^T x, P_b = T_s^T P T_s;
+/// x_b+ = Ad x_b + Bd tau, P_b+ = Ad P_b Ad^T + Wd; back with T_s; P+ symmetrized. The
+/// operations of `DofLayout::rotate_state_*`, [`add_mul_vec`], [`quadform_fixed`] and
+/// [`symmetrize`] in that order, on stack copies.
+pub(super) fn time_update(
+    x_out: &mut [f64],
+    p_out: &mut [f64],
+    x: &[f64],
+    p: &[f64],
+    t: &TimeUpdate<'_>,
+    n: usize,
+) {
+    by_dofs!(n, time_update_fixed(x_out, p_out, x, p, t))
+}
+
+fn time_update_fixed<const N: usize, const M: usize>(
+    x_out: &mut [f64],
+    p_out: &mut [f64],
+    x: &[f64],
+    p: &[f64],
+    t: &TimeUpdate<'_>,
+) {
+    let mut xb = *cols::<M, 1>(x);
+    t.layout.rotate_state_slice(&mut xb[0], t.psi, true);
+    let mut pb = *cols::<M, M>(p);
+    t.layout
+        .rotate_state_cov_slice(pb.as_flattened_mut(), t.psi, true);
+    x_out.copy_from_slice(t.bu);
+    add_mul_vec(x_out, t.ad, &xb[0]);
+    quadform_fixed::<N, M>(p_out, t.wd, t.ad, pb.as_flattened());
+    t.layout.rotate_state_slice(x_out, t.psi, false);
+    t.layout.rotate_state_cov_slice(p_out, t.psi, false);
+    symmetrize_fixed::<N, M>(p_out);
 }
 
 /// x <- x + Ad xb (2n), nalgebra's `gemv` order (k ascending in each row).
@@ -299,7 +343,11 @@ mod tests {
                 let mut work = DVector::zeros(m);
                 want.quadform_tr_with_workspace(&mut work, 1.0, &ad, &pb, 1.0);
                 let mut got = DMatrix::zeros(m, m);
-                quadform(got.as_mut_slice(), wd.as_slice(), &sparse, pb.as_slice(), n);
+                let out = got.as_mut_slice();
+                by_dofs!(
+                    n,
+                    quadform_fixed(out, wd.as_slice(), &sparse, pb.as_slice())
+                );
                 assert_same(&got, &want, "quadform", n);
 
                 let xb = DVector::from_fn(m, filler(seed + 3, 0.0));

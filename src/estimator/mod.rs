@@ -192,15 +192,13 @@ struct Ahead {
     valid: bool,
 }
 
-/// Preallocated storage for [`KalmanFilter::predict`] (the body-frame state and covariance
-/// of one step) and the gain and Joseph-form update: a fused sample allocates only the two
-/// vectors it reports.
+/// Preallocated storage for [`KalmanFilter::predict`] (Bd tau; the body-frame copies are on
+/// the time-update kernel's stack) and the gain and Joseph-form update: a fused sample
+/// allocates only the two vectors it reports.
 #[derive(Debug, Clone)]
 struct Work {
-    xb: DVector<f64>,
     /// Bd tau (2n).
     bu: DVector<f64>,
-    pb: DMatrix<f64>,
     /// NED measurement noise V (n x n).
     v: DMatrix<f64>,
     /// Innovation covariance S = C P C^T + V, then its Cholesky factor (n x n).
@@ -270,9 +268,7 @@ impl KalmanFilter {
         let max_gap_steps = (DEFAULT_MAX_GAP_S / m.dt_s).round().max(1.0) as u64;
         let p = m.p0.clone();
         let work = Work {
-            xb: DVector::zeros(2 * n),
             bu: DVector::zeros(2 * n),
-            pb: DMatrix::zeros(2 * n, 2 * n),
             v: DMatrix::zeros(n, n),
             s: DMatrix::zeros(n, n),
             kt: DMatrix::zeros(n, 2 * n),
@@ -444,28 +440,21 @@ impl KalmanFilter {
     fn time_update_ahead(&mut self) {
         // The frame rotation T_s only mixes the (x, y) pair: applied in place
         // (`rotate_state_*`) rather than as dense 2n x 2n products.
-        let psi = HeadingTrig::new(self.psi());
-        let n = self.layout.n();
-        let w = &mut self.work;
-        let a = &mut self.ahead;
-        w.xb.copy_from(&self.x);
-        self.layout.rotate_state_vec(&mut w.xb, psi, true);
-        w.pb.copy_from(&self.p);
-        self.layout.rotate_state_cov(&mut w.pb, psi, true);
-        // x_b+ = Ad x_b + Bd tau
-        a.x.copy_from(&w.bu);
-        kernels::add_mul_vec(a.x.as_mut_slice(), &self.ad, w.xb.as_slice());
-        // P_b+ = Ad P_b Ad^T + Wd (x_b is done, so its buffer is the workspace)
-        kernels::quadform(
-            a.p.as_mut_slice(),
-            self.m.wd.as_slice(),
-            &self.ad,
-            w.pb.as_slice(),
-            n,
+        let update = kernels::TimeUpdate {
+            ad: &self.ad,
+            wd: self.m.wd.as_slice(),
+            bu: self.work.bu.as_slice(),
+            layout: &self.layout,
+            psi: HeadingTrig::new(self.psi()),
+        };
+        kernels::time_update(
+            self.ahead.x.as_mut_slice(),
+            self.ahead.p.as_mut_slice(),
+            self.x.as_slice(),
+            self.p.as_slice(),
+            &update,
+            self.layout.n(),
         );
-        self.layout.rotate_state_vec(&mut a.x, psi, false);
-        self.layout.rotate_state_cov(&mut a.p, psi, false);
-        kernels::symmetrize(a.p.as_mut_slice(), n);
     }
 
     /// (x, P) <- the step in `ahead` (swapped: its buffers become the next step's output).
