@@ -205,7 +205,6 @@ struct Work {
     s: DMatrix<f64>,
     /// K^T = S^-1 C P (n x 2n).
     kt: DMatrix<f64>,
-
     /// Innovation and |nu_i| / sqrt(S_ii) of the last update (n).
     nu: DVector<f64>,
     normalized: DVector<f64>,
