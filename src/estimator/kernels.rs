@@ -134,13 +134,13 @@ fn time_update_fixed<const N: usize, const M: usize>(
     p: &[f64],
     t: &TimeUpdate<'_>,
 ) {
-    let mut xb = *cols::<M, 1>(x);
-    t.layout.rotate_state_slice(&mut xb[0], t.psi, true);
+    let mut xb: [f64; M] = x.try_into().expect("buffer sized at construction");
+    t.layout.rotate_state_slice(&mut xb, t.psi, true);
     let mut pb = *cols::<M, M>(p);
     t.layout
         .rotate_state_cov_slice(pb.as_flattened_mut(), t.psi, true);
     x_out.copy_from_slice(t.bu);
-    add_mul_vec(x_out, t.ad, &xb[0]);
+    add_mul_vec(x_out, t.ad, &xb);
     quadform_fixed::<N, M>(p_out, t.wd, t.ad, pb.as_flattened());
     t.layout.rotate_state_slice(x_out, t.psi, false);
     t.layout.rotate_state_cov_slice(p_out, t.psi, false);
