@@ -16,8 +16,18 @@ use crate::config::Dof;
 use super::ControlError;
 
 /// Wrap an angle to (-pi, pi]. A non-finite input stays non-finite.
+///
+/// The numbers of `angle_rad.rem_euclid(TAU)` then `- TAU` above pi. Below 2 pi in magnitude
+/// the remainder is the angle itself (fmod is exact and returns x for |x| < |y|), so the
+/// library fmod (about 100 instructions, four calls a sample) runs only for larger angles.
+#[inline]
 pub fn wrap_pi(angle_rad: f64) -> f64 {
-    let w = angle_rad.rem_euclid(TAU); // [0, 2 pi)
+    let r = if angle_rad.abs() < TAU {
+        angle_rad
+    } else {
+        angle_rad % TAU
+    };
+    let w = if r < 0.0 { r + TAU } else { r }; // rem_euclid: [0, 2 pi)
     if w > PI { w - TAU } else { w }
 }
 
@@ -274,6 +284,41 @@ mod tests {
         assert!((wrap_pi(PI) - PI).abs() < 1e-15);
         assert!((wrap_pi(-PI) - PI).abs() < 1e-15);
         assert!(wrap_pi(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn wrap_gives_the_numbers_of_rem_euclid() {
+        let reference = |a: f64| {
+            let w = a.rem_euclid(TAU);
+            if w > PI { w - TAU } else { w }
+        };
+        let mut cases = vec![
+            0.0,
+            -0.0,
+            PI,
+            -PI,
+            TAU,
+            -TAU,
+            TAU.next_down(),
+            (-TAU).next_up(),
+            f64::MIN_POSITIVE,
+            -5e-324,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        // a deterministic spread over +-40 rad and its neighbours of 2 pi multiples
+        let mut x = 0.123_456_789_f64;
+        for k in 0..20_000 {
+            x = (x * 9_301.0 + 0.497).fract();
+            cases.push((x - 0.5) * 80.0);
+            cases.push((k as f64 - 10_000.0) * TAU / 1_000.0);
+        }
+        for a in cases {
+            assert_eq!(wrap_pi(a).to_bits(), reference(a).to_bits(), "angle {a:e}");
+        }
+        assert!(wrap_pi(f64::NAN).is_nan() && reference(f64::NAN).is_nan());
     }
 
     #[test]
