@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use holdfast::allocation::Allocator;
-use holdfast::config::Config;
+use holdfast::config::{Config, ControlMode};
 use holdfast::control::{ControlGains, ControlInput, Controller, ReferenceModel};
 use holdfast::daemon::core::{Core, Sender};
 use holdfast::estimator::{KalmanFilter, KalmanMatrices, Measurement};
@@ -54,6 +54,17 @@ fn odometry(k: u64, dt_s: f64) -> Odometry {
 
 const STEPS: u64 = 3000;
 
+/// The controller of `config` with `design`'s discrete gains.
+fn controller(config: &Config, design: &holdfast::design::Design) -> Controller {
+    let (kx, ke) = design.discrete_gains();
+    let gains = ControlGains {
+        kx,
+        ke,
+        k0: design.extra.k_plain_discrete.clone(),
+    };
+    Controller::new(&config.controller, gains).expect("controller")
+}
+
 #[test]
 fn pieces_are_bit_exact() {
     let config = Config::builtin_default().expect("built-in config");
@@ -61,7 +72,6 @@ fn pieces_are_bit_exact() {
     let dt_s = design.dt_s;
     let dofs = config.controller.dofs.clone();
     let (ad, bd) = design.discrete_plant();
-    let (kx, ke) = design.discrete_gains();
     let mut filter = KalmanFilter::new(
         KalmanMatrices {
             ad,
@@ -76,15 +86,7 @@ fn pieces_are_bit_exact() {
         config.estimator.innovation_gate_sigma,
     )
     .expect("filter");
-    let mut controller = Controller::new(
-        &config.controller,
-        ControlGains {
-            kx,
-            ke,
-            k0: design.extra.k_plain_discrete.clone(),
-        },
-    )
-    .expect("controller");
+    let mut controller = controller(&config, &design);
     let mut reference = ReferenceModel::new(&config.controller.reference, &dofs).expect("ref");
     let allocator = Allocator::new(&config.vehicle, &dofs).expect("allocator");
     assert_eq!(dofs.len(), 3, "(x, y, yaw) measurements");
@@ -146,6 +148,65 @@ fn pieces_are_bit_exact() {
     assert_eq!(h.0, PIECES_HASH, "pieces hash {:#018x}", h.0);
 }
 
+/// The laws alone, every mode and every switch between them (bumpless entries), clipping,
+/// samples not fused (no measurement), on the paper AUV (3 DOFs) and BlueROV2 (4 DOFs).
+fn modes_hash(config: &Config) -> u64 {
+    let design = holdfast::plan::design(config).expect("design");
+    let dt_s = design.dt_s;
+    let n = config.controller.dofs.len();
+    let mut controller = controller(config, &design);
+    let modes = [ControlMode::Pid, ControlMode::Lqg, ControlMode::Ilqg];
+    let mut h = Hash::new();
+    for k in 0..STEPS {
+        let t = k as f64 * dt_s;
+        if k % 250 == 100 {
+            controller.set_mode(modes[(k / 250) as usize % 3]);
+        }
+        // errors of a few metres (clipping in the large phases), heading through +-pi
+        let big = if k % 400 < 60 { 8.0 } else { 0.4 };
+        let x_hat = DVector::from_fn(2 * n, |i, _| {
+            big * (0.37 * t + i as f64).sin() + if i == n - 1 { 0.2 * t } else { 0.0 }
+        });
+        let reference = holdfast::control::RefState {
+            position: DVector::from_fn(n, |i, _| 0.3 * (0.11 * t * (i + 1) as f64).cos()),
+            velocity: DVector::from_fn(n, |i, _| 0.05 * (0.13 * t + i as f64).sin()),
+            acceleration: DVector::zeros(n),
+        };
+        let y = DVector::from_fn(n, |i, _| x_hat[i] + 0.01 * (1.7 * t + i as f64).cos());
+        let saturated: Vec<bool> = (0..n)
+            .map(|i| (k / 7 + i as u64).is_multiple_of(5))
+            .collect();
+        let input = ControlInput {
+            x_hat_ned: &x_hat,
+            y_ned: (k % 9 != 4).then_some(&y),
+            reference: &reference,
+            heading_rad: x_hat[n - 1],
+            saturated: &saturated,
+            dt_s,
+        };
+        let out = controller.step(&input).expect("control step");
+        h.all(out.tau_body.iter());
+        h.all(out.tau_demand_body.iter());
+        h.word(out.clipped.iter().fold(0, |w, &c| (w << 1) | u64::from(c)));
+        h.all(controller.integral_ned().iter());
+    }
+    h.0
+}
+
+#[test]
+fn modes_are_bit_exact() {
+    let paper = Config::builtin_default().expect("built-in config");
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/bluerov2-heavy.toml");
+    let bluerov = Config::from_file(&path).expect("bluerov2 config");
+    assert_eq!(bluerov.controller.dofs.len(), 4, "(x, y, z, yaw)");
+    let got = (modes_hash(&paper), modes_hash(&bluerov));
+    assert_eq!(
+        got, MODES_HASH,
+        "modes hashes {:#018x}, {:#018x}",
+        got.0, got.1
+    );
+}
+
 #[test]
 fn core_is_bit_exact() {
     let config = Config::builtin_default().expect("built-in config");
@@ -192,3 +253,4 @@ fn core_is_bit_exact() {
 /// entry for the paper AUV (1.0e-14 for BlueROV2) against d88220f's general path.
 const PIECES_HASH: u64 = 0x5c78_7463_df9d_c089;
 const CORE_HASH: u64 = 0x4888_f0f0_d66a_ad71;
+const MODES_HASH: (u64, u64) = (0x49d8_92d9_1456_47ce, 0x9a94_dcd7_2daa_459b);

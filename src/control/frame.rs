@@ -253,8 +253,14 @@ impl DofLayout {
     /// in place, for an n-vector.
     pub fn rotate_vec(&self, v: &mut DVector<f64>, psi: impl Into<HeadingTrig>, to_body: bool) {
         debug_assert_eq!(v.len(), self.n());
+        self.rotate_slice(v.as_mut_slice(), psi.into(), to_body);
+    }
+
+    /// [`rotate_vec`](Self::rotate_vec) on an n slice.
+    #[inline]
+    pub fn rotate_slice(&self, v: &mut [f64], psi: HeadingTrig, to_body: bool) {
         if let Some((ix, iy)) = self.xy {
-            let HeadingTrig { sin: s, cos: c } = psi.into();
+            let HeadingTrig { sin: s, cos: c } = psi;
             let s = if to_body { s } else { -s };
             let (a, b) = (v[ix], v[iy]);
             v[ix] = c * a + s * b;
@@ -264,9 +270,15 @@ impl DofLayout {
 
     /// Wrap every angular entry of an n-vector (or the first n of a 2n state) to (-pi, pi].
     pub fn wrap_angles(&self, v: &mut DVector<f64>) {
-        for (i, d) in self.dofs.iter().enumerate() {
-            if d.is_angular() && i < v.len() {
-                v[i] = wrap_pi(v[i]);
+        self.wrap_angles_slice(v.as_mut_slice());
+    }
+
+    /// [`wrap_angles`](Self::wrap_angles) on a slice.
+    #[inline]
+    pub fn wrap_angles_slice(&self, v: &mut [f64]) {
+        for (x, d) in v.iter_mut().zip(&self.dofs) {
+            if d.is_angular() {
+                *x = wrap_pi(*x);
             }
         }
     }

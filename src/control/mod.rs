@@ -43,6 +43,7 @@ pub(crate) mod test_support;
 use nalgebra::{DMatrix, DVector};
 
 use crate::config::{self, ControlMode, Dof};
+use crate::fixed::{arr, by_dofs};
 
 pub use frame::{DofLayout, HeadingTrig, wrap_pi};
 pub use ilqg::{IlqgLaw, LqgLaw};
@@ -127,37 +128,36 @@ impl Integrator {
         }
     }
 
-    fn set_body(&mut self, layout: &DofLayout, psi: HeadingTrig, e_body: &DVector<f64>) {
-        self.e_ned = layout.body_to_ned(e_body, psi);
+    /// e_n = T e_b.
+    fn set_body(&mut self, layout: &DofLayout, psi: HeadingTrig, e_body: &[f64]) {
+        self.e_ned.copy_from_slice(e_body);
+        layout.rotate_slice(self.e_ned.as_mut_slice(), psi, false);
     }
 
     /// The integral in body axes, e_b = T^T e_n, into `out` (n).
-    fn body_into(&self, layout: &DofLayout, psi: HeadingTrig, out: &mut DVector<f64>) {
-        out.copy_from(&self.e_ned);
-        layout.rotate_vec(out, psi, true);
+    fn body_into(&self, layout: &DofLayout, psi: HeadingTrig, out: &mut [f64]) {
+        out.copy_from_slice(self.e_ned.as_slice());
+        layout.rotate_slice(out, psi, true);
     }
 
-    /// e_b += inc_b, except where saturated and the update would grow |e_b,i|; `e` (n) is
-    /// scratch.
+    /// e_b += inc_b, except where saturated and the update would grow |e_b,i|; `e_body` is
+    /// this step's [`body_into`](Self::body_into) and is left updated.
     fn advance(
         &mut self,
         layout: &DofLayout,
         psi: HeadingTrig,
-        inc_body: &DVector<f64>,
-        saturated: &[bool],
+        e_body: &mut [f64],
+        inc_body: &[f64],
+        saturated: impl Fn(usize) -> bool,
         anti_windup: bool,
-        e: &mut DVector<f64>,
     ) {
-        self.body_into(layout, psi, e);
-        for i in 0..e.len() {
-            let next = e[i] + inc_body[i];
-            let sat = saturated.get(i).copied().unwrap_or(false);
-            if !(anti_windup && sat && next.abs() > e[i].abs()) {
-                e[i] = next;
+        for (i, (e, &inc)) in e_body.iter_mut().zip(inc_body).enumerate() {
+            let next = *e + inc;
+            if !(anti_windup && saturated(i) && next.abs() > e.abs()) {
+                *e = next;
             }
         }
-        self.e_ned.copy_from(e);
-        layout.rotate_vec(&mut self.e_ned, psi, false);
+        self.set_body(layout, psi, e_body);
     }
 }
 
@@ -176,20 +176,6 @@ pub struct Controller {
     /// A mode switch waiting for the next step's bumpless initialisation.
     pending_switch: bool,
     anti_windup: bool,
-    /// Buffers of [`step`](Self::step) (only its outputs are allocated).
-    work: StepWork,
-}
-
-#[derive(Debug, Clone)]
-struct StepWork {
-    /// The state error, NED then body (2n).
-    err: DVector<f64>,
-    /// The integral in body axes (n).
-    e_body: DVector<f64>,
-    /// The integrator's increment, NED then body (n).
-    inc: DVector<f64>,
-    /// Per DOF: clipped here or saturated in the allocation.
-    sat: Vec<bool>,
 }
 
 impl Controller {
@@ -245,12 +231,6 @@ impl Controller {
             last_tau: DVector::zeros(n),
             pending_switch: false,
             anti_windup: true,
-            work: StepWork {
-                err: DVector::zeros(2 * n),
-                e_body: DVector::zeros(n),
-                inc: DVector::zeros(n),
-                sat: Vec::with_capacity(n),
-            },
         })
     }
 
@@ -318,101 +298,36 @@ impl Controller {
         input: &ControlInput<'_>,
         out: &mut ControlOutput,
     ) -> Result<(), ControlError> {
-        let n = self.layout.n();
-        // sin and cos once for every rotation of this step
-        let psi = HeadingTrig::new(input.heading_rad);
         self.check(input)?;
-
-        // err_b = T^T (x_hat - x_ref), heading wrapped.
-        let w = &mut self.work;
-        let err_b = &mut w.err;
-        for i in 0..n {
-            err_b[i] = input.x_hat_ned[i] - input.reference.position[i];
-            err_b[n + i] = input.x_hat_ned[n + i] - input.reference.velocity[i];
+        let n = self.layout.n();
+        ensure_len(&mut out.tau_body, n);
+        ensure_len(&mut out.tau_demand_body, n);
+        if out.clipped.len() != n {
+            out.clipped = vec![false; n];
         }
-        self.layout.wrap_angles(err_b);
-        self.layout.rotate_state_vec(err_b, psi, true);
-        let err_b = &w.err;
+        by_dofs!(n, step_fixed(self, input, out));
+        Ok(())
+    }
 
-        if self.pending_switch {
-            self.pending_switch = false;
-            let u_prev = self.last_tau.clone();
-            match self.mode {
-                ControlMode::Ilqg => {
-                    let e = self
-                        .ilqg
-                        .integral_for_output(&u_prev, err_b)
-                        .unwrap_or_else(|| DVector::zeros(n));
-                    self.e_ilqg.set_body(&self.layout, psi, &e);
-                }
-                ControlMode::Pid => {
-                    let e = self.pid.integral_for_output(&u_prev, err_b);
-                    self.e_pid.set_body(&self.layout, psi, &e);
-                }
-                ControlMode::Lqg => {}
-            }
-        }
-
-        let demand = &mut out.tau_demand_body;
+    /// The bumpless entry of a switched law (module docs): its integrator set so that its
+    /// first output equals the last one.
+    fn bumpless_entry(&mut self, psi: HeadingTrig, err_body: &[f64]) {
+        let n = self.layout.n();
+        let err_b = DVector::from_column_slice(err_body);
         match self.mode {
             ControlMode::Ilqg => {
-                self.e_ilqg.body_into(&self.layout, psi, &mut w.e_body);
-                self.ilqg.output(err_b, &w.e_body, demand);
+                let e = self
+                    .ilqg
+                    .integral_for_output(&self.last_tau, &err_b)
+                    .unwrap_or_else(|| DVector::zeros(n));
+                self.e_ilqg.set_body(&self.layout, psi, e.as_slice());
             }
-            ControlMode::Lqg => self.lqg.output(err_b, demand),
             ControlMode::Pid => {
-                self.e_pid.body_into(&self.layout, psi, &mut w.e_body);
-                self.pid.output(err_b, &w.e_body, demand);
+                let e = self.pid.integral_for_output(&self.last_tau, &err_b);
+                self.e_pid.set_body(&self.layout, psi, e.as_slice());
             }
+            ControlMode::Lqg => {}
         }
-        let tau = &mut out.tau_body;
-        ensure_len(tau, n);
-        tau.copy_from(demand);
-        let clipped = &mut out.clipped;
-        clipped.clear();
-        clipped.resize(n, false);
-        for i in 0..n {
-            let lim = self.tau_max[i];
-            if tau[i].abs() > lim {
-                tau[i] = tau[i].clamp(-lim, lim);
-                clipped[i] = true;
-            }
-        }
-
-        if let Some(y) = input.y_ned {
-            let inc_b = &mut w.inc;
-            inc_b.copy_from(&input.reference.position);
-            *inc_b -= y;
-            self.layout.wrap_angles(inc_b);
-            self.layout.rotate_vec(inc_b, psi, true);
-            *inc_b *= input.dt_s;
-            w.sat.clear();
-            w.sat.extend(
-                (0..n).map(|i| clipped[i] || input.saturated.get(i).copied().unwrap_or(false)),
-            );
-            let integ = match self.mode {
-                ControlMode::Ilqg => Some(&mut self.e_ilqg),
-                ControlMode::Pid => Some(&mut self.e_pid),
-                ControlMode::Lqg => None,
-            };
-            if let Some(integ) = integ {
-                integ.advance(
-                    &self.layout,
-                    psi,
-                    &w.inc,
-                    &w.sat,
-                    self.anti_windup,
-                    &mut w.e_body,
-                );
-            }
-        }
-
-        if self.last_tau.len() == tau.len() {
-            self.last_tau.copy_from(tau);
-        } else {
-            self.last_tau = tau.clone();
-        }
-        Ok(())
     }
 
     fn check(&self, input: &ControlInput<'_>) -> Result<(), ControlError> {
@@ -424,7 +339,7 @@ impl Controller {
                     expected: (len, 1),
                     got: (v.len(), 1),
                 })
-            } else if v.iter().any(|x| !x.is_finite()) {
+            } else if v.as_slice().iter().any(|x| !x.is_finite()) {
                 Err(ControlError::NonFinite(what))
             } else {
                 Ok(())
@@ -444,6 +359,83 @@ impl Controller {
         }
         Ok(())
     }
+}
+
+/// [`Controller::step_into`] for n = N DOFs (M = 2N) once its inputs are checked: the steps
+/// of the module docs on stack arrays.
+fn step_fixed<const N: usize, const M: usize>(
+    c: &mut Controller,
+    input: &ControlInput<'_>,
+    out: &mut ControlOutput,
+) {
+    // sin and cos once for every rotation of this step
+    let psi = HeadingTrig::new(input.heading_rad);
+    let x_hat = arr::<M>(input.x_hat_ned.as_slice());
+    let ref_pose = arr::<N>(input.reference.position.as_slice());
+    let ref_vel = arr::<N>(input.reference.velocity.as_slice());
+
+    // 1. err_b = T^T (x_hat - x_ref), heading wrapped.
+    let mut err = [0.0; M];
+    for i in 0..N {
+        err[i] = x_hat[i] - ref_pose[i];
+        err[N + i] = x_hat[N + i] - ref_vel[i];
+    }
+    c.layout.wrap_angles_slice(&mut err[..N]);
+    c.layout.rotate_state_slice(&mut err, psi, true);
+    if c.pending_switch {
+        c.pending_switch = false;
+        c.bumpless_entry(psi, &err);
+    }
+
+    // 2. u = law(err_b, e_b), clipped to tau_max.
+    let layout = &c.layout;
+    let integrator = match c.mode {
+        ControlMode::Ilqg => Some(&mut c.e_ilqg),
+        ControlMode::Pid => Some(&mut c.e_pid),
+        ControlMode::Lqg => None,
+    };
+    let mut e_body = [0.0; N];
+    if let Some(integ) = &integrator {
+        integ.body_into(layout, psi, &mut e_body);
+    }
+    let demand = match c.mode {
+        ControlMode::Ilqg => c.ilqg.output_fixed::<N, M>(&err, &e_body),
+        ControlMode::Lqg => c.lqg.output_fixed::<N, M>(&err),
+        ControlMode::Pid => c.pid.output_fixed::<N, M>(&err, &e_body),
+    };
+    let mut tau = demand;
+    let mut clipped = [false; N];
+    for ((t, cl), &lim) in tau
+        .iter_mut()
+        .zip(&mut clipped)
+        .zip(arr::<N>(c.tau_max.as_slice()))
+    {
+        if t.abs() > lim {
+            *t = t.clamp(-lim, lim);
+            *cl = true;
+        }
+    }
+
+    // 3. e += dt T^T (ref - y), heading wrapped, under the anti-windup rule.
+    if let (Some(y), Some(integ)) = (input.y_ned, integrator) {
+        let mut inc = *ref_pose;
+        for (d, &yi) in inc.iter_mut().zip(arr::<N>(y.as_slice())) {
+            *d -= yi;
+        }
+        layout.wrap_angles_slice(&mut inc);
+        layout.rotate_slice(&mut inc, psi, true);
+        for d in &mut inc {
+            *d *= input.dt_s;
+        }
+        let saturated = |i: usize| clipped[i] || input.saturated.get(i).copied().unwrap_or(false);
+        integ.advance(layout, psi, &mut e_body, &inc, saturated, c.anti_windup);
+    }
+
+    out.tau_demand_body.copy_from_slice(&demand);
+    out.tau_body.copy_from_slice(&tau);
+    out.clipped.copy_from_slice(&clipped);
+    ensure_len(&mut c.last_tau, N);
+    c.last_tau.copy_from_slice(&tau);
 }
 
 #[cfg(test)]
@@ -800,18 +792,16 @@ mod tests {
     fn integrator_only_shrinks_on_a_saturated_dof() {
         let layout = DofLayout::new(&DOFS).unwrap();
         let mut i = Integrator::zeros(3);
-        i.set_body(&layout, HeadingTrig::new(0.0), &v(&[1.0, -1.0, 0.5]));
-        i.advance(
-            &layout,
-            HeadingTrig::new(0.0),
-            &v(&[0.1, 0.1, 0.1]),
-            &[true, true, false],
-            true,
-            &mut DVector::zeros(3),
-        );
-        let mut e = DVector::zeros(3);
-        i.body_into(&layout, HeadingTrig::new(0.0), &mut e);
-        assert_eq!(e, v(&[1.0, -0.9, 0.6]));
+        let psi = HeadingTrig::new(0.0);
+        i.set_body(&layout, psi, &[1.0, -1.0, 0.5]);
+        let mut e = [0.0; 3];
+        i.body_into(&layout, psi, &mut e);
+        let saturated = [true, true, false];
+        i.advance(&layout, psi, &mut e, &[0.1; 3], |k| saturated[k], true);
+        assert_eq!(e, [1.0, -0.9, 0.6]);
+        let mut stored = [0.0; 3];
+        i.body_into(&layout, psi, &mut stored);
+        assert_eq!(stored, e);
     }
 
     #[test]

@@ -11,6 +11,7 @@
 use nalgebra::DMatrix;
 
 use crate::control::frame::{DofLayout, HeadingTrig};
+use crate::fixed::{by_dofs, cols, cols_mut};
 
 /// A matrix's non-zero entries, row by row, columns ascending.
 #[derive(Debug, Clone)]
@@ -36,32 +37,6 @@ impl SparseRows {
     fn row(&self, i: usize) -> &[(usize, f64)] {
         &self.entries[self.start[i]..self.start[i + 1]]
     }
-}
-
-/// Runs `$f::<n, 2n>` for n = 1..=6 (a [`DofLayout`](crate::control::frame::DofLayout)
-/// holds each of the six DOFs at most once), so every loop has a fixed length.
-macro_rules! by_dofs {
-    ($n:expr, $f:ident($($arg:expr),*)) => {
-        match $n {
-            1 => $f::<1, 2>($($arg),*),
-            2 => $f::<2, 4>($($arg),*),
-            3 => $f::<3, 6>($($arg),*),
-            4 => $f::<4, 8>($($arg),*),
-            5 => $f::<5, 10>($($arg),*),
-            6 => $f::<6, 12>($($arg),*),
-            n => unreachable!("{n} DOFs: a DofLayout holds at most six"),
-        }
-    };
-}
-
-/// A column-major R x C buffer as its columns.
-fn cols<const R: usize, const C: usize>(a: &[f64]) -> &[[f64; R]; C] {
-    <&[[f64; R]; C]>::try_from(a.as_chunks::<R>().0).expect("buffer sized at construction")
-}
-
-/// [`cols`], mutable.
-fn cols_mut<const R: usize, const C: usize>(a: &mut [f64]) -> &mut [[f64; R]; C] {
-    <&mut [[f64; R]; C]>::try_from(a.as_chunks_mut::<R>().0).expect("buffer sized at construction")
 }
 
 /// out <- Wd + Ad Pb Ad^T (2n x 2n), the time update's covariance (REPORT sec. 5). Each
