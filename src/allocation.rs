@@ -93,6 +93,8 @@ struct Group {
     thrusters: Vec<usize>,
     /// Weighted pseudo-inverse of this block, thrusters.len() x dofs.len().
     pinv: DMatrix<f64>,
+    /// `pinv` row by row (the per-sample product reads a row contiguously).
+    pinv_rows: Vec<f64>,
 }
 
 /// Weighted pseudo-inverse allocator over the healthy thrusters.
@@ -101,6 +103,8 @@ pub struct Allocator {
     dofs: Vec<Dof>,
     /// n x m rows of the thrust configuration matrix for `dofs`, all thrusters.
     t: DMatrix<f64>,
+    /// `t` row by row.
+    t_rows: Vec<f64>,
     max_forward_n: Vec<f64>,
     max_reverse_n: Vec<f64>,
     healthy: Vec<bool>,
@@ -132,6 +136,7 @@ impl Allocator {
         let t = DMatrix::from_fn(dofs.len(), m, |i, j| full[(dofs[i].index(), j)]);
         let mut a = Allocator {
             dofs: dofs.to_vec(),
+            t_rows: row_major(&t),
             t,
             max_forward_n: vehicle.thrusters.iter().map(|t| t.max_forward_n).collect(),
             max_reverse_n: vehicle.thrusters.iter().map(|t| t.max_reverse_n).collect(),
@@ -203,14 +208,12 @@ impl Allocator {
     pub fn allocate_into(&self, tau: &DVector<f64>, out: &mut Allocation) {
         let n = self.t.nrows();
         let m = self.t.ncols();
-        out.forces_n.clear();
-        out.forces_n.resize(m, 0.0);
-        out.commands.clear();
-        out.commands.resize(m, 0.0);
-        out.saturated_dofs.clear();
-        out.saturated_dofs.resize(n, false);
+        refill(&mut out.forces_n, m, 0.0);
+        refill(&mut out.commands, m, 0.0);
+        refill(&mut out.saturated_dofs, n, false);
         crate::control::ensure_len(&mut out.achieved_tau, n);
         out.achieved_tau.fill(0.0);
+        let tau = tau.as_slice();
         let fault = if tau.len() != n {
             Some(AllocationFault::WrongLength {
                 expected: n,
@@ -229,8 +232,8 @@ impl Allocator {
         }
         out.fault = None;
         // The forces before the clamp go where the final ones will.
-        let forces = &mut out.forces_n;
-        let saturated = &mut out.saturated_dofs;
+        let forces = &mut out.forces_n[..];
+        let saturated = &mut out.saturated_dofs[..];
         let mut scale_min: f64 = 1.0;
         for g in &self.groups {
             // At most 6 DOFs (distinct `Dof`s), so the group's demand fits on the stack.
@@ -249,18 +252,12 @@ impl Allocator {
             }
             // f_unit = pinv (τ/k), into the group's own thrusters (groups are disjoint), in
             // the order of nalgebra's gemv (column by column), so the numbers are its.
-            for (r, &th) in g.thrusters.iter().enumerate() {
-                let mut f = g.pinv[(r, 0)] * unit[0];
-                for (c, &u) in unit.iter().enumerate().skip(1) {
-                    f += g.pinv[(r, c)] * u;
-                }
+            let mut ratio_unit: f64 = 0.0;
+            for (row, &th) in g.pinv_rows.chunks_exact(unit.len()).zip(&g.thrusters) {
+                let f = dot_in_order(row, unit);
                 forces[th] = f;
+                ratio_unit = ratio_unit.max(self.load_ratio(th, f));
             }
-            let ratio_unit = g
-                .thrusters
-                .iter()
-                .map(|&th| self.load_ratio(th, forces[th]))
-                .fold(0.0, f64::max);
             // ratio_unit > 0: T f_unit = τ/k ≠ 0, so f_unit ≠ 0.
             let (factor, scale) = if k * ratio_unit > 1.0 && ratio_unit > 0.0 {
                 (1.0 / ratio_unit, 1.0 / (k * ratio_unit))
@@ -278,18 +275,14 @@ impl Allocator {
             scale_min = scale_min.min(scale);
         }
         // Commands clamped to [-1, 1] (only round-off is clipped), forces from the commands.
-        for i in 0..m {
-            let f = out.forces_n[i];
-            let c = (f / self.limit_for(i, f)).clamp(-1.0, 1.0);
-            out.commands[i] = c;
-            out.forces_n[i] = c * self.limit_for(i, c);
+        for (i, (f, c)) in forces.iter_mut().zip(&mut out.commands).enumerate() {
+            *c = (*f / self.limit_for(i, *f)).clamp(-1.0, 1.0);
+            *f = *c * self.limit_for(i, *c);
         }
         // T f, in gemv's order as above.
-        for (r, a) in out.achieved_tau.iter_mut().enumerate() {
-            *a = self.t[(r, 0)] * out.forces_n[0];
-            for (c, &f) in out.forces_n.iter().enumerate().skip(1) {
-                *a += self.t[(r, c)] * f;
-            }
+        let achieved = out.achieved_tau.as_mut_slice();
+        for (a, row) in achieved.iter_mut().zip(self.t_rows.chunks_exact(m)) {
+            *a = dot_in_order(row, forces);
         }
         out.scale = scale_min;
     }
@@ -348,6 +341,7 @@ impl Allocator {
             groups.push(Group {
                 dofs,
                 thrusters,
+                pinv_rows: row_major(&pinv),
                 pinv,
             });
         }
@@ -391,6 +385,27 @@ impl Allocator {
             ts_pinv[(j, i)] * c[j]
         }))
     }
+}
+
+/// A matrix's entries row by row.
+fn row_major(a: &DMatrix<f64>) -> Vec<f64> {
+    a.row_iter()
+        .flat_map(|r| r.iter().copied().collect::<Vec<_>>())
+        .collect()
+}
+
+/// Sets `v` to `len` copies of `value`, reusing its allocation.
+fn refill<T: Copy>(v: &mut Vec<T>, len: usize, value: T) {
+    v.clear();
+    v.resize(len, value);
+}
+
+/// a_0 b_0 + a_1 b_1 + ..., summed left to right (one row of nalgebra's gemv).
+#[inline]
+fn dot_in_order(a: &[f64], b: &[f64]) -> f64 {
+    let mut terms = a.iter().zip(b).map(|(x, y)| x * y);
+    let first = terms.next().unwrap_or(0.0);
+    terms.fold(first, |acc, t| acc + t)
 }
 
 #[cfg(test)]

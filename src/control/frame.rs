@@ -12,6 +12,7 @@ use std::f64::consts::{PI, TAU};
 use nalgebra::{DMatrix, DVector};
 
 use crate::config::Dof;
+use crate::fixed::{by_dofs, cols_mut};
 
 use super::ControlError;
 
@@ -132,40 +133,33 @@ impl DofLayout {
         psi: impl Into<HeadingTrig>,
         to_body: bool,
     ) {
-        self.rotate_cov_blocks(m, psi, to_body, &[0, self.n()]);
+        self.rotate_state_cov_slice(m.as_mut_slice(), psi.into(), to_body);
     }
 
     /// In place, n x n: `to_body` M <- T^T M T, else M <- T M T^T (see
     /// [`rotate_state_cov`](Self::rotate_state_cov)).
     pub fn rotate_cov(&self, m: &mut DMatrix<f64>, psi: impl Into<HeadingTrig>, to_body: bool) {
-        self.rotate_cov_blocks(m, psi, to_body, &[0]);
-    }
-
-    fn rotate_cov_blocks(
-        &self,
-        m: &mut DMatrix<f64>,
-        psi: impl Into<HeadingTrig>,
-        to_body: bool,
-        offs: &[usize],
-    ) {
-        let rows = m.nrows();
-        self.rotate_cov_slice(m.as_mut_slice(), rows, psi.into(), to_body, offs);
+        self.rotate_cov_n_slice(m.as_mut_slice(), psi.into(), to_body);
     }
 
     /// [`rotate_state_cov`](Self::rotate_state_cov) on a column-major 2n x 2n slice.
     #[inline]
     pub fn rotate_state_cov_slice(&self, m: &mut [f64], psi: HeadingTrig, to_body: bool) {
-        let n = self.n();
-        self.rotate_cov_slice(m, 2 * n, psi, to_body, &[0, n]);
+        by_dofs!(self.n(), rotate_state_cov_fixed(self, m, psi, to_body));
+    }
+
+    /// [`rotate_cov`](Self::rotate_cov) on a column-major n x n slice.
+    #[inline]
+    pub fn rotate_cov_n_slice(&self, m: &mut [f64], psi: HeadingTrig, to_body: bool) {
+        by_dofs!(self.n(), rotate_cov_n_fixed(self, m, psi, to_body));
     }
 
     /// The plane rotation of the (x, y) pair applied to rows and columns `off + ix`,
-    /// `off + iy` of a column-major slice with `rows` rows, for each offset.
+    /// `off + iy` of an R x R matrix given by its columns, for each offset.
     #[inline]
-    fn rotate_cov_slice(
+    pub fn rotate_cov_cols<const R: usize>(
         &self,
-        data: &mut [f64],
-        rows: usize,
+        m: &mut [[f64; R]; R],
         psi: HeadingTrig,
         to_body: bool,
         offs: &[usize],
@@ -177,20 +171,15 @@ impl DofLayout {
         for &off in offs {
             let (i, j) = (off + ix, off + iy);
             // rows i and j (column-major: one pair per column)
-            for col in data.chunks_exact_mut(rows) {
+            for col in m.iter_mut() {
                 let (a, b) = (col[i], col[j]);
                 col[i] = c * a + s * b;
                 col[j] = -s * a + c * b;
             }
             // columns i and j
-            let (lo, hi) = (i.min(j), i.max(j));
-            let (head, tail) = data.split_at_mut(hi * rows);
-            let (col_lo, col_hi) = (&mut head[lo * rows..(lo + 1) * rows], &mut tail[..rows]);
-            let (col_i, col_j) = if i < j {
-                (col_lo, col_hi)
-            } else {
-                (col_hi, col_lo)
-            };
+            let [col_i, col_j] = m
+                .get_disjoint_mut([i, j])
+                .expect("x and y are two DOFs of the layout");
             for (x, y) in col_i.iter_mut().zip(col_j.iter_mut()) {
                 let (a, b) = (*x, *y);
                 *x = c * a + s * b;
@@ -282,6 +271,24 @@ impl DofLayout {
             }
         }
     }
+}
+
+fn rotate_state_cov_fixed<const N: usize, const M: usize>(
+    layout: &DofLayout,
+    m: &mut [f64],
+    psi: HeadingTrig,
+    to_body: bool,
+) {
+    layout.rotate_cov_cols(cols_mut::<M, M>(m), psi, to_body, &[0, N]);
+}
+
+fn rotate_cov_n_fixed<const N: usize, const M: usize>(
+    layout: &DofLayout,
+    m: &mut [f64],
+    psi: HeadingTrig,
+    to_body: bool,
+) {
+    layout.rotate_cov_cols(cols_mut::<N, N>(m), psi, to_body, &[0]);
 }
 
 #[cfg(test)]

@@ -10,8 +10,9 @@
 
 use nalgebra::DMatrix;
 
+use super::RejectReason;
 use crate::control::frame::{DofLayout, HeadingTrig};
-use crate::fixed::{by_dofs, cols, cols_mut};
+use crate::fixed::{arr, arr_mut, by_dofs, cols, cols_mut};
 
 /// A matrix's non-zero entries, row by row, columns ascending.
 #[derive(Debug, Clone)]
@@ -112,13 +113,13 @@ fn time_update_fixed<const N: usize, const M: usize>(
     let mut xb: [f64; M] = x.try_into().expect("buffer sized at construction");
     t.layout.rotate_state_slice(&mut xb, t.psi, true);
     let mut pb = *cols::<M, M>(p);
-    t.layout
-        .rotate_state_cov_slice(pb.as_flattened_mut(), t.psi, true);
+    t.layout.rotate_cov_cols(&mut pb, t.psi, true, &[0, N]);
     x_out.copy_from_slice(t.bu);
     add_mul_vec(x_out, t.ad, &xb);
     quadform_fixed::<N, M>(p_out, t.wd, t.ad, pb.as_flattened());
     t.layout.rotate_state_slice(x_out, t.psi, false);
-    t.layout.rotate_state_cov_slice(p_out, t.psi, false);
+    t.layout
+        .rotate_cov_cols(cols_mut::<M, M>(p_out), t.psi, false, &[0, N]);
     symmetrize_fixed::<N, M>(p_out);
 }
 
@@ -189,12 +190,116 @@ fn joseph_fixed<const N: usize, const M: usize>(p: &mut [f64], kt: &[f64], v: &[
     }
 }
 
+/// The operands of one measurement update besides x_hat^- and P^- (REPORT sec. 5), checked
+/// by the caller (lengths, finite values, variances > 0).
+pub(super) struct MeasurementUpdate<'a> {
+    /// The measured pose y (n).
+    pub y: &'a [f64],
+    /// Per-axis variances (n) that replace the design's Vd for this sample.
+    pub variance: Option<&'a [f64]>,
+    /// The design's Vd (n x n), body-aligned.
+    pub vd: &'a [f64],
+    pub layout: &'a DofLayout,
+    /// Heading of x_hat^- (rad): V = T Vd T^T.
+    pub psi_rad: f64,
+    pub gate_sigma: f64,
+}
+
+/// What an update leaves for the covariance half and the report (column-major).
+pub(super) struct UpdateWork<'a> {
+    /// Innovation nu = y - C x_hat^-, angles wrapped (n).
+    pub nu: &'a mut [f64],
+    /// |nu_i| / sqrt(S_ii) (n).
+    pub normalized: &'a mut [f64],
+    /// V in NED (n x n).
+    pub v: &'a mut [f64],
+    /// S = C P C^T + V, then its Cholesky factor (n x n).
+    pub s: &'a mut [f64],
+    /// K^T = S^-1 C P (n x 2n).
+    pub kt: &'a mut [f64],
+}
+
+/// The state half of the measurement update: nu, V, S, the innovation gate, K^T and
+/// x_hat^+ = x_hat^- + K nu; the numbers of the nalgebra calls it replaces (`nu = y - x[..n]`,
+/// `s = P[..n, ..n] + V`, [`gain`], then `x.gemv_tr(1, K^T, nu, 1)`, whose dot for n < 8 sums
+/// 0 + k_0 nu_0 + k_1 nu_1 + ... left to right). On a refusal x is unchanged.
+pub(super) fn measurement_update(
+    x: &mut [f64],
+    p: &[f64],
+    u: &MeasurementUpdate<'_>,
+    w: &mut UpdateWork<'_>,
+) -> Result<(), RejectReason> {
+    by_dofs!(u.layout.n(), measurement_update_fixed(x, p, u, w))
+}
+
+fn measurement_update_fixed<const N: usize, const M: usize>(
+    x: &mut [f64],
+    p: &[f64],
+    u: &MeasurementUpdate<'_>,
+    w: &mut UpdateWork<'_>,
+) -> Result<(), RejectReason> {
+    let x = arr_mut::<M>(x);
+    let nu = arr_mut::<N>(w.nu);
+    for ((d, &y), &xi) in nu.iter_mut().zip(arr::<N>(u.y)).zip(&x[..N]) {
+        *d = y - xi;
+    }
+    u.layout.wrap_angles_slice(nu);
+    match u.variance {
+        Some(var) => {
+            let v = cols_mut::<N, N>(w.v);
+            *v = [[0.0; N]; N];
+            for (i, &vi) in arr::<N>(var).iter().enumerate() {
+                v[i][i] = vi;
+            }
+        }
+        None => {
+            w.v.copy_from_slice(u.vd);
+            let psi = HeadingTrig::new(u.psi_rad);
+            u.layout.rotate_cov_n_slice(w.v, psi, false);
+        }
+    }
+    let pc = cols::<M, M>(p);
+    let s = cols_mut::<N, N>(w.s);
+    for ((sc, vc), pcol) in s.iter_mut().zip(cols::<N, N>(w.v)).zip(pc) {
+        for ((sr, &v), &pv) in sc.iter_mut().zip(vc).zip(&pcol[..N]) {
+            *sr = pv + v;
+        }
+    }
+    let normalized = arr_mut::<N>(w.normalized);
+    for (i, z) in normalized.iter_mut().enumerate() {
+        *z = nu[i].abs() / s[i][i].sqrt();
+    }
+    if let Some((axis, &z)) = normalized
+        .iter()
+        .enumerate()
+        .find(|(_, z)| !z.is_finite() || **z > u.gate_sigma)
+    {
+        return Err(RejectReason::Gate {
+            axis,
+            normalized: z,
+            gate_sigma: u.gate_sigma,
+        });
+    }
+    if !gain_fixed::<N, M>(w.s, w.kt, p) {
+        return Err(RejectReason::Singular);
+    }
+    for (xj, kc) in x.iter_mut().zip(cols::<N, M>(w.kt)) {
+        let mut d = 0.0;
+        for (&k, &n) in kc.iter().zip(nu.iter()) {
+            d += k * n;
+        }
+        *xj += d; // d + x_j, commutative
+    }
+    Ok(())
+}
+
 /// K^T = S^-1 C P for C = [I 0] (the gain K = P C^T S^-1 transposed, S symmetric): the
 /// Cholesky factor L of S (n x n) in place in `s`'s lower triangle, then each column of kt
 /// (n x 2n) = the column's first n entries of P, solved by L y = b, L^T x = y. False (kt
 /// unspecified) unless S is positive definite: a pivot <= 0 or NaN, as
 /// `nalgebra::Cholesky::new`.
-pub(super) fn gain(s: &mut [f64], kt: &mut [f64], p: &[f64], n: usize) -> bool {
+#[cfg(test)]
+fn gain(s: &mut [f64], kt: &mut [f64], p: &[f64], n: usize) -> bool {
     by_dofs!(n, gain_fixed(s, kt, p))
 }
 
@@ -356,6 +461,133 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// nu, the normalized innovations and K^T of an accepted update.
+    type Updated = (DVector<f64>, DVector<f64>, DMatrix<f64>);
+
+    /// The state half of the update as the nalgebra calls it replaced (before the kernel).
+    #[allow(clippy::too_many_arguments)]
+    fn update_by_nalgebra(
+        x: &mut DVector<f64>,
+        p: &DMatrix<f64>,
+        y: &DVector<f64>,
+        variance: Option<&DVector<f64>>,
+        vd: &DMatrix<f64>,
+        layout: &DofLayout,
+        psi: f64,
+        gate: f64,
+    ) -> Result<Updated, RejectReason> {
+        let n = layout.n();
+        let mut nu = y.clone();
+        nu -= x.rows(0, n);
+        layout.wrap_angles(&mut nu);
+        let mut v = DMatrix::zeros(n, n);
+        super::super::noise_ned_into(vd, layout, psi, variance, &mut v);
+        let mut s = p.view((0, 0), (n, n)).into_owned();
+        s += &v;
+        let normalized = DVector::from_fn(n, |i, _| nu[i].abs() / s[(i, i)].sqrt());
+        if let Some((axis, &z)) = normalized
+            .iter()
+            .enumerate()
+            .find(|(_, z)| !z.is_finite() || **z > gate)
+        {
+            return Err(RejectReason::Gate {
+                axis,
+                normalized: z,
+                gate_sigma: gate,
+            });
+        }
+        let mut kt = DMatrix::zeros(n, 2 * n);
+        if !gain(s.as_mut_slice(), kt.as_mut_slice(), p.as_slice(), n) {
+            return Err(RejectReason::Singular);
+        }
+        x.gemv_tr(1.0, &kt, &nu, 1.0);
+        Ok((nu, normalized, kt))
+    }
+
+    #[test]
+    fn measurement_update_gives_the_numbers_of_the_nalgebra_calls() {
+        use crate::config::Dof;
+        let all = [Dof::X, Dof::Y, Dof::Yaw, Dof::Z, Dof::Roll, Dof::Pitch];
+        let (mut fused, mut gated) = (0, 0);
+        for n in 1..=6 {
+            let layout = DofLayout::new(&all[..n]).unwrap();
+            for seed in 0..40 {
+                let seed = seed + 1000 * n as u64;
+                let f = DMatrix::from_fn(2 * n, 2 * n, filler(seed, 0.3));
+                let p = &f * f.transpose() + DMatrix::identity(2 * n, 2 * n) * 0.5;
+                let g = DMatrix::from_fn(n, n, filler(seed + 1, 0.3));
+                let vd = &g * g.transpose() + DMatrix::identity(n, n) * 0.1;
+                let x0 = DVector::from_fn(2 * n, filler(seed + 2, 0.0)) * 4.0;
+                // innovations up to ~3 (some beyond the gate), angles across +-pi
+                let y = x0.rows(0, n) + DVector::from_fn(n, filler(seed + 3, 0.1)) * 3.0;
+                let variance = seed
+                    .is_multiple_of(3)
+                    .then(|| DVector::from_fn(n, |i, _| 0.01 + 0.1 * (i + 1) as f64));
+                let psi = x0[0] * 2.0;
+                let gate = 1.5;
+
+                let mut want_x = x0.clone();
+                let want = update_by_nalgebra(
+                    &mut want_x,
+                    &p,
+                    &y,
+                    variance.as_ref(),
+                    &vd,
+                    &layout,
+                    psi,
+                    gate,
+                );
+                let mut got_x = x0.clone();
+                let (mut nu, mut normalized) = (vec![0.0; n], vec![0.0; n]);
+                let (mut v, mut s, mut kt) =
+                    (vec![0.0; n * n], vec![0.0; n * n], vec![0.0; 2 * n * n]);
+                let got = measurement_update(
+                    got_x.as_mut_slice(),
+                    p.as_slice(),
+                    &MeasurementUpdate {
+                        y: y.as_slice(),
+                        variance: variance.as_ref().map(|v| v.as_slice()),
+                        vd: vd.as_slice(),
+                        layout: &layout,
+                        psi_rad: psi,
+                        gate_sigma: gate,
+                    },
+                    &mut UpdateWork {
+                        nu: &mut nu,
+                        normalized: &mut normalized,
+                        v: &mut v,
+                        s: &mut s,
+                        kt: &mut kt,
+                    },
+                );
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                match want {
+                    Ok((w_nu, w_norm, w_kt)) => {
+                        assert_eq!(got, Ok(()), "n = {n}, seed {seed}");
+                        assert_eq!(bits(&nu), bits(w_nu.as_slice()), "nu, n = {n}");
+                        assert_eq!(bits(&normalized), bits(w_norm.as_slice()), "n = {n}");
+                        assert_eq!(bits(&kt), bits(w_kt.as_slice()), "K^T, n = {n}");
+                        assert_eq!(
+                            bits(got_x.as_slice()),
+                            bits(want_x.as_slice()),
+                            "x, n = {n}"
+                        );
+                        fused += 1;
+                    }
+                    Err(e) => {
+                        assert_eq!(got, Err(e), "n = {n}, seed {seed}");
+                        assert_eq!(got_x, x0, "a refused update leaves x");
+                        gated += 1;
+                    }
+                }
+            }
+        }
+        assert!(
+            fused > 40 && gated > 40,
+            "both outcomes: {fused} fused, {gated} gated"
+        );
     }
 
     #[test]

@@ -548,40 +548,23 @@ impl KalmanFilter {
     ) -> Result<(), RejectReason> {
         let n = self.n();
         check_values(y, variance, n)?;
-        let psi = self.psi();
+        let update = kernels::MeasurementUpdate {
+            y: y.as_slice(),
+            variance: variance.map(|v| v.as_slice()),
+            vd: self.m.vd.as_slice(),
+            layout: &self.layout,
+            psi_rad: self.psi(),
+            gate_sigma: self.gate_sigma,
+        };
         let w = &mut self.work;
-        w.nu.copy_from(y);
-        w.nu -= self.x.rows(0, n);
-        self.layout.wrap_angles(&mut w.nu);
-        let nu = &w.nu;
-        noise_ned_into(&self.m.vd, &self.layout, psi, variance, &mut w.v);
-        w.s.copy_from(&self.p.view((0, 0), (n, n)));
-        w.s += &w.v;
-        for i in 0..n {
-            w.normalized[i] = nu[i].abs() / w.s[(i, i)].sqrt();
-        }
-        if let Some((axis, &z)) = w
-            .normalized
-            .iter()
-            .enumerate()
-            .find(|(_, z)| !z.is_finite() || **z > self.gate_sigma)
-        {
-            return Err(RejectReason::Gate {
-                axis,
-                normalized: z,
-                gate_sigma: self.gate_sigma,
-            });
-        }
-        // K^T = S^-1 C P with C P the first n rows of P (C = [I 0], checked in `new`).
-        if !kernels::gain(
-            w.s.as_mut_slice(),
-            w.kt.as_mut_slice(),
-            self.p.as_slice(),
-            n,
-        ) {
-            return Err(RejectReason::Singular);
-        }
-        self.x.gemv_tr(1.0, &w.kt, nu, 1.0);
+        let mut work = kernels::UpdateWork {
+            nu: w.nu.as_mut_slice(),
+            normalized: w.normalized.as_mut_slice(),
+            v: w.v.as_mut_slice(),
+            s: w.s.as_mut_slice(),
+            kt: w.kt.as_mut_slice(),
+        };
+        kernels::measurement_update(self.x.as_mut_slice(), self.p.as_slice(), &update, &mut work)?;
         self.ahead.valid = false;
         self.joseph_pending = true;
         Ok(())
@@ -729,7 +712,7 @@ fn check_values(
             got: y.len(),
         });
     }
-    if y.iter().any(|v| !v.is_finite()) {
+    if y.as_slice().iter().any(|v| !v.is_finite()) {
         return Err(RejectReason::NonFinite);
     }
     if let Some(v) = variance {
@@ -739,7 +722,7 @@ fn check_values(
                 got: v.len(),
             });
         }
-        if v.iter().any(|s| !s.is_finite() || *s <= 0.0) {
+        if v.as_slice().iter().any(|s| !s.is_finite() || *s <= 0.0) {
             return Err(RejectReason::BadVariance);
         }
     }
