@@ -396,8 +396,12 @@ fn row_major(a: &DMatrix<f64>) -> Vec<f64> {
 
 /// Sets `v` to `len` copies of `value`, reusing its allocation.
 fn refill<T: Copy>(v: &mut Vec<T>, len: usize, value: T) {
-    v.clear();
-    v.resize(len, value);
+    if v.len() == len {
+        v.fill(value);
+    } else {
+        v.clear();
+        v.resize(len, value);
+    }
 }
 
 /// a_0 b_0 + a_1 b_1 + ..., summed left to right (one row of nalgebra's gemv).
