@@ -261,6 +261,8 @@ struct Gcs {
     daemon: mpsc::Receiver<SocketAddr>,
     acks: mpsc::Receiver<(MavCmd, MavResult)>,
     received: Arc<AtomicU64>,
+    /// The daemon's last HEARTBEAT: custom_mode << 8 | armed (u64::MAX before the first).
+    heartbeat: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
     seq: u8,
@@ -276,7 +278,8 @@ impl Gcs {
         let (atx, acks) = mpsc::channel();
         let received = Arc::new(AtomicU64::new(0));
         let stop = Arc::new(AtomicBool::new(false));
-        let (r2, s2) = (received.clone(), stop.clone());
+        let heartbeat = Arc::new(AtomicU64::new(u64::MAX));
+        let (r2, s2, h2) = (received.clone(), stop.clone(), heartbeat.clone());
         let thread = std::thread::spawn(move || {
             let mut buf = [0u8; 65536];
             let mut told = false;
@@ -288,11 +291,18 @@ impl Gcs {
                 let mut reader = MavlinkReader::with_capacity(n, &buf[..n]);
                 while let Ok((h, m)) = reader.read_any_message::<MavMessage>() {
                     match m {
-                        MavMessage::HEARTBEAT(_)
-                            if !told && h.system_id == 1 && h.component_id == 1 =>
-                        {
-                            told = true;
-                            let _ = dtx.send(from);
+                        MavMessage::HEARTBEAT(hb) if h.system_id == 1 && h.component_id == 1 => {
+                            let armed = hb
+                                .base_mode
+                                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                            h2.store(
+                                u64::from(hb.custom_mode) << 8 | u64::from(armed),
+                                Ordering::Relaxed,
+                            );
+                            if !told {
+                                told = true;
+                                let _ = dtx.send(from);
+                            }
                         }
                         MavMessage::COMMAND_ACK(a) => {
                             let _ = atx.send((a.command, a.result));
@@ -307,6 +317,7 @@ impl Gcs {
             daemon,
             acks,
             received,
+            heartbeat,
             stop,
             thread: Some(thread),
             seq: 0,
@@ -405,8 +416,12 @@ enum Target {
 
 impl Vehicle {
     /// Encodes the next ODOMETRY into `self.buf`; returns its `time_usec`.
-    fn next_odometry(&mut self) -> u64 {
-        self.time_usec += SAMPLE_PERIOD_US;
+    fn next_odometry(&mut self, advance: bool) -> u64 {
+        // Only the daemon's samples advance its clock, so it sees one period between
+        // samples even across the other responders' blocks.
+        if advance {
+            self.time_usec += SAMPLE_PERIOD_US;
+        }
         // Position within +-1 mm of the origin, heading within +-1 mrad: far inside the
         // filter's innovation gate with the declared 5 cm / 0.02 rad standard deviations.
         let mm = 1e-3;
@@ -459,7 +474,7 @@ impl Vehicle {
             }
             *next = Instant::now() + *period;
         }
-        let t = self.next_odometry();
+        let t = self.next_odometry(target == Target::Daemon);
         let to = match target {
             Target::Daemon => self.daemon,
             Target::Echo => self.echo,
@@ -617,6 +632,27 @@ fn machine() -> String {
 // ---------------------------------------------------------------------------------------------
 // The run
 
+/// config/default.toml with `odometry_timeout_s = 60` (its maximum) and `gcs_timeout_s = 0`
+/// (off), everything else as shipped.
+fn bench_config() -> String {
+    let shipped = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/config/default.toml"));
+    let mut text = shipped.to_string();
+    for (from, to) in [
+        (
+            "\nodometry_timeout_s = 1.0\n",
+            "\nodometry_timeout_s = 60.0\n",
+        ),
+        ("\ngcs_timeout_s = 5.0\n", "\ngcs_timeout_s = 0.0\n"),
+    ] {
+        assert!(
+            text.contains(from),
+            "config/default.toml no longer has {from:?}"
+        );
+        text = text.replacen(from, to, 1);
+    }
+    text
+}
+
 fn run(opts: &Options) {
     println!("holdfast latency bench: odometry -> SET_ACTUATOR_CONTROL_TARGET over loopback UDP");
     println!("machine: {}", machine());
@@ -672,8 +708,15 @@ fn run(opts: &Options) {
         PathBuf::from,
     );
     println!("daemon binary: {}", daemon_exe.display());
+    // The built-in config with the odometry and GCS failsafes out of the way: between its
+    // blocks the daemon gets no odometry for seconds when paced (and no GCS message at all),
+    // which would otherwise put it in SURFACE for the rest of the run.
+    let config_path = dir.0.join("bench.toml");
+    std::fs::write(&config_path, bench_config()).expect("write bench config");
     let mut cmd = responder(&daemon_exe);
     cmd.arg("run")
+        .arg("--config")
+        .arg(&config_path)
         .arg("--vehicle")
         .arg(format!("udpin:127.0.0.1:{vehicle_port}"))
         .arg("--gcs")
@@ -779,6 +822,18 @@ fn run(opts: &Options) {
         daemon_wall += t.elapsed();
         done += n;
         daemon_child.check_alive();
+    }
+    // A mode change during the run (a failsafe) would have timed another path.
+    std::thread::sleep(Duration::from_millis(1100)); // one more HEARTBEAT
+    let hb = gcs.heartbeat.load(Ordering::Relaxed);
+    if opts.armed {
+        assert_eq!(
+            hb,
+            16 << 8 | 1,
+            "the daemon left armed POSHOLD during the run (HEARTBEAT custom_mode {}, armed {})",
+            hb >> 8,
+            hb & 1
+        );
     }
     let (lost, stale) = (v.lost, v.stale);
     let daemon_cpu = ProcCpu::read(daemon_child.pid()).since(cpu0.0);
@@ -897,7 +952,7 @@ fn stage_costs(armed: bool) {
             let _ = core.on_gcs(now, gcs, GcsRequest::Arm { force: false }, Some(400));
             let _ = core.on_gcs(now, gcs, GcsRequest::SetMode(Mode::PosHold), Some(176));
         }
-        v.next_odometry();
+        v.next_odometry(true);
         let t0 = Instant::now();
         let mut odo = None;
         decoder.decode_each(&v.buf, |frame| {
