@@ -22,7 +22,8 @@
 //! the daemon is armed in POSHOLD through a GCS socket the bench binds and drains, so the full
 //! estimator -> integral LQG -> allocation path runs. At the end the same path is timed
 //! in-process (decode, `Core::on_odometry` to its command and whole, encode) without sockets
-//! or runtime.
+//! or runtime: warm, with the caches emptied before each sample, and after a 20 ms sleep
+//! before each (the vCPU idle between samples, as at a vehicle's 50 Hz).
 //! Every wait has a deadline; all children are killed when the bench ends or panics.
 
 use std::net::{SocketAddr, UdpSocket};
@@ -921,6 +922,7 @@ fn stage_costs(armed: bool) {
 
     const N: usize = 20_000;
     const COLD: usize = 1000;
+    const SLEPT: usize = 250;
     let config = holdfast::config::Config::load(None).expect("built-in config");
     let mut core = Core::new(config, &Default::default()).expect("core");
     let mut decoder = Decoder::new();
@@ -1000,12 +1002,25 @@ fn stage_costs(armed: bool) {
             c.push(t);
         }
     }
+    // And after a 20 ms sleep, caches as the rest of the machine left them: the vCPU idles
+    // (halts) between samples, as the daemon's does at a vehicle's 50 Hz.
+    let mut slept: [Vec<Duration>; 4] = Default::default();
+    for i in 0..SLEPT {
+        std::thread::sleep(Duration::from_millis(20));
+        for (c, t) in slept.iter_mut().zip(sample(N + 500 + COLD + i)) {
+            c.push(t);
+        }
+    }
     std::hint::black_box(sink);
     let stats = |v: &mut [Vec<Duration>; 4]| {
         let [d, k, c, e] = v;
         [summarize(d), summarize(k), summarize(c), summarize(e)]
     };
-    for (label, n, v) in [("warm", N, &mut warm), ("cold caches", COLD, &mut cold)] {
+    for (label, n, v) in [
+        ("warm", N, &mut warm),
+        ("cold caches", COLD, &mut cold),
+        ("after a 20 ms sleep", SLEPT, &mut slept),
+    ] {
         let [d, k, c, e] = stats(v);
         println!();
         println!(
