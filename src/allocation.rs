@@ -389,9 +389,8 @@ impl Allocator {
 
 /// A matrix's entries row by row.
 fn row_major(a: &DMatrix<f64>) -> Vec<f64> {
-    a.row_iter()
-        .flat_map(|r| r.iter().copied().collect::<Vec<_>>())
-        .collect()
+    // column-major storage of A^T
+    a.transpose().as_slice().to_vec()
 }
 
 /// Sets `v` to `len` copies of `value`, reusing its allocation.

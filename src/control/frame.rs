@@ -203,16 +203,9 @@ impl DofLayout {
     /// [`rotate_state_vec`](Self::rotate_state_vec) on a 2n slice.
     #[inline]
     pub fn rotate_state_slice(&self, v: &mut [f64], psi: HeadingTrig, to_body: bool) {
-        let Some((ix, iy)) = self.xy else { return };
-        let n = self.n();
-        let HeadingTrig { sin: s, cos: c } = psi;
-        let s = if to_body { s } else { -s };
-        for off in [0, n] {
-            let (i, j) = (off + ix, off + iy);
-            let (a, b) = (v[i], v[j]);
-            v[i] = c * a + s * b;
-            v[j] = -s * a + c * b;
-        }
+        let (eta, nu) = v.split_at_mut(self.n());
+        self.rotate_slice(eta, psi, to_body);
+        self.rotate_slice(nu, psi, to_body);
     }
 
     /// v_b = T(psi)^T v_n for an n-vector.

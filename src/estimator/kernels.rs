@@ -110,7 +110,7 @@ fn time_update_fixed<const N: usize, const M: usize>(
     p: &[f64],
     t: &TimeUpdate<'_>,
 ) {
-    let mut xb: [f64; M] = x.try_into().expect("buffer sized at construction");
+    let mut xb = *arr::<M>(x);
     t.layout.rotate_state_slice(&mut xb, t.psi, true);
     let mut pb = *cols::<M, M>(p);
     t.layout.rotate_cov_cols(&mut pb, t.psi, true, &[0, N]);
