@@ -72,6 +72,7 @@ pub fn open(
         decoder,
         assembler: OdometryAssembler::new(50),
         pending: VecDeque::new(),
+        unsettled: None,
         buf: vec![0u8; 65536],
     };
     Ok((VehicleRx::Mavlink(Box::new(rx)), VehicleTx::Mavlink(link)))
@@ -199,6 +200,8 @@ pub struct MavlinkRx {
     decoder: Decoder,
     assembler: OdometryAssembler,
     pending: VecDeque<VehicleInput>,
+    /// The sender of the last datagram, not yet in the peer book: see [`MavlinkRx::settle`].
+    unsettled: Option<SocketAddr>,
     buf: Vec<u8>,
 }
 
@@ -210,6 +213,7 @@ impl MavlinkRx {
             if let Some(x) = self.pending.pop_front() {
                 return Some(x);
             }
+            self.settle();
             if Instant::now() >= deadline {
                 return None;
             }
@@ -223,7 +227,19 @@ impl MavlinkRx {
                     continue;
                 }
             };
+            self.unsettled = Some(from);
             self.decode(n, from);
+        }
+    }
+
+    /// The last datagram's book-keeping, done once all its inputs have been handed out (their
+    /// answers sent): its sender goes into the peer book (heartbeats reach it) and the decoder's
+    /// counters into the shared copy SYS_STATUS reads. Neither is needed for the answer, and on
+    /// a cold cache they cost ~5 us of the odometry-to-command path (docs/benchmarks.md).
+    fn settle(&mut self) {
+        if let Some(from) = self.unsettled.take() {
+            self.link.endpoint.heard(from);
+            *lock(&self.link.stats) = *self.decoder.stats();
         }
     }
 
@@ -267,7 +283,6 @@ impl MavlinkRx {
         for _ in 0..unsigned {
             self.decoder.refuse_unsigned();
         }
-        *lock(&self.link.stats) = *self.decoder.stats();
     }
 }
 

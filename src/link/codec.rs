@@ -426,11 +426,16 @@ fn check_and_parse(
     signature: Signature,
 ) -> Result<Frame, FrameError> {
     let id = header.message_id;
-    if MavMessage::default_message_from_id(id).is_none() {
-        return Err(FrameError::UnknownMessageId { header });
-    }
+    // The CRC first: a known id with a good CRC goes straight to the parse, without building
+    // the id's default message to learn that it is known (2 us of cold code a sample on the
+    // vehicle link). An unknown id's CRC_EXTRA reads 0; its frame is classified here when that
+    // CRC fails, or by the parse's own unknown-id error when it happens to match.
     if frame_crc(crc_input, MavMessage::extra_crc(id)) != u16::from_le_bytes(crc_bytes) {
-        return Err(FrameError::BadCrc { header });
+        return Err(if MavMessage::default_message_from_id(id).is_none() {
+            FrameError::UnknownMessageId { header }
+        } else {
+            FrameError::BadCrc { header }
+        });
     }
     let version = match header.version {
         Version::V1 => MavlinkVersion::V1,
@@ -445,6 +450,9 @@ fn check_and_parse(
             signature,
             msg,
         }),
+        Err(mavlink::error::ParserError::UnknownMessage { .. }) => {
+            Err(FrameError::UnknownMessageId { header })
+        }
         Err(mavlink::error::ParserError::InvalidEnum { enum_type, value }) => {
             Err(FrameError::InvalidEnum {
                 header,
@@ -1054,6 +1062,17 @@ mod tests {
             0,
             "an intact unknown message is not a link error"
         );
+        // Its CRC cannot be checked without the id's CRC_EXTRA: whatever the last two bytes
+        // hold, the frame is an unknown id, never a bad CRC.
+        let mut other = bytes.clone();
+        let last = other.len() - 1;
+        other[last] ^= 0x5A;
+        let (out, stats) = decode(&other);
+        assert!(
+            matches!(out[0], Err(FrameError::UnknownMessageId { header }) if header.message_id == 60_000),
+            "{out:?}"
+        );
+        assert_eq!((stats.unknown_id, stats.bad_crc), (1, 0));
     }
 
     #[test]

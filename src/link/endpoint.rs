@@ -215,7 +215,15 @@ impl Book {
     /// Records a received datagram: its sender becomes a live peer (any sender, even one
     /// whose bytes later fail to decode; the table bound limits what that costs).
     fn received(&self, bytes: &[u8], from: SocketAddr) {
+        self.heard(from);
+        self.recorded(bytes);
+    }
+
+    fn heard(&self, from: SocketAddr) {
         self.table().touch(from, Instant::now());
+    }
+
+    fn recorded(&self, bytes: &[u8]) {
         if let Some(t) = &self.tap {
             t.record(bytes);
         }
@@ -412,12 +420,15 @@ impl BlockingEndpoint {
         self.read_timeout
     }
 
-    /// Waits up to the read timeout for one datagram (`Ok(None)` if none came) and records
-    /// its sender as a live peer.
+    /// Waits up to the read timeout for one datagram (`Ok(None)` if none came). The tap
+    /// records it here, before any answer; its sender becomes a live peer only when the
+    /// caller says so with [`BlockingEndpoint::heard`], which the vehicle link does after
+    /// its answer has gone out (the peer book's lock and clock read, ~4 us on a cold cache,
+    /// are not on the odometry-to-command path).
     pub fn recv(&self, buf: &mut [u8]) -> io::Result<Option<(usize, SocketAddr)>> {
         match self.socket.recv_from(buf) {
             Ok((n, from)) => {
-                self.book.received(&buf[..n], from);
+                self.book.recorded(&buf[..n]);
                 Ok(Some((n, from)))
             }
             Err(e)
@@ -430,6 +441,11 @@ impl BlockingEndpoint {
             }
             Err(e) => Err(e),
         }
+    }
+
+    /// Records `from` (a sender [`BlockingEndpoint::recv`] returned) as a live peer.
+    pub fn heard(&self, from: SocketAddr) {
+        self.book.heard(from);
     }
 
     /// Sends to the fixed target (udpout) and every live peer; returns how many succeeded.
@@ -591,15 +607,21 @@ mod tests {
                 .expect("timeout");
             s.send_to(b"odometry", local).expect("send");
         }
+        let mut senders = Vec::new();
         for _ in 0..2 {
             let deadline = Instant::now() + Duration::from_secs(5);
             loop {
                 assert!(Instant::now() < deadline, "datagram not received in time");
-                if let Some((n, _)) = ep.recv(&mut buf).expect("recv") {
+                if let Some((n, from)) = ep.recv(&mut buf).expect("recv") {
                     assert_eq!(&buf[..n], b"odometry");
+                    senders.push(from);
                     break;
                 }
             }
+        }
+        assert_eq!(ep.send_all(b"none"), 0, "a sender is a peer once heard");
+        for from in senders {
+            ep.heard(from);
         }
         assert_eq!(ep.send_all(b"heartbeat"), 2, "both peers are live");
         for s in [&a, &b] {
