@@ -70,6 +70,8 @@ struct Options {
     pin_apart: bool,
     /// Pace the samples: at most one every this many us (0: back to back).
     period_us: usize,
+    /// The daemon with `link.rehearsal_lead_ms = 0`.
+    no_rehearsal: bool,
 }
 
 impl Options {
@@ -82,6 +84,7 @@ impl Options {
             stages: std::env::var_os("HOLDFAST_LATENCY_NO_STAGES").is_none(),
             pin_apart: std::env::var_os("HOLDFAST_LATENCY_PIN_APART").is_some(),
             period_us: env_usize("HOLDFAST_LATENCY_PERIOD_US").unwrap_or(0),
+            no_rehearsal: std::env::var_os("HOLDFAST_LATENCY_NO_REHEARSAL").is_some(),
         };
         let mut args = std::env::args().skip(1);
         while let Some(a) = args.next() {
@@ -98,12 +101,13 @@ impl Options {
                 "--no-stages" => o.stages = false,
                 "--pin-apart" => o.pin_apart = true,
                 "--period-us" => o.period_us = num("--period-us"),
+                "--no-rehearsal" => o.no_rehearsal = true,
                 // cargo bench passes --bench; libtest-style filters are ignored.
                 "--bench" => {}
                 "--help" | "-h" => {
                     println!(
-                        "latency [--samples N] [--warmup N] [--block N] [--disarmed] [--no-stages] [--pin-apart] [--period-us N]\n\
-                         env: HOLDFAST_LATENCY_SAMPLES, _WARMUP, _BLOCK, _DISARMED, _NO_STAGES, _PIN_APART, _PERIOD_US"
+                        "latency [--samples N] [--warmup N] [--block N] [--disarmed] [--no-stages] [--pin-apart] [--period-us N] [--no-rehearsal]\n\
+                         env: HOLDFAST_LATENCY_SAMPLES, _WARMUP, _BLOCK, _DISARMED, _NO_STAGES, _PIN_APART, _PERIOD_US, _NO_REHEARSAL"
                     );
                     std::process::exit(0);
                 }
@@ -635,21 +639,29 @@ fn machine() -> String {
 
 /// config/default.toml with `odometry_timeout_s = 60` (its maximum) and `gcs_timeout_s = 0`
 /// (off), everything else as shipped.
-fn bench_config() -> String {
+fn bench_config(no_rehearsal: bool) -> String {
     let shipped = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/config/default.toml"));
     let mut text = shipped.to_string();
+    let rehearsal = if no_rehearsal { "0.0" } else { "1.0" };
     for (from, to) in [
         (
             "\nodometry_timeout_s = 1.0\n",
-            "\nodometry_timeout_s = 60.0\n",
+            "\nodometry_timeout_s = 60.0\n".to_string(),
         ),
-        ("\ngcs_timeout_s = 5.0\n", "\ngcs_timeout_s = 0.0\n"),
+        (
+            "\ngcs_timeout_s = 5.0\n",
+            "\ngcs_timeout_s = 0.0\n".to_string(),
+        ),
+        (
+            "\nrehearsal_lead_ms = 1.0\n",
+            format!("\nrehearsal_lead_ms = {rehearsal}\n"),
+        ),
     ] {
         assert!(
             text.contains(from),
             "config/default.toml no longer has {from:?}"
         );
-        text = text.replacen(from, to, 1);
+        text = text.replacen(from, &to, 1);
     }
     text
 }
@@ -713,7 +725,15 @@ fn run(opts: &Options) {
     // blocks the daemon gets no odometry for seconds when paced (and no GCS message at all),
     // which would otherwise put it in SURFACE for the rest of the run.
     let config_path = dir.0.join("bench.toml");
-    std::fs::write(&config_path, bench_config()).expect("write bench config");
+    std::fs::write(&config_path, bench_config(opts.no_rehearsal)).expect("write bench config");
+    println!(
+        "daemon rehearsal (link.rehearsal_lead_ms): {}",
+        if opts.no_rehearsal {
+            "off (--no-rehearsal)"
+        } else {
+            "1 ms, the default (active on a steady stream of >= 4 ms period)"
+        }
+    );
     let mut cmd = responder(&daemon_exe);
     cmd.arg("run")
         .arg("--config")
@@ -948,7 +968,27 @@ fn stage_costs(armed: bool) {
     };
     let mut sink = 0usize;
     // One sample through decode -> core -> encode: (decode, to the command, whole core, encode).
-    let mut sample = |i: usize| {
+    // `rehearse`: instead, the last sample rehearsed as the control thread does (decoded by a
+    // scratch decoder, stepped on a copy of the core one period later, encoded, not sent).
+    let mut sample = |i: usize, rehearse: bool| {
+        if rehearse {
+            let mut scratch = Decoder::new();
+            let mut odo = None;
+            scratch.decode_each(&v.buf, |frame| {
+                if let Ok(frame) = frame
+                    && let VehicleFrame::Odometry(Ok(o)) = convert::vehicle_frame(&frame)
+                {
+                    odo = Some(o);
+                }
+            });
+            let o = odo.expect("odometry decodes");
+            holdfast::daemon::control_thread::rehearse(
+                core.clone(),
+                o,
+                Duration::from_micros(SAMPLE_PERIOD_US),
+            );
+            return [Duration::ZERO; 4];
+        }
         if i == 200 && armed {
             let now = Instant::now();
             let _ = core.on_gcs(now, gcs, GcsRequest::Arm { force: false }, Some(400));
@@ -981,7 +1021,7 @@ fn stage_costs(armed: bool) {
     };
     let mut warm: [Vec<Duration>; 4] = Default::default();
     for i in 0..(N + 500) {
-        let t = sample(i);
+        let t = sample(i, false);
         if i >= 500 {
             for (w, t) in warm.iter_mut().zip(t) {
                 w.push(t);
@@ -998,7 +1038,7 @@ fn stage_costs(armed: bool) {
             *b = b.wrapping_add(j as u8);
         }
         std::hint::black_box(&evict);
-        for (c, t) in cold.iter_mut().zip(sample(N + 500 + i)) {
+        for (c, t) in cold.iter_mut().zip(sample(N + 500 + i, false)) {
             c.push(t);
         }
     }
@@ -1007,7 +1047,23 @@ fn stage_costs(armed: bool) {
     let mut slept: [Vec<Duration>; 4] = Default::default();
     for i in 0..SLEPT {
         std::thread::sleep(Duration::from_millis(20));
-        for (c, t) in slept.iter_mut().zip(sample(N + 500 + COLD + i)) {
+        for (c, t) in slept.iter_mut().zip(sample(N + 500 + COLD + i, false)) {
+            c.push(t);
+        }
+    }
+    // The same with the daemon's rehearsal 1 ms before each sample (link.rehearsal_lead_ms).
+    let mut rehearsed: [Vec<Duration>; 4] = Default::default();
+    let mut rehearsal = Vec::with_capacity(SLEPT);
+    for i in 0..SLEPT {
+        std::thread::sleep(Duration::from_millis(19));
+        let r0 = Instant::now();
+        sample(0, true);
+        rehearsal.push(r0.elapsed());
+        std::thread::sleep(Duration::from_millis(1));
+        for (c, t) in rehearsed
+            .iter_mut()
+            .zip(sample(N + 500 + COLD + SLEPT + i, false))
+        {
             c.push(t);
         }
     }
@@ -1020,6 +1076,11 @@ fn stage_costs(armed: bool) {
         ("warm", N, &mut warm),
         ("cold caches", COLD, &mut cold),
         ("after a 20 ms sleep", SLEPT, &mut slept),
+        (
+            "after a 20 ms sleep, rehearsed 1 ms before",
+            SLEPT,
+            &mut rehearsed,
+        ),
     ] {
         let [d, k, c, e] = stats(v);
         println!();
@@ -1029,6 +1090,11 @@ fn stage_costs(armed: bool) {
         );
         stage_lines(&d, &k, &c, &e);
     }
+    let r = summarize(&mut rehearsal);
+    println!(
+        "  the rehearsal itself (copy of the core + step + encode, after 19 ms idle)  {:.2} / {:.2} / {:.2}",
+        r.p50, r.p99, r.mean
+    );
 }
 
 fn stage_lines(d: &Summary, k: &Summary, c: &Summary, e: &Summary) {

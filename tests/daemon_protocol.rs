@@ -52,6 +52,66 @@ fn feed(v: &mut FakeVehicle, from_usec: u64, n: u64) -> u64 {
 }
 
 #[test]
+fn a_steady_50_hz_stream_is_rehearsed_and_each_sample_gets_exactly_its_own_command() {
+    let dir = temp_dir("rehearse");
+    let vport = free_udp_port();
+    let mut gcs = Gcs::new();
+    let mut cmd = daemon_command(&gcs, vport, &dir, &[]);
+    cmd.env("RUST_LOG", "info")
+        .stderr(std::process::Stdio::piped());
+    let mut daemon = ChildGuard::spawn("holdfast", cmd);
+    gcs.wait_daemon(T);
+    let mut v = FakeVehicle::new(vport);
+    let mut t = feed(&mut v, 0, 20);
+    assert_eq!(gcs.arm(), MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(gcs.set_mode(16), MavResult::MAV_RESULT_ACCEPTED);
+    // 150 samples paced at 50 Hz, as a vehicle sends them: the control thread rehearses each
+    // one shortly before it is due, and nothing of a rehearsal may reach the vehicle.
+    let n = 150;
+    let start = std::time::Instant::now();
+    for k in 1..=n {
+        if let Some(wait) = (start + Duration::from_millis(20 * k))
+            .checked_duration_since(std::time::Instant::now())
+        {
+            std::thread::sleep(wait);
+        }
+        t += 20_000;
+        v.odometry(t, 0.0, 0.0, 0.0);
+        assert_eq!(
+            v.commands_through(t, T),
+            vec![t],
+            "sample {k}: exactly one command, its own, and no other"
+        );
+    }
+    daemon.terminate();
+    assert!(daemon.wait(T).success());
+    let mut log = String::new();
+    std::io::Read::read_to_string(
+        daemon
+            .child
+            .as_mut()
+            .and_then(|c| c.stderr.as_mut())
+            .expect("piped stderr"),
+        &mut log,
+    )
+    .expect("read the daemon's log");
+    let line = log
+        .lines()
+        .find(|l| l.contains("control thread stopped"))
+        .unwrap_or_else(|| panic!("no exit line in the log:\n{log}"));
+    let numbers: Vec<u64> = line
+        .split(|c: char| !c.is_ascii_digit())
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    let (answered, rehearsed) = (numbers[numbers.len() - 2], numbers[numbers.len() - 1]);
+    eprintln!("{line}");
+    assert_eq!(answered, 20 + n, "{line}");
+    // On a loaded machine some intervals jitter past half a lead and restart the count; a
+    // stream paced by sleep still gives many runs of five steady intervals.
+    assert!(rehearsed > 0 && rehearsed < answered, "{line}");
+}
+
+#[test]
 fn arming_without_an_estimate_is_refused_with_a_reason_then_accepted() {
     let dir = temp_dir("arm");
     let vport = free_udp_port();

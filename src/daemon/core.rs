@@ -138,7 +138,7 @@ pub struct Step {
 }
 
 /// The sample's measurement, in buffers reused from sample to sample.
-#[derive(Default)]
+#[derive(Clone, Default)]
 struct MeasurementBuf {
     meas: Measurement,
     spare_variance: Option<DVector<f64>>,
@@ -146,7 +146,7 @@ struct MeasurementBuf {
 
 /// What the control law reads and writes each sample, in buffers reused from sample to
 /// sample.
-#[derive(Default)]
+#[derive(Clone, Default)]
 struct LawInputs {
     reference: RefState,
     x_hat_ned: DVector<f64>,
@@ -154,6 +154,7 @@ struct LawInputs {
 }
 
 /// The autopilot core.
+#[derive(Clone)]
 pub struct Core {
     config: Config,
     dofs: Vec<Dof>,
@@ -222,7 +223,7 @@ type OdomValues = [f64; 12];
 
 /// The state of the fault detectors (see [`Core::check_frozen`], [`Core::gate_outcome`],
 /// [`Core::check_gcs`], [`Core::check_thrusters`]).
-#[derive(Debug, Default)]
+#[derive(Clone, Debug, Default)]
 struct FaultWatch {
     /// The values of the last in-order sample.
     last_values: Option<OdomValues>,

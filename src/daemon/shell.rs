@@ -324,6 +324,7 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         vehicle.clone(),
         text_tx,
         dropped.clone(),
+        Duration::from_secs_f64(config.link.rehearsal_lead_s),
     )
     .map_err(|e| anyhow::anyhow!("cannot start the control thread: {e}"))?;
     let mut failure = None;

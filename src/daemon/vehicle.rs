@@ -73,6 +73,8 @@ pub fn open(
         assembler: OdometryAssembler::new(50),
         pending: VecDeque::new(),
         unsettled: None,
+        yielded_odometry: false,
+        rehearsal: Vec::new(),
         buf: vec![0u8; 65536],
     };
     Ok((VehicleRx::Mavlink(Box::new(rx)), VehicleTx::Mavlink(link)))
@@ -97,16 +99,39 @@ pub enum Idle {
 }
 
 impl VehicleRx {
-    /// The next input, waiting at most the poll period.
-    pub fn recv(&mut self) -> Result<VehicleInput, Idle> {
+    /// The next input, waiting at most the poll period, and with `until` no later than then
+    /// (the MAVLink backend; the simulator's queue ignores it).
+    pub fn recv(&mut self, until: Option<Instant>) -> Result<VehicleInput, Idle> {
         match self {
-            VehicleRx::Mavlink(v) => v.recv().ok_or(Idle::Timeout),
+            VehicleRx::Mavlink(v) => v.recv(until).ok_or(Idle::Timeout),
             VehicleRx::Sim { samples, poll } => match samples.recv_timeout(*poll) {
                 Ok(o) => Ok(VehicleInput::Odometry(o)),
                 Err(RecvTimeoutError::Timeout) => Err(Idle::Timeout),
                 Err(RecvTimeoutError::Disconnected) => Err(Idle::Closed),
             },
         }
+    }
+
+    /// The last odometry sample again, decoded from its datagram by a scratch decoder (the
+    /// link's counters, signing state and pairing untouched): the input of a rehearsal
+    /// (`daemon::control_thread`). None for the simulator, which has no cold decode path.
+    pub fn rehearsal_odometry(&self) -> Option<Odometry> {
+        match self {
+            VehicleRx::Mavlink(v) => v.rehearsal_odometry(),
+            VehicleRx::Sim { .. } => None,
+        }
+    }
+}
+
+/// The command's MAVLink encoding as [`VehicleTx::send_command`] makes it, on a scratch
+/// encoder, sent nowhere: a rehearsal's last step. Returns the frame length (0 if the
+/// command cannot be encoded).
+pub fn rehearse_command(cmd: &ThrusterCommand) -> usize {
+    match convert::set_actuator_control_target(cmd, 1, 1) {
+        Ok(msg) => {
+            Encoder::autopilot().encode_with(&msg, |bytes| std::hint::black_box(bytes).len())
+        }
+        Err(_) => 0,
     }
 }
 
@@ -200,22 +225,45 @@ pub struct MavlinkRx {
     decoder: Decoder,
     assembler: OdometryAssembler,
     pending: VecDeque<VehicleInput>,
-    /// The sender of the last datagram, not yet in the peer book: see [`MavlinkRx::settle`].
-    unsettled: Option<SocketAddr>,
+    /// The sender and length of the last datagram, not yet in the peer book: see
+    /// [`MavlinkRx::settle`].
+    unsettled: Option<(SocketAddr, usize)>,
+    /// Whether the last datagram gave an odometry sample (it is then kept for rehearsals).
+    yielded_odometry: bool,
+    /// The last datagram that gave an odometry sample.
+    rehearsal: Vec<u8>,
     buf: Vec<u8>,
 }
 
 impl MavlinkRx {
-    /// The next input, or `None` after the endpoint's read timeout without one.
-    fn recv(&mut self) -> Option<VehicleInput> {
+    /// The next input, or `None` after the endpoint's read timeout (or at `until`) without
+    /// one.
+    fn recv(&mut self, until: Option<Instant>) -> Option<VehicleInput> {
         let deadline = Instant::now() + self.link.endpoint.read_timeout();
         loop {
             if let Some(x) = self.pending.pop_front() {
                 return Some(x);
             }
             self.settle();
-            if Instant::now() >= deadline {
+            let now = Instant::now();
+            if now >= deadline {
                 return None;
+            }
+            if let Some(until) = until {
+                // Waits for readability until then; the blocking receive below then returns
+                // at once (one more system call, only for a sample that comes that early).
+                match self
+                    .link
+                    .endpoint
+                    .wait_readable(until.saturating_duration_since(now))
+                {
+                    Ok(true) => {}
+                    Ok(false) => return None,
+                    Err(e) => {
+                        tracing::debug!("vehicle link poll error: {e}");
+                        return None;
+                    }
+                }
             }
             let (n, from) = match self.link.endpoint.recv(&mut self.buf) {
                 Ok(Some(x)) => x,
@@ -227,9 +275,28 @@ impl MavlinkRx {
                     continue;
                 }
             };
-            self.unsettled = Some(from);
+            self.unsettled = Some((from, n));
             self.decode(n, from);
         }
+    }
+
+    fn rehearsal_odometry(&self) -> Option<Odometry> {
+        let mut decoder = Decoder::new();
+        let mut assembler = self.assembler.clone();
+        let mut odometry = None;
+        decoder.decode_each(&self.rehearsal, |frame| {
+            let Ok(frame) = frame else { return };
+            let o = match convert::vehicle_frame(&frame) {
+                VehicleFrame::Odometry(Ok(o)) => o,
+                VehicleFrame::SplitOdometry => match assembler.push(&frame) {
+                    Some(Ok(o)) => o,
+                    _ => return,
+                },
+                _ => return,
+            };
+            odometry = Some(o);
+        });
+        odometry
     }
 
     /// The last datagram's book-keeping, done once all its inputs have been handed out (their
@@ -237,9 +304,13 @@ impl MavlinkRx {
     /// counters into the shared copy SYS_STATUS reads. Neither is needed for the answer, and on
     /// a cold cache they cost ~5 us of the odometry-to-command path (docs/benchmarks.md).
     fn settle(&mut self) {
-        if let Some(from) = self.unsettled.take() {
+        if let Some((from, n)) = self.unsettled.take() {
             self.link.endpoint.heard(from);
             *lock(&self.link.stats) = *self.decoder.stats();
+            if std::mem::take(&mut self.yielded_odometry) {
+                self.rehearsal.clear();
+                self.rehearsal.extend_from_slice(&self.buf[..n]);
+            }
         }
     }
 
@@ -247,6 +318,7 @@ impl MavlinkRx {
         let datagram = &self.buf[..n];
         let verifies = self.decoder.verifies();
         let (link, assembler, pending) = (&self.link, &mut self.assembler, &mut self.pending);
+        let yielded = &mut self.yielded_odometry;
         let mut unsigned = 0;
         self.decoder.decode_each(datagram, |frame| {
             let Ok(frame) = frame else { return };
@@ -258,7 +330,10 @@ impl MavlinkRx {
                 VehicleFrame::Odometry(r) => {
                     *lock(&link.source) = Some((from, frame.system_id, frame.component_id));
                     match r {
-                        Ok(o) => VehicleInput::Odometry(o),
+                        Ok(o) => {
+                            *yielded = true;
+                            VehicleInput::Odometry(o)
+                        }
                         Err((time_usec, e)) => VehicleInput::Refused {
                             time_usec: Some(time_usec),
                             reason: e.to_string(),
@@ -268,7 +343,10 @@ impl MavlinkRx {
                 VehicleFrame::SplitOdometry => {
                     *lock(&link.source) = Some((from, frame.system_id, frame.component_id));
                     match assembler.push(&frame) {
-                        Some(Ok(o)) => VehicleInput::Odometry(o),
+                        Some(Ok(o)) => {
+                            *yielded = true;
+                            VehicleInput::Odometry(o)
+                        }
                         Some(Err(e)) => VehicleInput::Refused {
                             time_usec: None,
                             reason: e.to_string(),

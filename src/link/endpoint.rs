@@ -443,6 +443,38 @@ impl BlockingEndpoint {
         }
     }
 
+    /// Waits until a datagram is ready or `timeout` has passed; true if one is ready. A timer
+    /// of the kernel's high-resolution clock (`ppoll`): the socket's own receive timeout
+    /// counts in scheduler ticks (4 ms at HZ=250), too coarse to wake shortly before a
+    /// sample is due.
+    pub fn wait_readable(&self, timeout: Duration) -> io::Result<bool> {
+        use std::os::fd::AsRawFd;
+        let mut fd = libc::pollfd {
+            fd: self.socket.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ts = libc::timespec {
+            tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
+            tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
+        };
+        // SAFETY: one valid pollfd that outlives the call, a valid timespec, no signal mask.
+        let r = unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
+        match r {
+            0 => Ok(false),
+            r if r > 0 => Ok(true),
+            _ => {
+                let e = io::Error::last_os_error();
+                // A signal: report it as "not ready yet"; the caller's loop asks again.
+                if e.kind() == io::ErrorKind::Interrupted {
+                    Ok(false)
+                } else {
+                    Err(e)
+                }
+            }
+        }
+    }
+
     /// Records `from` (a sender [`BlockingEndpoint::recv`] returned) as a live peer.
     pub fn heard(&self, from: SocketAddr) {
         self.book.heard(from);

@@ -91,6 +91,18 @@ pub fn start_daemon(
     dir: &Path,
     extra: &[&std::ffi::OsStr],
 ) -> ChildGuard {
+    let guard = ChildGuard::spawn("holdfast", daemon_command(gcs, vehicle_port, dir, extra));
+    gcs.wait_daemon(Duration::from_secs(20));
+    guard
+}
+
+/// The command line [`start_daemon`] runs (logging at warn).
+pub fn daemon_command(
+    gcs: &Gcs,
+    vehicle_port: u16,
+    dir: &Path,
+    extra: &[&std::ffi::OsStr],
+) -> Command {
     let mut cmd = Command::new(holdfast_bin());
     cmd.arg("run")
         .arg("--vehicle")
@@ -101,9 +113,7 @@ pub fn start_daemon(
         .arg(dir.join("state"))
         .args(extra)
         .env("RUST_LOG", "warn");
-    let guard = ChildGuard::spawn("holdfast", cmd);
-    gcs.wait_daemon(Duration::from_secs(20));
-    guard
+    cmd
 }
 
 /// config/default.toml with each `(from, to)` replaced once, written to `dir/config.toml`.
@@ -524,11 +534,29 @@ impl FakeVehicle {
         self.send_raw(&buf);
     }
 
+    /// The `time_usec` of every SET_ACTUATOR_CONTROL_TARGET received up to and including the
+    /// one answering `time_usec`.
+    pub fn commands_through(&mut self, time_usec: u64, timeout: Duration) -> Vec<u64> {
+        let mut got = Vec::new();
+        self.read_through(time_usec, timeout, |d| got.push(d.time_usec));
+        got
+    }
+
     /// The next SET_ACTUATOR_CONTROL_TARGET answering `time_usec`.
     pub fn answer(
         &mut self,
         time_usec: u64,
         timeout: Duration,
+    ) -> SET_ACTUATOR_CONTROL_TARGET_DATA {
+        self.read_through(time_usec, timeout, |_| {})
+    }
+
+    /// Reads thruster commands, each shown to `seen`, until the one answering `time_usec`.
+    fn read_through(
+        &mut self,
+        time_usec: u64,
+        timeout: Duration,
+        mut seen: impl FnMut(&SET_ACTUATOR_CONTROL_TARGET_DATA),
     ) -> SET_ACTUATOR_CONTROL_TARGET_DATA {
         let deadline = Instant::now() + timeout;
         let mut buf = [0u8; 65536];
@@ -540,10 +568,11 @@ impl FakeVehicle {
             if let Ok((n, _)) = self.sock.recv_from(&mut buf) {
                 let mut reader = MavlinkReader::with_capacity(n, &buf[..n]);
                 while let Ok((_, m)) = reader.read_any_message::<MavMessage>() {
-                    if let MavMessage::SET_ACTUATOR_CONTROL_TARGET(d) = m
-                        && d.time_usec == time_usec
-                    {
-                        return d;
+                    if let MavMessage::SET_ACTUATOR_CONTROL_TARGET(d) = m {
+                        seen(&d);
+                        if d.time_usec == time_usec {
+                            return d;
+                        }
                     }
                 }
             }
