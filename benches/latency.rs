@@ -884,6 +884,16 @@ fn run(opts: &Options) {
         "p99 daemon/echo = {r99:.2}x (target <= 2x:   {})",
         verdict(r99 <= 2.0)
     );
+    if te.p50 > 1.5 * e.p50 {
+        // The tokio echo does no more work than the bare one; so large a gap is the wake path
+        // (which vCPU each responder was woken on), and it moves every ratio above with it.
+        println!(
+            "WARNING: the bare echo was answered {:.2}x faster than the tokio echo: the \
+             placement of the responders differs in this run, so it decides the ratios above \
+             (--pin-apart fixes it)",
+            te.p50 / e.p50
+        );
+    }
     if e.p90 > 2.0 * e.p50 || te.p90 > 2.0 * te.p50 {
         println!(
             "WARNING: a baseline is noisy (p90 > 2x p50: the machine is loaded); \
