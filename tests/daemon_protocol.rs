@@ -56,7 +56,18 @@ fn a_steady_50_hz_stream_is_rehearsed_and_each_sample_gets_exactly_its_own_comma
     let dir = temp_dir("rehearse");
     let vport = free_udp_port();
     let mut gcs = Gcs::new();
-    let mut cmd = daemon_command(&gcs, vport, &dir, &[]);
+    // A 4 ms lead (the default is 1 ms) tolerates 4 ms of jitter in this sleep-paced stream,
+    // so a test machine busy with other tests still gives steady runs.
+    let config = config_file(
+        &dir,
+        &[("rehearsal_lead_ms = 1.0", "rehearsal_lead_ms = 4.0")],
+    );
+    let mut cmd = daemon_command(
+        &gcs,
+        vport,
+        &dir,
+        &["--config".as_ref(), config.as_os_str()],
+    );
     cmd.env("RUST_LOG", "info")
         .stderr(std::process::Stdio::piped());
     let mut daemon = ChildGuard::spawn("holdfast", cmd);
@@ -106,9 +117,9 @@ fn a_steady_50_hz_stream_is_rehearsed_and_each_sample_gets_exactly_its_own_comma
     let (answered, rehearsed) = (numbers[numbers.len() - 2], numbers[numbers.len() - 1]);
     eprintln!("{line}");
     assert_eq!(answered, 20 + n, "{line}");
-    // On a loaded machine some intervals jitter past half a lead and restart the count; a
-    // stream paced by sleep still gives many runs of five steady intervals.
-    assert!(rehearsed > 0 && rehearsed < answered, "{line}");
+    // Some intervals may jitter past half a lead and restart the count; most of the 150 are
+    // rehearsed (145 on an idle machine with the 1 ms lead), never more than were answered.
+    assert!(rehearsed >= n / 2 && rehearsed < answered, "{line}");
 }
 
 #[test]

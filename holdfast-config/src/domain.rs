@@ -336,6 +336,9 @@ impl GcsAction {
     }
 }
 
+/// The shortest rehearsal lead other than 0 (off), ms.
+pub const MIN_REHEARSAL_LEAD_MS: f64 = 0.25;
+
 /// The vehicle link's timing.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Link {
@@ -561,13 +564,23 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
     };
     let sitl = validate_sitl(ctx, raw.sitl, vehicle.thrusters.len())?;
     let signing = validate_signing(ctx, raw.signing)?;
-    let link = Link {
-        rehearsal_lead_s: ctx.range(
+    let lead_ms = ctx.range(
+        "link.rehearsal_lead_ms",
+        raw.link.rehearsal_lead_ms,
+        0.0,
+        10.0,
+    )?;
+    if lead_ms != 0.0 && lead_ms < MIN_REHEARSAL_LEAD_MS {
+        return Err(ctx.err(
             "link.rehearsal_lead_ms",
-            raw.link.rehearsal_lead_ms,
-            0.0,
-            10.0,
-        )? / 1e3,
+            format!(
+                "must be 0 (off) or at least {MIN_REHEARSAL_LEAD_MS} ms (a rehearsal takes \
+                 ~0.1 ms and would run into the sample), got {lead_ms}"
+            ),
+        ));
+    }
+    let link = Link {
+        rehearsal_lead_s: lead_ms / 1e3,
     };
     let origin = match raw.origin {
         Some(o) => Some(Origin {

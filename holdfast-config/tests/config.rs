@@ -255,7 +255,7 @@ fn the_rehearsal_lead_defaults_to_1_ms_and_is_range_checked() {
             .replacen("rehearsal_lead_ms = 1.0\n", "", 1);
     let c = Config::from_toml_str(&without, "old.toml").expect("parses without [link]");
     assert_eq!(c.link, holdfast_config::domain::Link::default());
-    for bad in ["-0.5", "10.5", "nan"] {
+    for bad in ["-0.5", "10.5", "nan", "0.1"] {
         let e = with(
             "rehearsal_lead_ms = 1.0",
             &format!("rehearsal_lead_ms = {bad}"),

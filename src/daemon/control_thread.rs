@@ -3,8 +3,9 @@
 //! datagram itself; the runtime's `epoll_wait` on an idle vCPU cost tens of microseconds per
 //! sample (docs/benchmarks.md, "Latency"). The async shell keeps the ground stations, the
 //! tick and the shutdown; both sides reach the core through [`Shared`], a mutex held only for
-//! one synchronous core call plus the vehicle send it produced, so commands from the two
-//! sides reach the vehicle in the order the core made them.
+//! one synchronous core call plus the vehicle send it produced (or, for a rehearsal, for the
+//! copy of the core), so commands from the two sides reach the vehicle in the order the core
+//! made them.
 //!
 //! On a steady odometry stream the thread also *rehearses* each sample shortly before it is
 //! due ([`Cadence`], `link.rehearsal_lead_ms`): the last sample again, one period later, is
@@ -103,7 +104,7 @@ pub fn spawn(
                 &mut counts,
             );
             tracing::info!(
-                "control thread stopped: {} odometry samples answered, {} of them rehearsed",
+                "control thread stopped: {} odometry samples answered, {} rehearsals run",
                 counts.samples,
                 counts.rehearsals
             );
@@ -133,6 +134,9 @@ fn run(
             Ok(input) => input,
             Err(Idle::Timeout) if due.is_some_and(|d| Instant::now() >= d) => {
                 cadence.rehearsed();
+                if shared.lock().stopped || out.is_closed() {
+                    return;
+                }
                 if let Some(o) = rx.rehearsal_odometry() {
                     rehearse(shared.copy(), o, cadence.period());
                     counts.rehearsals += 1;
@@ -149,7 +153,6 @@ fn run(
         let now = Instant::now();
         if matches!(input, VehicleInput::Odometry(_)) {
             cadence.arrived(now);
-            counts.samples += 1;
         }
         let texts = {
             let mut s = shared.lock();
@@ -159,6 +162,7 @@ fn run(
             match input {
                 // Sent from inside the step, before its after-command work.
                 VehicleInput::Odometry(o) => {
+                    counts.samples += 1;
                     s.core
                         .on_odometry_with(now, &o, |cmd| tx.send_command(cmd))
                         .out
@@ -203,11 +207,11 @@ pub fn rehearse(mut core: Core, mut o: crate::types::Odometry, period: Duration)
     });
 }
 
-/// When the next odometry sample is due, from the arrival times of the last ones. A stream
-/// is steady after [`Cadence::STEADY`] intervals in a row within half a lead of the
-/// running period; a rehearsal is then due one lead before the next sample, once per
-/// sample, when the period is at least four leads (a faster stream keeps the path warm
-/// by itself).
+/// When the next odometry sample is due, from the arrival times of the last ones. The first
+/// interval sets the period; the stream is steady after [`Cadence::STEADY`] more in a row,
+/// each within one lead of the running period (a mean weighted 1/8 to the newest); a
+/// rehearsal is then due one lead before the next sample, once per sample, when the period
+/// is at least four leads (a faster stream keeps the path warm by itself).
 #[derive(Debug, Clone)]
 pub struct Cadence {
     lead: Duration,
@@ -236,7 +240,9 @@ impl Cadence {
     pub fn arrived(&mut self, now: Instant) {
         if let Some(last) = self.last {
             let dt = now.saturating_duration_since(last);
-            if self.period.abs_diff(dt) <= self.lead / 2 && !self.lead.is_zero() {
+            // Within a lead: a sample that comes early still finds the rehearsal done (it
+            // takes ~0.1 ms), one that comes late finds the path at most two leads cold.
+            if self.period.abs_diff(dt) <= self.lead && !self.lead.is_zero() {
                 self.steady = self.steady.saturating_add(1);
                 // A running mean that follows a slow drift of the sender's clock.
                 self.period = (self.period * 7 + dt) / 8;
@@ -314,7 +320,7 @@ mod tests {
         assert_eq!(c.rehearsal_due(), Some(at(t0, last + 19.0)));
         c.rehearsed();
         assert_eq!(c.rehearsal_due(), None, "once per sample");
-        // 0.4 ms late is within half a lead: still steady, the period follows a little.
+        // 0.4 ms late is within the lead: still steady, the period follows a little.
         c.arrived(at(t0, last + 20.4));
         let due = c.rehearsal_due().expect("still steady");
         assert_eq!(c.period(), Duration::from_secs_f64(0.020_05));
@@ -334,9 +340,11 @@ mod tests {
         let steady: Vec<f64> = (0..10).map(|k| 20.0 * f64::from(k)).collect();
         assert!(feed(1, &steady).is_some());
         assert_eq!(feed(0, &steady), None, "lead 0 disables");
-        // One interval 0.6 ms off (beyond half a lead) starts the count again.
+        // One interval 1.2 ms off (beyond the lead) starts the count again; 0.9 ms does not.
         let mut jittered = steady.clone();
-        jittered.push(180.0 + 20.6);
+        jittered.push(180.0 + 19.1);
+        assert!(feed(1, &jittered).is_some());
+        jittered.push(199.1 + 21.2);
         assert_eq!(feed(1, &jittered), None);
         // 250 Hz is under four leads of 1 ms: such a stream keeps the path warm itself.
         let fast: Vec<f64> = (0..20).map(|k| 3.0 * f64::from(k)).collect();

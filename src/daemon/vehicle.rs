@@ -75,6 +75,7 @@ pub fn open(
         unsettled: None,
         yielded_odometry: false,
         rehearsal: Vec::new(),
+        poll_failed: false,
         buf: vec![0u8; 65536],
     };
     Ok((VehicleRx::Mavlink(Box::new(rx)), VehicleTx::Mavlink(link)))
@@ -115,6 +116,8 @@ impl VehicleRx {
     /// The last odometry sample again, decoded from its datagram by a scratch decoder (the
     /// link's counters, signing state and pairing untouched): the input of a rehearsal
     /// (`daemon::control_thread`). None for the simulator, which has no cold decode path.
+    /// A split stream (LOCAL_POSITION_NED and ATTITUDE in separate datagrams) gives one only
+    /// when its last datagram held both halves.
     pub fn rehearsal_odometry(&self) -> Option<Odometry> {
         match self {
             VehicleRx::Mavlink(v) => v.rehearsal_odometry(),
@@ -232,6 +235,8 @@ pub struct MavlinkRx {
     yielded_odometry: bool,
     /// The last datagram that gave an odometry sample.
     rehearsal: Vec<u8>,
+    /// The wait for a rehearsal failed once: from then on `until` is ignored.
+    poll_failed: bool,
     buf: Vec<u8>,
 }
 
@@ -249,19 +254,20 @@ impl MavlinkRx {
             if now >= deadline {
                 return None;
             }
-            if let Some(until) = until {
-                // Waits for readability until then; the blocking receive below then returns
-                // at once (one more system call, only for a sample that comes that early).
-                match self
-                    .link
-                    .endpoint
-                    .wait_readable(until.saturating_duration_since(now))
-                {
+            if let Some(until) = until.filter(|_| !self.poll_failed) {
+                // Waits for readability until then (never past the poll period, so a stop is
+                // still seen within it); the blocking receive below then returns at once (one
+                // more system call, only for a sample that comes that early).
+                let wait = until.min(deadline).saturating_duration_since(now);
+                match self.link.endpoint.wait_readable(wait) {
                     Ok(true) => {}
                     Ok(false) => return None,
                     Err(e) => {
-                        tracing::debug!("vehicle link poll error: {e}");
-                        return None;
+                        // Not retried: rehearsals stop, the link goes on as without them.
+                        tracing::warn!(
+                            "vehicle link: cannot wait for a rehearsal ({e}); rehearsals off"
+                        );
+                        self.poll_failed = true;
                     }
                 }
             }
@@ -427,5 +433,71 @@ pub(crate) fn from_sim(s: &holdfast_sitl::SensorSample) -> Odometry {
         position_variance_m2: positive(s.position_var_m2).map(Vector3::repeat),
         yaw_variance_rad2: positive(s.yaw_var_rad2),
         velocity_variance: positive(s.velocity_var_m2ps2).map(Vector3::repeat),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::{MavFrame, MavMessage, ODOMETRY_DATA};
+
+    fn odometry(time_usec: u64, x: f32) -> Vec<u8> {
+        Encoder::new(1, 197).encode(&MavMessage::ODOMETRY(ODOMETRY_DATA {
+            time_usec,
+            x,
+            q: [1.0, 0.0, 0.0, 0.0],
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            pose_covariance: [f32::NAN; 21],
+            velocity_covariance: [f32::NAN; 21],
+            ..Default::default()
+        }))
+    }
+
+    #[test]
+    fn a_rehearsal_decodes_the_last_sample_again_and_leaves_the_link_as_it_was() {
+        let config = Config::load(None).expect("built-in config");
+        let poll = Duration::from_millis(500);
+        let (mut rx, tx) = open("udpin:127.0.0.1:0", &config, None, None, poll).expect("open");
+        let VehicleTx::Mavlink(link) = &tx else {
+            unreachable!("a udpin URL gives the MAVLink backend")
+        };
+        let daemon = link.endpoint.local_addr().expect("bound");
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind");
+        vehicle
+            .send_to(&odometry(20_000, 1.5), daemon)
+            .expect("send");
+        let Ok(VehicleInput::Odometry(first)) = rx.recv(None) else {
+            panic!("the sample decodes")
+        };
+        assert_eq!(first.time_usec, 20_000);
+        assert_eq!(
+            rx.rehearsal_odometry(),
+            None,
+            "kept only once it is answered"
+        );
+        // The next receive settles the answered datagram, then returns at `until`.
+        let t0 = Instant::now();
+        assert!(matches!(rx.recv(Some(t0)), Err(Idle::Timeout)));
+        assert!(
+            t0.elapsed() < poll,
+            "returned at until, not after the poll period"
+        );
+        let stats = tx.stats();
+        assert_eq!((stats.frames_ok, stats.errors()), (1, 0));
+        assert_eq!(rx.rehearsal_odometry(), Some(first.clone()));
+        assert_eq!(rx.rehearsal_odometry(), Some(first), "as often as asked");
+        assert_eq!(tx.stats(), stats, "the link's counters are untouched");
+        // The link goes on as if nothing happened: the next sample, in order.
+        vehicle
+            .send_to(&odometry(40_000, 1.6), daemon)
+            .expect("send");
+        let Ok(VehicleInput::Odometry(second)) = rx.recv(None) else {
+            panic!("the next sample decodes")
+        };
+        assert_eq!(second.time_usec, 40_000);
+        assert!(matches!(rx.recv(Some(Instant::now())), Err(Idle::Timeout)));
+        assert_eq!(tx.stats().frames_ok, 2);
+        assert_eq!(rx.rehearsal_odometry().map(|o| o.time_usec), Some(40_000));
     }
 }

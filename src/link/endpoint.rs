@@ -447,6 +447,8 @@ impl BlockingEndpoint {
     /// of the kernel's high-resolution clock (`ppoll`): the socket's own receive timeout
     /// counts in scheduler ticks (4 ms at HZ=250), too coarse to wake shortly before a
     /// sample is due.
+    /// Elsewhere than Linux it returns true at once (the caller then blocks as without it).
+    #[cfg(any(target_os = "linux", target_os = "android"))]
     pub fn wait_readable(&self, timeout: Duration) -> io::Result<bool> {
         use std::os::fd::AsRawFd;
         let mut fd = libc::pollfd {
@@ -455,13 +457,14 @@ impl BlockingEndpoint {
             revents: 0,
         };
         let ts = libc::timespec {
-            tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
-            tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
+            tv_sec: timeout.as_secs().min(i32::MAX as u64) as _,
+            tv_nsec: timeout.subsec_nanos() as _,
         };
         // SAFETY: one valid pollfd that outlives the call, a valid timespec, no signal mask.
         let r = unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
         match r {
             0 => Ok(false),
+            // Readable, or an error condition (POLLERR, POLLNVAL) the receive then reports.
             r if r > 0 => Ok(true),
             _ => {
                 let e = io::Error::last_os_error();
@@ -473,6 +476,11 @@ impl BlockingEndpoint {
                 }
             }
         }
+    }
+
+    #[cfg(not(any(target_os = "linux", target_os = "android")))]
+    pub fn wait_readable(&self, _timeout: Duration) -> io::Result<bool> {
+        Ok(true)
     }
 
     /// Records `from` (a sender [`BlockingEndpoint::recv`] returned) as a live peer.
