@@ -947,7 +947,7 @@ fn run(opts: &Options) {
 fn stage_costs(armed: bool) {
     use holdfast::daemon::core::{Core, Sender};
     use holdfast::link::codec::{Decoder, Encoder};
-    use holdfast::link::convert::{self, VehicleFrame};
+    use holdfast::link::convert;
     use holdfast::types::{GcsRequest, Mode};
 
     const N: usize = 20_000;
@@ -982,16 +982,7 @@ fn stage_costs(armed: bool) {
     // scratch decoder, stepped on a copy of the core one period later, encoded, not sent).
     let mut sample = |i: usize, rehearse: bool| {
         if rehearse {
-            let mut scratch = Decoder::new();
-            let mut odo = None;
-            scratch.decode_each(&v.buf, |frame| {
-                if let Ok(frame) = frame
-                    && let VehicleFrame::Odometry(Ok(o)) = convert::vehicle_frame(&frame)
-                {
-                    odo = Some(o);
-                }
-            });
-            let o = odo.expect("odometry decodes");
+            let o = decode_odometry(&mut Decoder::new(), &v.buf).expect("odometry decodes");
             holdfast::daemon::control_thread::rehearse(
                 core.clone(),
                 o,
@@ -1006,14 +997,7 @@ fn stage_costs(armed: bool) {
         }
         v.next_odometry(true);
         let t0 = Instant::now();
-        let mut odo = None;
-        decoder.decode_each(&v.buf, |frame| {
-            if let Ok(frame) = frame
-                && let VehicleFrame::Odometry(Ok(o)) = convert::vehicle_frame(&frame)
-            {
-                odo = Some(o);
-            }
-        });
+        let odo = decode_odometry(&mut decoder, &v.buf);
         let t1 = Instant::now();
         let o = odo.expect("odometry decodes");
         // The daemon's control thread sends from inside the step (`on_odometry_with`).
@@ -1105,6 +1089,23 @@ fn stage_costs(armed: bool) {
         "  the rehearsal itself (copy of the core + step + encode, after 19 ms idle)  {:.2} / {:.2} / {:.2}",
         r.p50, r.p99, r.mean
     );
+}
+
+/// The odometry in one datagram, as the daemon's vehicle link decodes it.
+fn decode_odometry(
+    decoder: &mut holdfast::link::codec::Decoder,
+    datagram: &[u8],
+) -> Option<holdfast::types::Odometry> {
+    use holdfast::link::convert::{self, VehicleFrame};
+    let mut odo = None;
+    decoder.decode_each(datagram, |frame| {
+        if let Ok(frame) = frame
+            && let VehicleFrame::Odometry(Ok(o)) = convert::vehicle_frame(&frame)
+        {
+            odo = Some(o);
+        }
+    });
+    odo
 }
 
 fn stage_lines(d: &Summary, k: &Summary, c: &Summary, e: &Summary) {

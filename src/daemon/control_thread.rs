@@ -242,7 +242,7 @@ impl Cadence {
             let dt = now.saturating_duration_since(last);
             // Within a lead: a sample that comes early still finds the rehearsal done (it
             // takes ~0.1 ms), one that comes late finds the path at most two leads cold.
-            if self.period.abs_diff(dt) <= self.lead && !self.lead.is_zero() {
+            if self.period.abs_diff(dt) <= self.lead {
                 self.steady = self.steady.saturating_add(1);
                 // A running mean that follows a slow drift of the sender's clock.
                 self.period = (self.period * 7 + dt) / 8;

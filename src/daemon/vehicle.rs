@@ -127,15 +127,25 @@ impl VehicleRx {
 }
 
 /// The command's MAVLink encoding as [`VehicleTx::send_command`] makes it, on a scratch
-/// encoder, sent nowhere: a rehearsal's last step. Returns the frame length (0 if the
+/// encoder, sent nowhere: a rehearsal's last step. Returns the frame length (None if the
 /// command cannot be encoded).
-pub fn rehearse_command(cmd: &ThrusterCommand) -> usize {
-    match convert::set_actuator_control_target(cmd, 1, 1) {
-        Ok(msg) => {
-            Encoder::autopilot().encode_with(&msg, |bytes| std::hint::black_box(bytes).len())
-        }
-        Err(_) => 0,
-    }
+pub fn rehearse_command(cmd: &ThrusterCommand) -> Option<usize> {
+    encode_command(&mut Encoder::autopilot(), cmd, 1, 1, |bytes| {
+        std::hint::black_box(bytes).len()
+    })
+    .ok()
+}
+
+/// SET_ACTUATOR_CONTROL_TARGET for `cmd`, addressed to (`sys`, `comp`), framed by `encoder`
+/// and handed to `f` from its stack buffer.
+fn encode_command<R>(
+    encoder: &mut Encoder,
+    cmd: &ThrusterCommand,
+    sys: u8,
+    comp: u8,
+    f: impl FnOnce(&[u8]) -> R,
+) -> Result<R, convert::RejectReason> {
+    convert::set_actuator_control_target(cmd, sys, comp).map(|msg| encoder.encode_with(&msg, f))
 }
 
 /// The sending half: thruster commands and heartbeats, from the control thread and from the
@@ -211,13 +221,13 @@ impl MavlinkLink {
         let Some((addr, sys, comp)) = *lock(&self.source) else {
             return;
         };
-        match convert::set_actuator_control_target(cmd, sys, comp) {
-            Ok(msg) => {
-                // Sent from the encoder's stack buffer, under its lock (sequence order).
-                let _ = lock(&self.encoder)
-                    .encode_with(&msg, |bytes| self.endpoint.send_to(bytes, addr));
-            }
-            Err(e) => tracing::error!("refusing to send a thruster command: {e}"),
+        // Sent from the encoder's stack buffer, under its lock (sequence order); a send
+        // failure is counted by the endpoint.
+        let sent = encode_command(&mut lock(&self.encoder), cmd, sys, comp, |bytes| {
+            self.endpoint.send_to(bytes, addr)
+        });
+        if let Err(e) = sent {
+            tracing::error!("refusing to send a thruster command: {e}");
         }
     }
 }
@@ -464,12 +474,16 @@ mod tests {
         };
         let daemon = link.endpoint.local_addr().expect("bound");
         let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind");
-        vehicle
-            .send_to(&odometry(20_000, 1.5), daemon)
-            .expect("send");
-        let Ok(VehicleInput::Odometry(first)) = rx.recv(None) else {
-            panic!("the sample decodes")
+        let exchange = |rx: &mut VehicleRx, time_usec: u64, x: f32| {
+            vehicle
+                .send_to(&odometry(time_usec, x), daemon)
+                .expect("send");
+            match rx.recv(None) {
+                Ok(VehicleInput::Odometry(o)) => o,
+                other => panic!("sample {time_usec} decodes: {other:?}"),
+            }
         };
+        let first = exchange(&mut rx, 20_000, 1.5);
         assert_eq!(first.time_usec, 20_000);
         assert_eq!(
             rx.rehearsal_odometry(),
@@ -489,12 +503,7 @@ mod tests {
         assert_eq!(rx.rehearsal_odometry(), Some(first), "as often as asked");
         assert_eq!(tx.stats(), stats, "the link's counters are untouched");
         // The link goes on as if nothing happened: the next sample, in order.
-        vehicle
-            .send_to(&odometry(40_000, 1.6), daemon)
-            .expect("send");
-        let Ok(VehicleInput::Odometry(second)) = rx.recv(None) else {
-            panic!("the next sample decodes")
-        };
+        let second = exchange(&mut rx, 40_000, 1.6);
         assert_eq!(second.time_usec, 40_000);
         assert!(matches!(rx.recv(Some(Instant::now())), Err(Idle::Timeout)));
         assert_eq!(tx.stats().frames_ok, 2);
