@@ -1,11 +1,11 @@
 //! Nominal linear model of the controlled DOFs (paper eq. 3-4), the integral augmentation
 //! (eq. 12), and exact discretization: zero-order hold and Van Loan's integral, both through
-//! the matrix exponential (Padé scaling and squaring, Higham 2005).
+//! nalgebra's matrix exponential.
 //!
 //! State x = [eta; nu] (n positions/angles, then n velocities), input u = tau (n forces and
 //! moments), output y = eta. The number of DOFs n is not fixed.
 
-use nalgebra::{Cholesky, DMatrix, DVector, Dyn, LU, SymmetricEigen};
+use nalgebra::{Cholesky, DMatrix, DVector, Dyn, SymmetricEigen};
 use thiserror::Error;
 
 /// A failed check on an input matrix: which matrix, which check, the offending value.
@@ -209,7 +209,7 @@ pub struct LinearModel {
     /// C = [I, 0] (n x 2n).
     pub c: DMatrix<f64>,
     /// Bw = B diag(disturbance_std) (2n x n): the disturbance is a force entering where tau
-    /// does (REPORT sec. 5), w of unit variance per control step.
+    /// does, w of unit variance per control step.
     pub bw: DMatrix<f64>,
 }
 
@@ -359,139 +359,35 @@ pub fn van_loan(
     Ok((&wd + wd.transpose()) * 0.5)
 }
 
-/// Padé coefficients b_0..b_m for m = 3, 5, 7, 9, 13 (Higham 2005, Table 10.4 of "Functions
-/// of Matrices").
-const PADE3: [f64; 4] = [120.0, 60.0, 12.0, 1.0];
-const PADE5: [f64; 6] = [30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0];
-const PADE7: [f64; 8] = [
-    17297280.0, 8648640.0, 1995840.0, 277200.0, 25200.0, 1512.0, 56.0, 1.0,
-];
-const PADE9: [f64; 10] = [
-    17643225600.0,
-    8821612800.0,
-    2075673600.0,
-    302702400.0,
-    30270240.0,
-    2162160.0,
-    110880.0,
-    3960.0,
-    90.0,
-    1.0,
-];
-const PADE13: [f64; 14] = [
-    64764752532480000.0,
-    32382376266240000.0,
-    7771770303897600.0,
-    1187353796428800.0,
-    129060195264000.0,
-    10559470521600.0,
-    670442572800.0,
-    33522128640.0,
-    1323241920.0,
-    40840800.0,
-    960960.0,
-    16380.0,
-    182.0,
-    1.0,
-];
-/// theta_m: largest 1-norm for which the [m/m] Padé approximant is accurate to unit
-/// roundoff in double precision (Higham 2005, Table 2.3).
-const THETA: [f64; 5] = [
-    1.495585217958292e-2,
-    2.53939833006323e-1,
-    9.504178996162932e-1,
-    2.097847961257068e0,
-    5.371920351148152e0,
-];
+/// Largest 1-norm handed to nalgebra's `exp` in one piece: its degree estimates take powers
+/// up to A^10, which overflow (and then mis-size its squaring count) for norms near 1e30.
+const EXP_NORM_LIMIT: f64 = 1e3;
 
-fn norm1(x: &DMatrix<f64>) -> f64 {
-    x.column_iter()
-        .map(|c| c.iter().map(|v| v.abs()).sum::<f64>())
-        .fold(0.0, f64::max)
-}
-
-/// y += alpha x, elementwise.
-fn axpy(y: &mut DMatrix<f64>, alpha: f64, x: &DMatrix<f64>) {
-    y.zip_apply(x, |yi, xi| *yi += alpha * xi);
-}
-
-fn add_identity_scaled(x: &mut DMatrix<f64>, s: f64) {
-    for i in 0..x.nrows() {
-        x[(i, i)] += s;
-    }
-}
-
-/// Matrix exponential by Padé scaling and squaring (Higham 2005, Algorithm 2.3): the lowest
-/// degree m in {3, 5, 7, 9, 13} whose theta_m bounds ||A||_1, else degree 13 with A / 2^s.
+/// Matrix exponential: nalgebra's `exp` (Padé scaling and squaring, Al-Mohy and Higham 2009),
+/// checked. An argument of 1-norm above [`EXP_NORM_LIMIT`] is scaled by 2^-s first and the
+/// result squared s times, so that no finite input can overflow inside `exp`; a result that
+/// overflows is an error, not infinities.
 pub fn expm(a: &DMatrix<f64>) -> Result<DMatrix<f64>, ModelError> {
     let n = a.nrows();
     check_square("expm argument", a, n)?;
     if n == 0 {
         return Ok(DMatrix::zeros(0, 0));
     }
-    let nrm = norm1(a);
-    let a2 = a * a;
-    let (u, v, squarings) = if nrm <= THETA[3] {
-        // Low degrees: U = A sum b_{2j+1} A^{2j}, V = sum b_{2j} A^{2j}.
-        let coeffs: &[f64] = if nrm <= THETA[0] {
-            &PADE3
-        } else if nrm <= THETA[1] {
-            &PADE5
-        } else if nrm <= THETA[2] {
-            &PADE7
-        } else {
-            &PADE9
-        };
-        let mut pow = DMatrix::identity(n, n);
-        let mut uo = DMatrix::zeros(n, n);
-        let mut ve = DMatrix::zeros(n, n);
-        for j in 0..coeffs.len() / 2 {
-            if j > 0 {
-                pow = &pow * &a2;
-            }
-            axpy(&mut ve, coeffs[2 * j], &pow);
-            axpy(&mut uo, coeffs[2 * j + 1], &pow);
-        }
-        (a * uo, ve, 0u32)
+    let norm1 = a
+        .column_iter()
+        .map(|c| c.iter().map(|v| v.abs()).sum::<f64>())
+        .fold(0.0, f64::max);
+    let squarings = if norm1 > EXP_NORM_LIMIT {
+        (norm1 / EXP_NORM_LIMIT).log2().ceil() as i32
     } else {
-        let s = (nrm / THETA[4]).log2().ceil().max(0.0) as i32;
-        let scale = 0.5f64.powi(s);
-        let a1 = a * scale;
-        let a2 = &a2 * (scale * scale);
-        let a4 = &a2 * &a2;
-        let a6 = &a4 * &a2;
-        let b = &PADE13;
-        let mut w1 = &a6 * b[13];
-        axpy(&mut w1, b[11], &a4);
-        axpy(&mut w1, b[9], &a2);
-        let mut w2 = &a6 * b[7];
-        axpy(&mut w2, b[5], &a4);
-        axpy(&mut w2, b[3], &a2);
-        add_identity_scaled(&mut w2, b[1]);
-        let w = &a6 * w1 + w2;
-        let u = &a1 * w;
-        let mut z1 = &a6 * b[12];
-        axpy(&mut z1, b[10], &a4);
-        axpy(&mut z1, b[8], &a2);
-        let mut z2 = &a6 * b[6];
-        axpy(&mut z2, b[4], &a4);
-        axpy(&mut z2, b[2], &a2);
-        add_identity_scaled(&mut z2, b[0]);
-        let v = &a6 * z1 + z2;
-        (u, v, s as u32)
+        0
     };
-    // r = (V - U)^{-1} (V + U)
-    let p = &v + &u;
-    let q = v - u;
-    let lu = LU::new(q);
-    let mut r = lu.solve(&p).ok_or(MatrixError::Singular {
-        name: "Padé denominator V - U",
-    })?;
+    let mut e = (a * 0.5f64.powi(squarings)).exp();
     for _ in 0..squarings {
-        r = &r * &r;
+        e = &e * &e;
     }
-    check_finite("expm result", &r)?;
-    Ok(r)
+    check_finite("expm result", &e)?;
+    Ok(e)
 }
 
 #[cfg(test)]
@@ -530,6 +426,19 @@ mod tests {
             let want = DMatrix::from_row_slice(2, 2, &[t.cos(), -t.sin(), t.sin(), t.cos()]);
             assert!(max_abs_diff(&e, &want) < 1e-12, "t {t}");
         }
+    }
+
+    #[test]
+    fn expm_of_huge_arguments_is_zero_or_an_error() {
+        let e = expm(&DMatrix::from_diagonal_element(2, 2, -1e200)).unwrap();
+        assert_eq!(e, DMatrix::zeros(2, 2));
+        assert!(matches!(
+            expm(&DMatrix::from_diagonal_element(2, 2, 1e200)),
+            Err(ModelError::Matrix(MatrixError::NonFinite {
+                name: "expm result",
+                ..
+            }))
+        ));
     }
 
     #[test]
