@@ -1,5 +1,5 @@
 //! The full integral-LQG design (paper eq. 3-4, 9-15) with the conventions of the reference
-//! `ilqg.py` / REPORT sec. 5, its predicted closed-loop RMS, and setpoint step responses.
+//! `ilqg.py`, and its predicted closed-loop RMS.
 
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
@@ -7,7 +7,8 @@ use serde::Serialize;
 use super::DesignError;
 use super::gains::{Dlqe, Dlqr, Lqe, Lqr, dlqe, dlqr, lqe, lqr};
 use super::json::mat;
-use super::lyapunov::dlyap;
+use super::linalg::symmetrize;
+use super::lyapunov::{LyapunovError, dlyap};
 use crate::config::Dof;
 use crate::model::{
     Augmented, LinearModel, ModelError, Zoh, augment_integral, check_psd, check_spd, zoh,
@@ -62,7 +63,7 @@ pub struct Weights {
     pub qe: DMatrix<f64>,
     #[serde(rename = "R", serialize_with = "mat")]
     pub r: DMatrix<f64>,
-    /// Process noise intensity entering via Bw: dt I (per-step reading, REPORT sec. 5).
+    /// Process noise intensity entering via Bw: dt I (w of unit variance per control step).
     #[serde(rename = "W", serialize_with = "mat")]
     pub w: DMatrix<f64>,
     /// Measurement noise intensity: Vd dt.
@@ -120,7 +121,7 @@ pub struct DiscreteDesign {
     pub poles_estimator: Vec<[f64; 2]>,
 }
 
-/// The contract's predicted stationary RMS of the discrete closed loop. `None` (JSON null)
+/// The predicted stationary RMS of the discrete closed loop. `None` (JSON null)
 /// when the DOFs it needs are not controlled.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Predicted {
@@ -140,7 +141,7 @@ pub struct RmsPrediction {
     pub rms_per_dof: Vec<f64>,
 }
 
-/// What the daemon needs beyond the contract.
+/// What the daemon needs beyond the interface's design object.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DesignExtra {
     pub dofs: Vec<Dof>,
@@ -170,7 +171,7 @@ pub struct DesignExtra {
     pub predicted_plain_lqg: RmsPrediction,
     /// Filter floor: the a-priori filter error alone.
     pub floor_apriori: RmsPrediction,
-    /// Stationary covariance of x in the integral loop (on the contract's RMS).
+    /// Stationary covariance of x in the integral loop (behind `predicted`).
     #[serde(rename = "Sigma_x", serialize_with = "mat")]
     pub sigma_x: DMatrix<f64>,
 }
@@ -275,7 +276,7 @@ fn closed_loop_cov(
     ke: Option<&DMatrix<f64>>,
     l: &DMatrix<f64>,
     dt_s: f64,
-) -> Result<DMatrix<f64>, super::lyapunov::LyapunovError> {
+) -> Result<DMatrix<f64>, LyapunovError> {
     let nx = ad.nrows();
     let p = c.nrows();
     let lc = l * c;
@@ -313,21 +314,21 @@ fn closed_loop_cov(
 
 /// The validated inputs of a design: the model of eq. 3-4, its integral augmentation
 /// (eq. 12) and the weights and noise covariances the solves take.
-pub(super) struct Inputs {
-    pub model: LinearModel,
-    pub aug: Augmented,
+struct Inputs {
+    model: LinearModel,
+    aug: Augmented,
     /// blockdiag(Q, Qe).
-    pub q_aug: DMatrix<f64>,
+    q_aug: DMatrix<f64>,
     /// Process noise intensity dt I.
-    pub w: DMatrix<f64>,
+    w: DMatrix<f64>,
     /// Measurement noise covariance per sample, diag(measurement_std^2).
-    pub vd: DMatrix<f64>,
+    vd: DMatrix<f64>,
     /// Measurement noise intensity Vd dt.
-    pub v: DMatrix<f64>,
+    v: DMatrix<f64>,
 }
 
 impl Inputs {
-    pub(super) fn new(spec: &DesignSpec) -> Result<Self, DesignError> {
+    fn new(spec: &DesignSpec) -> Result<Self, DesignError> {
         let n = spec.dofs.len();
         if n == 0 {
             return Err(DesignError::NoDofs);
@@ -363,31 +364,31 @@ impl Inputs {
 }
 
 /// Every solve of the design, before assembly into [`Design`].
-pub(super) struct Solved {
+struct Solved {
     /// Continuous integral regulator (eq. 14-15 on the augmented plant).
-    pub reg: Lqr,
+    reg: Lqr,
     /// Continuous plain regulator.
-    pub plain: Lqr,
+    plain: Lqr,
     /// Continuous Kalman filter (eq. 9-11).
-    pub kf: Lqe,
+    kf: Lqe,
     /// ZOH of the augmented plant.
-    pub z: Zoh,
+    z: Zoh,
     /// Discrete integral regulator.
-    pub dreg: Dlqr,
+    dreg: Dlqr,
     /// Discrete plain regulator.
-    pub dplain: Dlqr,
+    dplain: Dlqr,
     /// Per-step process noise covariance on x.
-    pub wd: DMatrix<f64>,
+    wd: DMatrix<f64>,
     /// Discrete Kalman filter.
-    pub dkf: Dlqe,
+    dkf: Dlqe,
     /// Stationary covariance of x, integral loop.
-    pub sx: DMatrix<f64>,
+    sx: DMatrix<f64>,
     /// Stationary covariance of x, plain loop.
-    pub sx_plain: DMatrix<f64>,
+    sx_plain: DMatrix<f64>,
 }
 
-/// Every solve on the whole problem (any coupling between DOFs).
-fn solve_whole(spec: &DesignSpec, inp: &Inputs) -> Result<Solved, DesignError> {
+/// Every solve of the design (any coupling between DOFs).
+fn solve(spec: &DesignSpec, inp: &Inputs) -> Result<Solved, DesignError> {
     let n = spec.dofs.len();
     let nx = 2 * n;
     let dt = spec.dt_s;
@@ -417,7 +418,7 @@ fn solve_whole(spec: &DesignSpec, inp: &Inputs) -> Result<Solved, DesignError> {
         gw.column_mut(j).scale_mut(s);
     }
     let mut wd = &gw * gw.transpose();
-    super::linalg::symmetrize(&mut wd);
+    symmetrize(&mut wd);
     let dkf = dlqe(&ad, &model.c, &wd, &inp.vd).map_err(ric("discrete Kalman filter"))?;
 
     // predicted stationary covariance of the implemented loop
@@ -444,28 +445,12 @@ fn solve_whole(spec: &DesignSpec, inp: &Inputs) -> Result<Solved, DesignError> {
     })
 }
 
-/// Full integral-LQG design (REPORT sec. 5): continuous CARE/Kalman, exact ZOH, DARE
+/// Full integral-LQG design: continuous CARE/Kalman, exact ZOH, DARE
 /// regulator and filter, and the predicted stationary RMS of the implemented discrete loop.
-///
-/// When every DOF is its own problem (M, D, Q, Qe and R link no two DOFs, as for the shipped
-/// vehicles) the solves run per DOF on stack arrays (`per_dof`, about ten times faster);
-/// any coupling, and any per-DOF solve that does not pass its checks outright, takes the
-/// general path, which alone decides and names errors. Both give the same design to
-/// rounding (`tests.rs` compares them).
+/// M, D and the weights may couple the DOFs in any way.
 pub fn design_full(spec: &DesignSpec) -> Result<Design, DesignError> {
     let inp = Inputs::new(spec)?;
-    let solved = match super::per_dof::solve(spec, &inp) {
-        Some(s) => s,
-        None => solve_whole(spec, &inp)?,
-    };
-    Ok(assemble(spec, inp, solved))
-}
-
-/// [`design_full`] on the general path only (for comparing the two).
-#[cfg(test)]
-pub(super) fn design_full_whole(spec: &DesignSpec) -> Result<Design, DesignError> {
-    let inp = Inputs::new(spec)?;
-    let solved = solve_whole(spec, &inp)?;
+    let solved = solve(spec, &inp)?;
     Ok(assemble(spec, inp, solved))
 }
 
@@ -535,84 +520,4 @@ fn assemble(spec: &DesignSpec, inp: Inputs, s: Solved) -> Design {
             sigma_x: s.sx,
         },
     }
-}
-
-/// Setpoint step metrics of the discrete law on the linear discrete plant, exact state.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct StepMetrics {
-    /// Peak |tau| per DOF over the run (N or N m).
-    pub peak_abs_tau: Vec<f64>,
-    /// max(y / amplitude) - 1.
-    pub overshoot_frac: f64,
-    /// Time after which |y - amplitude| <= 2 % of |amplitude| (s).
-    pub settling_2pct_s: f64,
-}
-
-/// Step of `amplitude` (m or rad) in DOF `dof_index` under u = -Kx (x - x_ref) - Ke e,
-/// e+ = e + dt (ref - y), x+ = Ad x + Bd u (ilqg.py `step_response_discrete`, form "error").
-pub fn step_response(
-    design: &Design,
-    dof_index: usize,
-    amplitude: f64,
-    duration_s: f64,
-) -> Result<StepMetrics, DesignError> {
-    let n = design.n_dof();
-    if dof_index >= n {
-        return Err(DesignError::StepInput {
-            what: "dof_index",
-            value: dof_index as f64,
-        });
-    }
-    if !(amplitude.is_finite() && amplitude != 0.0) {
-        return Err(DesignError::StepInput {
-            what: "amplitude",
-            value: amplitude,
-        });
-    }
-    let dt = design.dt_s;
-    let steps_f = (duration_s / dt).round();
-    if !(steps_f.is_finite() && (1.0..=1e8).contains(&steps_f)) {
-        return Err(DesignError::StepInput {
-            what: "duration_s",
-            value: duration_s,
-        });
-    }
-    let steps = steps_f as usize;
-    let (ad, bd) = design.discrete_plant();
-    let (kx, ke) = design.discrete_gains();
-    let nx = 2 * n;
-    let mut xref = DVector::zeros(nx);
-    xref[dof_index] = amplitude;
-    let mut x = DVector::zeros(nx);
-    let mut e = DVector::zeros(n);
-    let mut peak = vec![0.0f64; n];
-    let mut ymax = f64::NEG_INFINITY;
-    let mut last_out: Option<usize> = None;
-    let mut u = DVector::zeros(n);
-    let mut xn = DVector::zeros(nx);
-    for k in 0..steps {
-        let dx = &x - &xref;
-        u.gemv(-1.0, &kx, &dx, 0.0);
-        u.gemv(-1.0, &ke, &e, 1.0);
-        for (p, ui) in peak.iter_mut().zip(u.iter()) {
-            *p = p.max(ui.abs());
-        }
-        let y = x[dof_index];
-        ymax = ymax.max(y / amplitude);
-        if (y - amplitude).abs() > 0.02 * amplitude.abs() {
-            last_out = Some(k);
-        }
-        for i in 0..n {
-            let r = if i == dof_index { amplitude } else { 0.0 };
-            e[i] += dt * (r - x[i]);
-        }
-        xn.gemv(1.0, &ad, &x, 0.0);
-        xn.gemv(1.0, &bd, &u, 1.0);
-        std::mem::swap(&mut x, &mut xn);
-    }
-    Ok(StepMetrics {
-        peak_abs_tau: peak,
-        overshoot_frac: ymax - 1.0,
-        settling_2pct_s: last_out.map_or(0.0, |k| (k + 1) as f64 * dt),
-    })
 }

@@ -10,18 +10,17 @@
 //! | [`design_full`] | [`DesignSpec`] -> [`Design`] (serializes to the `--json` object) |
 //! | [`step_response`] | setpoint step metrics of the discrete law |
 //!
-//! A design whose DOFs are not coupled is solved per DOF on stack arrays (`per_dof`: closed
-//! forms and spectral factorizations of the 2- and 3-state equations); the general solvers
-//! above take any coupling and decide every error.
+//! One path for every vehicle: the solvers take any coupling between DOFs (nalgebra's
+//! LU, Cholesky, Schur and matrix exponential under the structured doubling of `riccati` and
+//! the Smith iteration of `lyapunov`).
 
 mod full;
 mod gains;
 pub mod json;
 mod linalg;
 mod lyapunov;
-mod per_dof;
 mod riccati;
-mod small;
+mod step;
 
 #[cfg(test)]
 mod tests;
@@ -30,12 +29,13 @@ use thiserror::Error;
 
 pub use full::{
     ContinuousDesign, Design, DesignExtra, DesignSpec, DiscreteDesign, Plant, Predicted,
-    RmsPrediction, StepMetrics, Weights, design_full, step_response,
+    RmsPrediction, Weights, design_full,
 };
 pub use gains::{Dlqe, Dlqr, Lqe, Lqr, dlqe, dlqr, lqe, lqr};
 pub use linalg::poles_list;
 pub use lyapunov::{LYAPUNOV_RESIDUAL_TOL, LyapunovError, dlyap, lyap};
 pub use riccati::{RICCATI_RESIDUAL_TOL, RiccatiError, RiccatiSolution, care, dare};
+pub use step::{StepMetrics, step_response};
 
 use crate::model::ModelError;
 

@@ -356,6 +356,29 @@ fn design_full_n2_and_n4_work_and_report_optional_rms() {
     assert!(step_response(&d4, 0, 0.0, 10.0).is_err());
 }
 
+/// The submatrix x[rows, cols].
+fn select(x: &DMatrix<f64>, rows: &[usize], cols: &[usize]) -> DMatrix<f64> {
+    DMatrix::from_fn(rows.len(), cols.len(), |r, c| x[(rows[r], cols[c])])
+}
+
+/// x[rows, cols] = block.
+fn scatter(x: &mut DMatrix<f64>, rows: &[usize], cols: &[usize], block: &DMatrix<f64>) {
+    for (c, &j) in cols.iter().enumerate() {
+        for (r, &i) in rows.iter().enumerate() {
+            x[(i, j)] = block[(r, c)];
+        }
+    }
+}
+
+/// Poles in the order of [`poles_list`].
+fn sorted(poles: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    let z: Vec<_> = poles
+        .iter()
+        .map(|p| nalgebra::Complex::new(p[0], p[1]))
+        .collect();
+    poles_list(&z)
+}
+
 /// (A, B, Q, R, state indices, input indices) of one sub-problem.
 type Part = (
     DMatrix<f64>,
@@ -390,16 +413,18 @@ fn assemble(parts: &[Part]) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>, DMatri
         DMatrix::zeros(3, 3),
     );
     for (ai, bi, qi, ri, s, u) in parts {
-        super::linalg::scatter(&mut a, s, s, ai);
-        super::linalg::scatter(&mut b, s, u, bi);
-        super::linalg::scatter(&mut q, s, s, qi);
-        super::linalg::scatter(&mut r, u, u, ri);
+        scatter(&mut a, s, s, ai);
+        scatter(&mut b, s, u, bi);
+        scatter(&mut q, s, s, qi);
+        scatter(&mut r, u, u, ri);
     }
     (a, b, q, r)
 }
 
+/// The stabilizing solution is unique, so a problem made of independent blocks (interleaved)
+/// has the blocks' solutions, gains and poles, whichever way it is solved.
 #[test]
-fn decoupled_problems_are_solved_per_block_with_the_same_answer() {
+fn independent_blocks_get_the_blocks_own_solutions() {
     let parts = interleaved();
     let (a, b, q, r) = assemble(&parts);
     let close = |x: &DMatrix<f64>, y: &DMatrix<f64>| (x - y).norm() <= 1e-12 * y.norm().max(1.0);
@@ -417,11 +442,15 @@ fn decoupled_problems_are_solved_per_block_with_the_same_answer() {
             } else {
                 care(ai, bi, qi, ri).unwrap()
             };
-            assert!(close(&super::linalg::select(&whole.x, s, s), &one.x));
-            assert!(close(&super::linalg::select(&whole.k, u, s), &one.k));
+            assert!(close(&select(&whole.x, s, s), &one.x));
+            assert!(close(&select(&whole.k, u, s), &one.k));
             poles.extend(one.poles);
         }
-        assert_eq!(whole.poles, super::linalg::sort_poles(poles));
+        let blocks = sorted(poles);
+        assert_eq!(whole.poles.len(), blocks.len());
+        for (p, q) in whole.poles.iter().zip(&blocks) {
+            assert!((p[0] - q[0]).hypot(p[1] - q[1]) <= 1e-12 * q[0].hypot(q[1]).max(1.0));
+        }
         // the whole problem's own residual, as the proptests measure it
         let res = if discrete {
             dare_residual(&(&a * scale), &b, &q, &r, &whole.x)
@@ -438,12 +467,8 @@ fn decoupled_problems_are_solved_per_block_with_the_same_answer() {
     let res = &acl * &x * acl.transpose() - &x + &q;
     assert!(res.norm() <= 1e-10 * x.norm());
     for (.., s, _) in &parts {
-        let xs = dlyap(
-            &super::linalg::select(&acl, s, s),
-            &super::linalg::select(&q, s, s),
-        )
-        .unwrap();
-        assert!(close(&super::linalg::select(&x, s, s), &xs));
+        let xs = dlyap(&select(&acl, s, s), &select(&q, s, s)).unwrap();
+        assert!(close(&select(&x, s, s), &xs));
     }
 }
 
@@ -519,171 +544,50 @@ proptest! {
     }
 }
 
-/// Every number of two designs (as their `--json` objects) agrees: matrices and pole lists
-/// entrywise within `tol` of their largest entry, scalars within `tol` relative.
-fn assert_designs_agree(got: &Design, want: &Design, tol: f64) {
-    fn numbers(v: &serde_json::Value, out: &mut Vec<f64>) {
-        match v {
-            serde_json::Value::Number(x) => out.push(x.as_f64().unwrap_or(f64::NAN)),
-            serde_json::Value::Array(items) => items.iter().for_each(|i| numbers(i, out)),
-            _ => {}
-        }
-    }
-    fn walk(path: &str, g: &serde_json::Value, w: &serde_json::Value, tol: f64) {
-        match (g, w) {
-            (serde_json::Value::Object(go), serde_json::Value::Object(wo)) => {
-                assert_eq!(go.len(), wo.len(), "{path}: keys");
-                for (k, wv) in wo {
-                    let gv = go.get(k).unwrap_or_else(|| panic!("{path}.{k} missing"));
-                    walk(&format!("{path}.{k}"), gv, wv, tol);
-                }
-            }
-            (serde_json::Value::Array(_) | serde_json::Value::Number(_), _) => {
-                let (mut gn, mut wn) = (Vec::new(), Vec::new());
-                numbers(g, &mut gn);
-                numbers(w, &mut wn);
-                assert_eq!(gn.len(), wn.len(), "{path}: length");
-                let size = wn.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-                for (k, (a, b)) in gn.iter().zip(&wn).enumerate() {
-                    assert!(
-                        (a - b).abs() <= tol * size,
-                        "{path}[{k}]: {a:e} vs {b:e} (largest {size:e})"
-                    );
-                }
-            }
-            _ => assert_eq!(g, w, "{path}"),
-        }
-    }
-    let g = serde_json::to_value(got).expect("design serializes");
-    let w = serde_json::to_value(want).expect("design serializes");
-    walk("design", &g, &w, tol);
-}
-
-fn bluerov2_spec() -> DesignSpec {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/bluerov2-heavy.toml");
-    let config = crate::config::Config::from_file(&path).expect("bluerov2-heavy.toml loads");
-    crate::plan::design_spec(&config)
-}
-
-fn paper_spec() -> DesignSpec {
-    let config = crate::config::Config::builtin_default().expect("built-in config");
-    crate::plan::design_spec(&config)
+fn is_symmetric_psd(x: &DMatrix<f64>) -> bool {
+    let sym = (x - x.transpose()).norm() <= 1e-12 * x.norm();
+    let ev = x.clone().symmetric_eigenvalues();
+    sym && ev.iter().all(|&l| l >= -1e-9 * x.norm())
 }
 
 #[test]
-fn per_dof_design_equals_the_general_path() {
-    for (name, spec) in [
-        ("paper AUV", paper_spec()),
-        ("BlueROV2", bluerov2_spec()),
-        ("small", small_spec()),
-    ] {
-        let inp = super::full::Inputs::new(&spec).unwrap();
-        assert!(
-            super::per_dof::solve(&spec, &inp).is_some(),
-            "{name}: the per-DOF path declined"
-        );
-        let fast = design_full(&spec).unwrap();
-        let whole = super::full::design_full_whole(&spec).unwrap();
-        assert_designs_agree(&fast, &whole, 1e-11);
-    }
-}
-
-#[test]
-fn coupled_dofs_take_the_general_path() {
+fn coupled_dofs_are_designed_with_stable_loops_and_small_residuals() {
+    // sway-yaw coupling through the inertia, a cross weight on position, a coupled input weight
     let mut spec = small_spec();
-    spec.m[(0, 1)] = 0.5;
-    spec.m[(1, 0)] = 0.5;
-    let inp = super::full::Inputs::new(&spec).unwrap();
-    assert!(super::per_dof::solve(&spec, &inp).is_none());
-    let mut spec = small_spec();
-    spec.q[(0, 3)] = 0.1;
-    spec.q[(3, 0)] = 0.1;
-    let inp = super::full::Inputs::new(&spec).unwrap();
-    assert!(super::per_dof::solve(&spec, &inp).is_none());
-    // a DOF's own position-velocity weight is no coupling
-    let mut spec = small_spec();
-    spec.q[(0, 2)] = 0.1;
-    spec.q[(2, 0)] = 0.1;
-    let inp = super::full::Inputs::new(&spec).unwrap();
-    assert!(super::per_dof::solve(&spec, &inp).is_some());
-    assert_designs_agree(
-        &design_full(&spec).unwrap(),
-        &super::full::design_full_whole(&spec).unwrap(),
-        1e-11,
-    );
-}
-
-#[test]
-fn closed_form_two_state_cares_equal_the_doubling() {
-    use super::riccati::{care_siso, care2_filter, care2_regulator};
-    use super::small;
-    // (alpha = d / m, b = 1 / m, weights, R): the paper AUV's surge, BlueROV2's undamped
-    // sway (alpha = 0), a fast light DOF, a position-velocity cross weight
-    for (alpha, b, q1, q12, q2, r) in [
-        (0.05, 1.0 / 1297.7, 1.0, 0.0, 1.0, 1e-5),
-        (0.0, 1.0 / 20.6, 1.0, 0.0, 1.0, 0.00125),
-        (3.0, 2.0, 5.0, 0.0, 0.1, 0.3),
-        (0.2, 0.5, 2.0, 0.4, 1.0, 0.01),
-    ] {
-        let a: small::Sq<2> = [[0.0, 0.0], [1.0, -alpha]];
-        let q = [[q1, q12], [q12, q2]];
-        let x = care2_regulator(&a, &[0.0, b], &q, r).expect("regulator structure");
-        let want = care_siso(&a, &[0.0, b], &q, r).expect("doubling").x;
-        let diff = small::norm(&small::sub(&x, &want));
-        assert!(
-            diff <= 1e-12 * small::norm(&want),
-            "regulator {alpha} {b}: {diff:e}"
-        );
-        // the filter's dual: (A^T, C^T, W = diag(0, w), V)
-        let w = (b * 100.0).powi(2) * 0.02;
-        let at = small::transpose(&a);
-        let wq = [[0.0, 0.0], [0.0, w]];
-        let s = care2_filter(&at, &[1.0, 0.0], &wq, 5e-5).expect("filter structure");
-        let want = care_siso(&at, &[1.0, 0.0], &wq, 5e-5).expect("doubling").x;
-        let diff = small::norm(&small::sub(&s, &want));
-        assert!(
-            diff <= 1e-12 * small::norm(&want),
-            "filter {alpha} {b}: {diff:e}"
-        );
+    spec.dofs = vec![Dof::Y, Dof::Yaw];
+    spec.m = m(2, 2, &[10.0, 0.8, 0.8, 1.0]);
+    spec.d = m(2, 2, &[2.0, 0.3, 0.3, 0.5]);
+    spec.q[(0, 1)] = 0.2;
+    spec.q[(1, 0)] = 0.2;
+    spec.r = m(2, 2, &[0.01, 0.002, 0.002, 0.01]);
+    let d = design_full(&spec).unwrap();
+    // the coupling reaches the gains: K links each DOF's force to the other DOF's state
+    assert!(d.continuous.k[(0, 1)].abs() > 1e-6 && d.discrete.k[(1, 0)].abs() > 1e-6);
+    assert!(d.continuous.poles_regulator.iter().all(|p| p[0] < 0.0));
+    assert!(d.continuous.poles_estimator.iter().all(|p| p[0] < 0.0));
+    for poles in [&d.discrete.poles_regulator, &d.discrete.poles_estimator] {
+        assert!(poles.iter().all(|p| p[0].hypot(p[1]) < 1.0));
     }
-    // other structures are declined (the doubling solves them)
-    let a: small::Sq<2> = [[0.0, 0.0], [1.0, -0.1]];
-    assert!(care2_regulator(&a, &[0.0, 1.0], &[[0.0, 0.0], [0.0, 1.0]], 1.0).is_none());
-    assert!(
-        care2_regulator(
-            &[[0.5, 0.0], [1.0, -0.1]],
-            &[0.0, 1.0],
-            &small::identity(),
-            1.0
-        )
-        .is_none()
-    );
-    assert!(care2_filter(&a, &[1.0, 0.0], &[[1.0, 0.0], [0.0, 1.0]], 1.0).is_none());
-}
-
-#[test]
-fn closed_form_integral_care_equals_the_doubling() {
-    use super::riccati::{care_siso, care3_integral};
-    use super::small;
-    // (alpha, b, q1, q12, q2, qe, R): paper AUV surge and yaw, BlueROV2 sway (alpha = 0),
-    // a heavy integral weight, a position-velocity cross weight
-    for (alpha, b, q1, q12, q2, qe, r) in [
-        (0.05, 1.0 / 1297.7, 1.0, 0.0, 1.0, 0.01, 1e-5),
-        (0.2, 1.0 / 628.1, 1.0, 0.0, 1.0, 0.01, 2.78e-5),
-        (0.0, 1.0 / 20.6, 1.0, 0.0, 1.0, 0.01, 0.00125),
-        (1.5, 0.3, 2.0, 0.0, 0.5, 10.0, 0.1),
-        (0.3, 0.5, 2.0, 0.4, 1.0, 0.2, 0.01),
+    for x in [
+        &d.continuous.p,
+        &d.continuous.s,
+        &d.extra.p_discrete,
+        &d.extra.s_pred,
+        &d.extra.s_post,
+        &d.extra.sigma_x,
     ] {
-        let a: small::Sq<3> = [[0.0, 0.0, -1.0], [1.0, -alpha, 0.0], [0.0; 3]];
-        let bv = [0.0, b, 0.0];
-        let q = [[q1, q12, 0.0], [q12, q2, 0.0], [0.0, 0.0, qe]];
-        let x = care3_integral(&a, &bv, &q, r).expect("integral structure");
-        let want = care_siso(&a, &bv, &q, r).expect("doubling").x;
-        let diff = small::norm(&small::sub(&x, &want));
-        assert!(diff <= 1e-11 * small::norm(&want), "{alpha} {b}: {diff:e}");
+        assert!(is_symmetric_psd(x));
     }
-    // no integral weight: no stabilizing solution, declined (the general path names it)
-    let a: small::Sq<3> = [[0.0, 0.0, -1.0], [1.0, -0.1, 0.0], [0.0; 3]];
-    let q0 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0; 3]];
-    assert!(care3_integral(&a, &[0.0, 1.0, 0.0], &q0, 1.0).is_none());
+    let (a, b) = (&d.continuous.a_aug, &d.continuous.b_aug);
+    let q_aug = &d.discrete.qd / d.dt_s;
+    assert!(care_residual(a, b, &q_aug, &spec.r, &d.continuous.p) <= 1e-10);
+    let (ad, bd) = (&d.discrete.ad, &d.discrete.bd);
+    let res = dare_residual(ad, bd, &d.discrete.qd, &d.discrete.rd, &d.extra.p_discrete);
+    assert!(res <= 1e-10, "{res:e}");
+    // the filter: P- = Ad P+ Ad^T + Wd on the plant
+    let (adp, _) = d.discrete_plant();
+    let pp = &adp * &d.extra.s_post * adp.transpose() + &d.discrete.wd;
+    assert!((&pp - &d.extra.s_pred).norm() <= 1e-10 * d.extra.s_pred.norm());
+    let st = step_response(&d, 0, 1.0, 120.0).unwrap();
+    assert!(st.settling_2pct_s > 0.0 && st.settling_2pct_s < 120.0);
 }
