@@ -1,6 +1,6 @@
 //! Paper sec. 4.2 in miniature, on the linear discrete model: a constant current force the
 //! filter does not model. The integral law (integrating the measurement) drives y to the
-//! setpoint; plain LQG settles at an offset (REPORT sec. 7: about 1.0 m).
+//! setpoint; plain LQG settles at an offset (about 1.0 m).
 
 use holdfast::config::Dof;
 use holdfast::design::{Design, DesignSpec, design_full};
@@ -71,7 +71,7 @@ fn integral_lqg_rejects_constant_current_and_plain_lqg_does_not() {
     let (y0, _) = run(&design, false, &tau_c, 400.0);
     let offset = (y0[0] * y0[0] + y0[1] * y0[1]).sqrt();
     assert!(offset > 0.5, "plain LQG offset {offset}");
-    // REPORT sec. 7: analytic steady state 1.000 m (0.3201, 0.9476), heading -1.149 rad
+    // analytic steady state of the plain loop: 1.000 m (0.3201, 0.9476), heading -1.149 rad
     assert!((offset - 1.0002).abs() < 0.01, "plain LQG offset {offset}");
     assert!((y0[2] + 1.1489).abs() < 0.01, "plain LQG heading {}", y0[2]);
 }

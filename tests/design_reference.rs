@@ -1,6 +1,5 @@
 //! Agreement of `design_full` with the python-control/scipy reference numbers in
-//! `tests/data/reference_results.json` (REPORT sec. 6 and 8), for the paper AUV and the
-//! BlueROV2 Heavy 3-DOF set.
+//! `tests/data/reference_results.json`, for the paper AUV and the BlueROV2 Heavy 3-DOF set.
 //!
 //! Matrices are compared relative to the reference matrix's Frobenius norm,
 //! ||X - X_ref||_F <= 1e-6 ||X_ref||_F, and, for entries larger than 1e-3 max|X_ref|, also
@@ -246,7 +245,7 @@ fn paper_auv_extras_match_reference() {
         &design.extra.poles_regulator_plain_discrete,
         get(ex, "poles_regulator_plain_disc"),
     );
-    // covariance table of REPORT sec. 6
+    // predicted stationary RMS of the plain loop and the filter floor
     let cov = get(&root, "paper_auv.covariance");
     let rel = |got: f64, want: f64| ((got - want) / want).abs();
     let plain = &design.extra.predicted_plain_lqg;
@@ -306,7 +305,7 @@ fn paper_auv_discrete_steps_match_reference() {
 }
 
 #[test]
-fn design_serializes_to_the_contract_keys() {
+fn design_serializes_to_the_interface_keys() {
     let root = reference();
     let design = design_full(&paper_spec(&root)).unwrap();
     let v = serde_json::to_value(&design).unwrap();
