@@ -23,13 +23,7 @@ use std::collections::BTreeMap;
 use std::fmt;
 
 use crate::config::{Config, ControlMode, Dof};
-
-/// Longest parameter name MAVLink carries (`param_id` is `char[16]`, no NUL needed at 16).
-pub const MAX_NAME_LEN: usize = 16;
-/// Longest STATUSTEXT text (`char[50]`).
-pub const MAX_REASON_LEN: usize = 50;
-/// The daemon's MAVLink system id (interface.md: system 1).
-pub const SYSTEM_ID: u8 = 1;
+use crate::link::{OUR_SYSTEM_ID, PARAM_NAME_MAX_BYTES, STATUSTEXT_MAX_BYTES};
 
 /// What the daemon must do after a parameter changes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -196,7 +190,7 @@ impl Target {
             Target::ThrFwd(i) => th.get(i)?.max_forward_n,
             Target::ThrRev(i) => th.get(i)?.max_reverse_n,
             Target::CtrlMode => f64::from(k.mode.param_value()),
-            Target::SysId => f64::from(SYSTEM_ID),
+            Target::SysId => f64::from(OUR_SYSTEM_ID),
         })
     }
 
@@ -335,7 +329,7 @@ pub enum ParamError {
 
 /// First 16 characters of an unknown (possibly long or non-ASCII) name.
 fn short(name: &str) -> String {
-    name.chars().take(MAX_NAME_LEN).collect()
+    name.chars().take(PARAM_NAME_MAX_BYTES).collect()
 }
 
 impl ParamError {
@@ -355,8 +349,8 @@ impl ParamError {
     /// The reason as a STATUSTEXT: at most 50 bytes, cut at a character boundary.
     pub fn status_text(&self) -> String {
         let mut s = self.to_string();
-        if s.len() > MAX_REASON_LEN {
-            let mut cut = MAX_REASON_LEN;
+        if s.len() > STATUSTEXT_MAX_BYTES {
+            let mut cut = STATUSTEXT_MAX_BYTES;
             while !s.is_char_boundary(cut) {
                 cut -= 1;
             }
@@ -1029,7 +1023,7 @@ mod tests {
             let t = ParamTable::new(&cfg);
             let mut seen = std::collections::BTreeSet::new();
             for s in t.specs() {
-                assert!(s.name.len() <= MAX_NAME_LEN, "{} too long", s.name);
+                assert!(s.name.len() <= PARAM_NAME_MAX_BYTES, "{} too long", s.name);
                 assert!(
                     s.name
                         .bytes()
@@ -1323,7 +1317,11 @@ mod tests {
             let got = t.set(name, v).unwrap_err();
             assert_eq!(got, want, "{name} = {v}");
             let text = got.to_string();
-            assert!(text.len() <= MAX_REASON_LEN, "{text:?} is {}", text.len());
+            assert!(
+                text.len() <= STATUSTEXT_MAX_BYTES,
+                "{text:?} is {}",
+                text.len()
+            );
             assert!(text.is_ascii(), "{text:?}");
             assert!(text.contains(name), "{text:?}");
             assert_eq!(got.status_text(), text);
@@ -1347,7 +1345,7 @@ mod tests {
         assert_eq!(text("SYSID_THISMAV", 7.0), "SYSID_THISMAV is read-only");
         assert_eq!(text("FOO", 1.0), "unknown parameter FOO");
         let long = "A_VERY_LONG_UNKNOWN_PARAMETER_NAME_INDEED_YES";
-        assert!(text(long, 1.0).len() <= MAX_REASON_LEN);
+        assert!(text(long, 1.0).len() <= STATUSTEXT_MAX_BYTES);
         // Writing a read-only parameter's own value is a no-op, not a refusal.
         let out = t.set("SYSID_THISMAV", 1.0).unwrap();
         assert!(!out.changed());
@@ -1364,7 +1362,7 @@ mod tests {
             .unwrap_err();
         assert!(matches!(e, ParamError::Rejected { .. }));
         assert_eq!(e.name(), "Q_POS_X");
-        assert_eq!(e.status_text().len(), MAX_REASON_LEN);
+        assert_eq!(e.status_text().len(), STATUSTEXT_MAX_BYTES);
         assert!(e.status_text().starts_with("Q_POS_X: design failed"));
         assert_eq!(value(&t, "Q_POS_X"), 1.0);
         // The validator sees the config with the change applied.
@@ -1499,7 +1497,7 @@ mod tests {
                 match t.set(&name, v) {
                     Ok(out) => prop_assert_eq!(out.new, t.get(idx).unwrap().value),
                     Err(e) => {
-                        prop_assert!(e.status_text().len() <= MAX_REASON_LEN);
+                        prop_assert!(e.status_text().len() <= STATUSTEXT_MAX_BYTES);
                         prop_assert_eq!(t.overrides(), before);
                     }
                 }

@@ -18,7 +18,10 @@ use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkReader};
 
 use crate::sensors::SensorSample;
 
-/// SITL identity: system 1.
+/// The simulated vehicle's system id. The same number as the autopilot's (`holdfast`'s
+/// `link::OUR_SYSTEM_ID`, checked equal by a test there): the odometry source and the autopilot
+/// are two components of one vehicle. Defined here because this crate cannot depend on
+/// `holdfast`, which depends on it.
 pub const SYSTEM_ID: u8 = 1;
 /// SITL identity: MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY.
 pub const COMPONENT_ID: u8 = 197;

@@ -23,7 +23,9 @@ pub enum UdpMode {
     Out,
 }
 
-/// A parsed `udpin:HOST:PORT` or `udpout:HOST:PORT`.
+/// A parsed `udpin:HOST:PORT` or `udpout:HOST:PORT`. Ours, not the crate's
+/// `ConnectionAddress`: that one keeps HOST:PORT as an unchecked string without accessors,
+/// where the endpoint needs the host and port to bind its own socket and names each fault.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct EndpointUrl {
     pub mode: UdpMode,
@@ -108,6 +110,8 @@ impl std::str::FromStr for EndpointUrl {
 }
 
 /// Peers heard from recently, bounded; time is passed in so it is testable without a clock.
+/// Ours because the crate's `udpin` connection replies only to the last sender (mavlink-core
+/// `connection/udp`), and every ground station must be answered.
 #[derive(Debug, Clone)]
 pub struct PeerTable {
     peers: Vec<(SocketAddr, Instant)>,
@@ -185,30 +189,30 @@ impl PeerTable {
 pub const RECV_BUFFER_BYTES: usize = 4 << 20;
 
 /// What both endpoint kinds keep beside their socket: the URL, the `udpout` target, the
-/// peers heard from, the send error counter and the telemetry-log tap.
-struct Book {
+/// peers heard from, the send error counter and the telemetry log.
+struct EndpointState {
     url: EndpointUrl,
     /// The `udpout` target; always sent to.
     target: Option<SocketAddr>,
     peers: Mutex<PeerTable>,
     send_errors: AtomicU64,
     /// `--tlog`: every datagram in and out is recorded.
-    tap: Option<std::sync::Arc<super::tlog::Tlog>>,
+    tlog: Option<std::sync::Arc<super::tlog::Tlog>>,
 }
 
-impl Book {
+impl EndpointState {
     fn new(
         url: &EndpointUrl,
         target: Option<SocketAddr>,
         max_peers: usize,
         expiry: Duration,
-    ) -> Book {
-        Book {
+    ) -> EndpointState {
+        EndpointState {
             url: url.clone(),
             target,
             peers: Mutex::new(PeerTable::new(max_peers, expiry)),
             send_errors: AtomicU64::new(0),
-            tap: None,
+            tlog: None,
         }
     }
 
@@ -216,26 +220,21 @@ impl Book {
     /// whose bytes later fail to decode; the table bound limits what that costs).
     fn received(&self, bytes: &[u8], from: SocketAddr) {
         self.heard(from);
-        self.recorded(bytes);
+        self.log(bytes);
     }
 
     fn heard(&self, from: SocketAddr) {
-        self.table().touch(from, Instant::now());
+        self.peer_table().touch(from, Instant::now());
     }
 
-    fn recorded(&self, bytes: &[u8]) {
-        if let Some(t) = &self.tap {
+    /// Writes a datagram in or out to the telemetry log, if there is one.
+    fn log(&self, bytes: &[u8]) {
+        if let Some(t) = &self.tlog {
             t.record(bytes);
         }
     }
 
-    fn sending(&self, bytes: &[u8]) {
-        if let Some(t) = &self.tap {
-            t.record(bytes);
-        }
-    }
-
-    fn sent(&self, r: &io::Result<usize>) {
+    fn count_send_result(&self, r: &io::Result<usize>) {
         if r.is_err() {
             self.send_errors.fetch_add(1, Ordering::Relaxed);
         }
@@ -243,7 +242,7 @@ impl Book {
 
     fn destinations(&self, now: Instant) -> Vec<SocketAddr> {
         let mut out: Vec<SocketAddr> = self.target.into_iter().collect();
-        for peer in self.table().live(now) {
+        for peer in self.peer_table().live(now) {
             if !out.contains(&peer) {
                 out.push(peer);
             }
@@ -251,7 +250,7 @@ impl Book {
         out
     }
 
-    fn table(&self) -> std::sync::MutexGuard<'_, PeerTable> {
+    fn peer_table(&self) -> std::sync::MutexGuard<'_, PeerTable> {
         // The table is never left half-updated, so a poisoned lock is still usable.
         self.peers.lock().unwrap_or_else(|e| e.into_inner())
     }
@@ -293,16 +292,16 @@ fn no_address(url: &EndpointUrl) -> io::Error {
     )
 }
 
-/// The accessors both endpoint kinds share (each has a `socket` and a `book`).
-macro_rules! book_accessors {
+/// The accessors both endpoint kinds share (each has a `socket` and a `state`).
+macro_rules! endpoint_accessors {
     () => {
         /// Records every datagram in and out of this endpoint in a telemetry log.
         pub fn set_tap(&mut self, tlog: std::sync::Arc<super::tlog::Tlog>) {
-            self.book.tap = Some(tlog);
+            self.state.tlog = Some(tlog);
         }
 
         pub fn url(&self) -> &EndpointUrl {
-            &self.book.url
+            &self.state.url
         }
 
         pub fn local_addr(&self) -> io::Result<SocketAddr> {
@@ -310,7 +309,7 @@ macro_rules! book_accessors {
         }
 
         pub fn send_errors(&self) -> u64 {
-            self.book.send_errors.load(Ordering::Relaxed)
+            self.state.send_errors.load(Ordering::Relaxed)
         }
     };
 }
@@ -319,7 +318,7 @@ macro_rules! book_accessors {
 /// its send error counter.
 pub struct Endpoint {
     socket: UdpSocket,
-    book: Book,
+    state: EndpointState,
 }
 
 impl Endpoint {
@@ -341,16 +340,16 @@ impl Endpoint {
         socket.set_nonblocking(true)?;
         Ok(Endpoint {
             socket: UdpSocket::from_std(socket)?,
-            book: Book::new(url, target, max_peers, peer_expiry),
+            state: EndpointState::new(url, target, max_peers, peer_expiry),
         })
     }
 
-    book_accessors!();
+    endpoint_accessors!();
 
     /// Receives one datagram and records its sender as a live peer.
     pub async fn recv(&self, buf: &mut [u8]) -> io::Result<(usize, SocketAddr)> {
         let (n, from) = self.socket.recv_from(buf).await?;
-        self.book.received(&buf[..n], from);
+        self.state.received(&buf[..n], from);
         Ok((n, from))
     }
 
@@ -368,20 +367,20 @@ impl Endpoint {
 
     /// Sends to one address; a failure is counted and returned.
     pub async fn send_to(&self, bytes: &[u8], addr: SocketAddr) -> io::Result<usize> {
-        self.book.sending(bytes);
+        self.state.log(bytes);
         let r = self.socket.send_to(bytes, addr).await;
-        self.book.sent(&r);
+        self.state.count_send_result(&r);
         r
     }
 
     /// Where [`Endpoint::send_all`] would send at `now`: the target first, then live peers.
     pub fn destinations(&self, now: Instant) -> Vec<SocketAddr> {
-        self.book.destinations(now)
+        self.state.destinations(now)
     }
 
     /// A copy of the peer table.
     pub fn peers(&self) -> PeerTable {
-        self.book.table().clone()
+        self.state.peer_table().clone()
     }
 }
 
@@ -392,7 +391,7 @@ impl Endpoint {
 pub struct BlockingEndpoint {
     socket: std::net::UdpSocket,
     read_timeout: Duration,
-    book: Book,
+    state: EndpointState,
 }
 
 impl BlockingEndpoint {
@@ -409,26 +408,26 @@ impl BlockingEndpoint {
         Ok(BlockingEndpoint {
             socket,
             read_timeout,
-            book: Book::new(url, target, DEFAULT_MAX_PEERS, DEFAULT_PEER_EXPIRY),
+            state: EndpointState::new(url, target, DEFAULT_MAX_PEERS, DEFAULT_PEER_EXPIRY),
         })
     }
 
-    book_accessors!();
+    endpoint_accessors!();
 
     /// The longest [`BlockingEndpoint::recv`] blocks.
     pub fn read_timeout(&self) -> Duration {
         self.read_timeout
     }
 
-    /// Waits up to the read timeout for one datagram (`Ok(None)` if none came). The tap
-    /// records it here, before any answer; its sender becomes a live peer only when the
+    /// Waits up to the read timeout for one datagram (`Ok(None)` if none came). The telemetry
+    /// log records it here, before any answer; its sender becomes a live peer only when the
     /// caller says so with [`BlockingEndpoint::heard`], which the vehicle link does after
-    /// its answer has gone out (the peer book's lock and clock read, ~4 us on a cold cache,
+    /// its answer has gone out (the peer table's lock and clock read, ~4 us on a cold cache,
     /// are not on the odometry-to-command path).
     pub fn recv(&self, buf: &mut [u8]) -> io::Result<Option<(usize, SocketAddr)>> {
         match self.socket.recv_from(buf) {
             Ok((n, from)) => {
-                self.book.recorded(&buf[..n]);
+                self.state.log(&buf[..n]);
                 Ok(Some((n, from)))
             }
             Err(e)
@@ -485,12 +484,12 @@ impl BlockingEndpoint {
 
     /// Records `from` (a sender [`BlockingEndpoint::recv`] returned) as a live peer.
     pub fn heard(&self, from: SocketAddr) {
-        self.book.heard(from);
+        self.state.heard(from);
     }
 
     /// Sends to the fixed target (udpout) and every live peer; returns how many succeeded.
     pub fn send_all(&self, bytes: &[u8]) -> usize {
-        self.book
+        self.state
             .destinations(Instant::now())
             .into_iter()
             .filter(|a| self.send_to(bytes, *a).is_ok())
@@ -500,9 +499,9 @@ impl BlockingEndpoint {
     /// Sends to one address (UDP: returns once the kernel has the datagram); a failure is
     /// counted and returned.
     pub fn send_to(&self, bytes: &[u8], addr: SocketAddr) -> io::Result<usize> {
-        self.book.sending(bytes);
+        self.state.log(bytes);
         let r = self.socket.send_to(bytes, addr);
-        self.book.sent(&r);
+        self.state.count_send_result(&r);
         r
     }
 }

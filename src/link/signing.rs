@@ -1,7 +1,7 @@
 //! MAVLink 2 message signing (mavlink.io "Message signing"), done here rather than with the
 //! crate's `SigningData` because that one has no per-message unsigned allow-list, no way to set
 //! or read back the timestamp (so it cannot be persisted), and a replay table with no bound
-//! (`design/rust-mavlink-notes.md` §7, §10.8).
+//! (mavlink-core `signing.rs`).
 //!
 //! - **MAC**: the first 6 bytes of SHA-256(key ‖ 0xFD ‖ header ‖ payload ‖ CRC ‖ link id ‖
 //!   timestamp48), computed by the crate's `MAVLinkV2MessageRaw::calculate_signature` (the same
@@ -106,7 +106,7 @@ impl ReplayTable {
 }
 
 #[derive(Debug)]
-struct Inner {
+struct SigningState {
     key: Key,
     /// The last timestamp used or accepted.
     clock: u64,
@@ -118,7 +118,7 @@ struct Inner {
 /// Key, clock and replay windows shared by the daemon's links. `Sync`; share it with `Arc`.
 #[derive(Debug)]
 pub struct Signing {
-    inner: Mutex<Inner>,
+    inner: Mutex<SigningState>,
 }
 
 /// The signing clock now: 10 µs units since 2015-01-01 (0 before 2015).
@@ -140,7 +140,7 @@ impl Signing {
     pub fn new(key: Key, initial_timestamp: u64) -> Signing {
         let clock = initial_timestamp.max(now_timestamp()).min(MAX_TIMESTAMP);
         Signing {
-            inner: Mutex::new(Inner {
+            inner: Mutex::new(SigningState {
                 key,
                 clock,
                 reserved: clock,
@@ -149,7 +149,7 @@ impl Signing {
         }
     }
 
-    fn lock(&self) -> MutexGuard<'_, Inner> {
+    fn lock(&self) -> MutexGuard<'_, SigningState> {
         // A panic while holding the lock cannot leave the state half-written in a way that
         // matters (every update is one assignment), so a poisoned lock is still used.
         self.inner.lock().unwrap_or_else(|e| e.into_inner())

@@ -9,7 +9,7 @@ use std::path::Path;
 use std::sync::Mutex;
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use super::codec::{IFLAG_SIGNED, STX_V1, STX_V2};
+use super::codec::FrameSlices;
 
 /// A shared telemetry log (all endpoints write to one file).
 pub struct Tlog {
@@ -49,29 +49,9 @@ impl Tlog {
     }
 }
 
-/// The whole MAVLink 1 and 2 frames in a datagram, by their length fields.
+/// The whole MAVLink 1 and 2 frames in a datagram (the decoder's walk, faults left out).
 pub fn frames(d: &[u8]) -> Vec<&[u8]> {
-    let mut out = Vec::new();
-    let mut i = 0;
-    while i < d.len() {
-        let len = match d[i] {
-            STX_V2 if i + 3 <= d.len() => {
-                let signed = d[i + 2] & IFLAG_SIGNED != 0;
-                12 + usize::from(d[i + 1]) + if signed { 13 } else { 0 }
-            }
-            STX_V1 if i + 2 <= d.len() => 8 + usize::from(d[i + 1]),
-            _ => {
-                i += 1;
-                continue;
-            }
-        };
-        if i + len > d.len() {
-            break;
-        }
-        out.push(&d[i..i + len]);
-        i += len;
-    }
-    out
+    FrameSlices::new(d).filter_map(Result::ok).collect()
 }
 
 #[cfg(test)]
