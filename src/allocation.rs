@@ -1,6 +1,6 @@
 //! Thrust allocation: generalized force tau on the controlled DOFs -> thruster forces and
 //! normalized commands (Fossen 2021 sec. 11.2.2), with saturation flags back to the control
-//! law (house style habit 8) and a healthy-thruster mask.
+//! law and a healthy-thruster mask.
 //!
 //! # Method
 //! T is the n x m block of the thrust configuration matrix (rows: the controlled DOFs in
@@ -26,7 +26,7 @@
 //! deadband compensation, and the moments the horizontal thrusters put into uncontrolled
 //! DOFs (roll/pitch are left to the restoring moments).
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, DVectorView};
 use thiserror::Error;
 
 use crate::config::{Dof, Vehicle};
@@ -93,8 +93,6 @@ struct Group {
     thrusters: Vec<usize>,
     /// Weighted pseudo-inverse of this block, thrusters.len() x dofs.len().
     pinv: DMatrix<f64>,
-    /// `pinv` row by row (the per-sample product reads a row contiguously).
-    pinv_rows: Vec<f64>,
 }
 
 /// Weighted pseudo-inverse allocator over the healthy thrusters.
@@ -103,8 +101,6 @@ pub struct Allocator {
     dofs: Vec<Dof>,
     /// n x m rows of the thrust configuration matrix for `dofs`, all thrusters.
     t: DMatrix<f64>,
-    /// `t` row by row.
-    t_rows: Vec<f64>,
     max_forward_n: Vec<f64>,
     max_reverse_n: Vec<f64>,
     healthy: Vec<bool>,
@@ -136,7 +132,6 @@ impl Allocator {
         let t = DMatrix::from_fn(dofs.len(), m, |i, j| full[(dofs[i].index(), j)]);
         let mut a = Allocator {
             dofs: dofs.to_vec(),
-            t_rows: row_major(&t),
             t,
             max_forward_n: vehicle.thrusters.iter().map(|t| t.max_forward_n).collect(),
             max_reverse_n: vehicle.thrusters.iter().map(|t| t.max_reverse_n).collect(),
@@ -236,29 +231,29 @@ impl Allocator {
         let saturated = &mut out.saturated_dofs[..];
         let mut scale_min: f64 = 1.0;
         for g in &self.groups {
-            // At most 6 DOFs (distinct `Dof`s), so the group's demand fits on the stack.
+            // The group's demand scaled to max |tau_i| = 1, so that a huge finite demand
+            // cannot overflow to inf or NaN (at most six DOFs: it fits on the stack).
             let mut unit = [0.0f64; 6];
             let unit = &mut unit[..g.dofs.len()];
             for (u, &d) in unit.iter_mut().zip(&g.dofs) {
                 *u = tau[d];
             }
-            // Work on τ / max|τ| so a huge finite demand cannot overflow to inf or NaN.
             let k = unit.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             if k == 0.0 {
                 continue;
             }
-            for u in unit.iter_mut() {
-                *u /= k;
-            }
-            // f_unit = pinv (τ/k), into the group's own thrusters (groups are disjoint), in
-            // the order of nalgebra's gemv (column by column), so the numbers are its.
+            unit.iter_mut().for_each(|u| *u /= k);
+            let unit = DVectorView::from_slice(unit, unit.len());
+            // f_unit = pinv (tau / k), into the group's own thrusters (groups are disjoint)
             let mut ratio_unit: f64 = 0.0;
-            for (row, &th) in g.pinv_rows.chunks_exact(unit.len()).zip(&g.thrusters) {
-                let f = dot_in_order(row, unit);
+            for (a, &th) in g.thrusters.iter().enumerate() {
+                let f = g.pinv.row(a).tr_dot(&unit);
                 forces[th] = f;
                 ratio_unit = ratio_unit.max(self.load_ratio(th, f));
             }
-            // ratio_unit > 0: T f_unit = τ/k ≠ 0, so f_unit ≠ 0.
+            // The largest thruster load decides: shrink the whole group's force vector so
+            // that it sits on its limit (same direction, shorter). ratio_unit > 0 because
+            // T f_unit = tau / k != 0.
             let (factor, scale) = if k * ratio_unit > 1.0 && ratio_unit > 0.0 {
                 (1.0 / ratio_unit, 1.0 / (k * ratio_unit))
             } else {
@@ -279,11 +274,9 @@ impl Allocator {
             *c = (*f / self.limit_for(i, *f)).clamp(-1.0, 1.0);
             *f = *c * self.limit_for(i, *c);
         }
-        // T f, in gemv's order as above.
-        let achieved = out.achieved_tau.as_mut_slice();
-        for (a, row) in achieved.iter_mut().zip(self.t_rows.chunks_exact(m)) {
-            *a = dot_in_order(row, forces);
-        }
+        // achieved tau = T f
+        let forces = DVectorView::from_slice(&out.forces_n, m);
+        out.achieved_tau.gemv(1.0, &self.t, &forces, 0.0);
         out.scale = scale_min;
     }
 
@@ -341,7 +334,6 @@ impl Allocator {
             groups.push(Group {
                 dofs,
                 thrusters,
-                pinv_rows: row_major(&pinv),
                 pinv,
             });
         }
@@ -387,12 +379,6 @@ impl Allocator {
     }
 }
 
-/// A matrix's entries row by row.
-fn row_major(a: &DMatrix<f64>) -> Vec<f64> {
-    // column-major storage of A^T
-    a.transpose().as_slice().to_vec()
-}
-
 /// Sets `v` to `len` copies of `value`, reusing its allocation.
 fn refill<T: Copy>(v: &mut Vec<T>, len: usize, value: T) {
     if v.len() == len {
@@ -401,14 +387,6 @@ fn refill<T: Copy>(v: &mut Vec<T>, len: usize, value: T) {
         v.clear();
         v.resize(len, value);
     }
-}
-
-/// a_0 b_0 + a_1 b_1 + ..., summed left to right (one row of nalgebra's gemv).
-#[inline]
-fn dot_in_order(a: &[f64], b: &[f64]) -> f64 {
-    let mut terms = a.iter().zip(b).map(|(x, y)| x * y);
-    let first = terms.next().unwrap_or(0.0);
-    terms.fold(first, |acc, t| acc + t)
 }
 
 #[cfg(test)]

@@ -38,7 +38,6 @@ pub mod daemon;
 pub mod design;
 pub mod estimator;
 pub mod evidence;
-mod fixed;
 pub mod link;
 pub mod mission;
 pub mod model;

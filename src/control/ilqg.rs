@@ -7,7 +7,6 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::ControlError;
-use crate::fixed::{arr, arr_mut, by_dofs, cols};
 
 fn check_shape(
     what: &'static str,
@@ -70,22 +69,8 @@ impl IlqgLaw {
     /// body-aligned. Lengths are the caller's to check (a wrong one panics).
     pub fn output(&self, err_body: &DVector<f64>, e_body: &DVector<f64>, u: &mut DVector<f64>) {
         super::ensure_len(u, self.n());
-        let (err, e, u) = (err_body.as_slice(), e_body.as_slice(), u.as_mut_slice());
-        by_dofs!(self.n(), ilqg_output(self, err, e, u));
-    }
-
-    /// [`output`](Self::output) for n = N, M = 2N. The numbers of nalgebra's
-    /// `u.gemv(-1, Kx, err, 0)` then `u.gemv(-1, Ke, e, 1)`: column by column,
-    /// u <- (-K[:, j]) x_j + u, which is u - K[:, j] x_j exactly (IEEE negation commutes
-    /// with the product and a - b is a + (-b)).
-    pub(super) fn output_fixed<const N: usize, const M: usize>(
-        &self,
-        err: &[f64; M],
-        e: &[f64; N],
-    ) -> [f64; N] {
-        let mut u = neg_mul_first(cols::<N, M>(self.kx.as_slice()), err);
-        sub_mul_cols(&mut u, cols::<N, N>(self.ke.as_slice()), e);
-        u
+        u.gemv(-1.0, &self.kx, err_body, 0.0);
+        u.gemv(-1.0, &self.ke, e_body, 1.0);
     }
 
     /// Bumpless entry: the e with -Kx err - Ke e = u, i.e. -Ke e = u + Kx err. None when Ke is
@@ -127,49 +112,7 @@ impl LqgLaw {
     /// u = -K0 err into `u` (n), err = x - x_ref body-aligned (2n).
     pub fn output(&self, err_body: &DVector<f64>, u: &mut DVector<f64>) {
         super::ensure_len(u, self.n());
-        let (err, u) = (err_body.as_slice(), u.as_mut_slice());
-        by_dofs!(self.n(), lqg_output(self, err, u));
-    }
-
-    /// [`output`](Self::output) for n = N, M = 2N: the numbers of `u.gemv(-1, K0, err, 0)`
-    /// (see [`IlqgLaw::output_fixed`]).
-    pub(super) fn output_fixed<const N: usize, const M: usize>(&self, err: &[f64; M]) -> [f64; N] {
-        neg_mul_first(cols::<N, M>(self.k0.as_slice()), err)
-    }
-}
-
-fn ilqg_output<const N: usize, const M: usize>(
-    law: &IlqgLaw,
-    err: &[f64],
-    e: &[f64],
-    u: &mut [f64],
-) {
-    *arr_mut::<N>(u) = law.output_fixed::<N, M>(arr(err), arr(e));
-}
-
-fn lqg_output<const N: usize, const M: usize>(law: &LqgLaw, err: &[f64], u: &mut [f64]) {
-    *arr_mut::<N>(u) = law.output_fixed::<N, M>(arr(err));
-}
-
-/// -K x for K given by its columns: u = (-K[:, 0]) x_0 (gemv with beta = 0), then the other
-/// columns as in [`sub_mul_cols`].
-fn neg_mul_first<const N: usize, const C: usize>(k: &[[f64; N]; C], x: &[f64; C]) -> [f64; N] {
-    let mut u = [0.0; N];
-    if let (Some(k0), Some(&x0)) = (k.first(), x.first()) {
-        for (ui, &kij) in u.iter_mut().zip(k0) {
-            *ui = -(kij * x0);
-        }
-        sub_mul_cols(&mut u, &k[1..], &x[1..]);
-    }
-    u
-}
-
-/// u <- u - K[:, j] x_j for each column j in order (gemv's axpys with alpha = -1, beta = 1).
-fn sub_mul_cols<const N: usize>(u: &mut [f64; N], k: &[[f64; N]], x: &[f64]) {
-    for (kc, &xj) in k.iter().zip(x) {
-        for (ui, &kij) in u.iter_mut().zip(kc) {
-            *ui -= kij * xj;
-        }
+        u.gemv(-1.0, &self.k0, err_body, 0.0);
     }
 }
 
@@ -200,39 +143,6 @@ mod tests {
             &mut u,
         );
         assert!(u[0] > 0.0);
-    }
-
-    #[test]
-    fn outputs_are_the_numbers_of_nalgebras_gemv() {
-        // deterministic entries with exact zeros and both signs, n = 1..=6
-        let mut state = 0x2545_f491_4f6c_dd1d_u64;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            let u = (state >> 11) as f64 / (1u64 << 53) as f64;
-            if u < 0.15 { 0.0 } else { (u - 0.5) * 2e3 }
-        };
-        for n in 1..=6 {
-            for _ in 0..50 {
-                let kx = DMatrix::from_fn(n, 2 * n, |_, _| next());
-                let ke = DMatrix::from_fn(n, n, |_, _| next());
-                let err = DVector::from_fn(2 * n, |_, _| next());
-                let e = DVector::from_fn(n, |_, _| next());
-                let mut want = DVector::zeros(n);
-                want.gemv(-1.0, &kx, &err, 0.0);
-                let want_lqg = want.clone();
-                want.gemv(-1.0, &ke, &e, 1.0);
-                let mut got = DVector::zeros(n);
-                IlqgLaw::new(kx.clone(), ke)
-                    .unwrap()
-                    .output(&err, &e, &mut got);
-                let bits = |v: &DVector<f64>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                assert_eq!(bits(&got), bits(&want), "integral LQG, n = {n}");
-                LqgLaw::new(kx).unwrap().output(&err, &mut got);
-                assert_eq!(bits(&got), bits(&want_lqg), "plain LQG, n = {n}");
-            }
-        }
     }
 
     #[test]

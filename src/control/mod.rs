@@ -9,12 +9,12 @@
 //! is stored in NED, so a world-fixed current force stays put while the vehicle turns, and is
 //! rotated into body axes for the law.
 //!
-//! # One control step ([`Controller::step`]), REPORT sec. 5 order
+//! # One control step ([`Controller::step`])
 //! The caller has already fused y_k into the filter (current-estimator form). Then:
 //! 1. err_b = T^T (x_hat_k - x_ref_k), heading wrapped;
 //! 2. u_k = law(err_b, e_b), clipped per DOF to `tau_max`;
-//! 3. e_{k+1} = e_k + dt T^T (ref_k - y_k) (forward Euler of the **measurement**, REPORT
-//!    sec. 10.1; heading wrapped), with the anti-windup rule below;
+//! 3. e_{k+1} = e_k + dt T^T (ref_k - y_k) (forward Euler of the **measurement**, so the
+//!    steady state has y = ref exactly; heading wrapped), with the anti-windup rule below;
 //! 4. the caller applies u_k and uses the tau actually applied in the filter's time update.
 //!
 //! # Anti-windup
@@ -40,12 +40,13 @@ pub mod reference;
 #[cfg(test)]
 pub(crate) mod test_support;
 
+use std::ops::SubAssign;
+
 use nalgebra::{DMatrix, DVector};
 
 use crate::config::{self, ControlMode, Dof};
-use crate::fixed::{arr, by_dofs};
 
-pub use frame::{DofLayout, HeadingTrig, wrap_pi};
+pub use frame::{DofLayout, wrap_pi};
 pub use ilqg::{IlqgLaw, LqgLaw};
 pub use pid::PidLaw;
 pub use reference::{RefState, ReferenceModel};
@@ -128,36 +129,52 @@ impl Integrator {
         }
     }
 
-    /// e_n = T e_b.
-    fn set_body(&mut self, layout: &DofLayout, psi: HeadingTrig, e_body: &[f64]) {
-        self.e_ned.copy_from_slice(e_body);
-        layout.rotate_slice(self.e_ned.as_mut_slice(), psi, false);
-    }
-
-    /// The integral in body axes, e_b = T^T e_n, into `out` (n).
-    fn body_into(&self, layout: &DofLayout, psi: HeadingTrig, out: &mut [f64]) {
-        out.copy_from_slice(self.e_ned.as_slice());
-        layout.rotate_slice(out, psi, true);
-    }
-
-    /// e_b += inc_b, except where saturated and the update would grow |e_b,i|; `e_body` is
-    /// this step's [`body_into`](Self::body_into) and is left updated.
+    /// e_b += inc_b, except where saturated and the update would grow |e_b,i|; then
+    /// e_n = T e_b. `e_body` is this step's T^T e_n and is left updated.
     fn advance(
         &mut self,
-        layout: &DofLayout,
-        psi: HeadingTrig,
-        e_body: &mut [f64],
-        inc_body: &[f64],
+        t: &DMatrix<f64>,
+        e_body: &mut DVector<f64>,
+        inc_body: &DVector<f64>,
         saturated: impl Fn(usize) -> bool,
         anti_windup: bool,
     ) {
-        for (i, (e, &inc)) in e_body.iter_mut().zip(inc_body).enumerate() {
+        for (i, (e, &inc)) in e_body.iter_mut().zip(inc_body.iter()).enumerate() {
             let next = *e + inc;
             if !(anti_windup && saturated(i) && next.abs() > e.abs()) {
                 *e = next;
             }
         }
-        self.set_body(layout, psi, e_body);
+        self.e_ned.gemv(1.0, t, e_body, 0.0);
+    }
+}
+
+/// Buffers of one step, sized at construction (no allocation per sample).
+#[derive(Debug, Clone)]
+struct Work {
+    /// T_s(psi) = blockdiag(T, T) (2n x 2n) and T(psi) (n x n).
+    ts: DMatrix<f64>,
+    tn: DMatrix<f64>,
+    /// x_hat - x_ref in NED, then body-aligned (2n).
+    err: DVector<f64>,
+    err_body: DVector<f64>,
+    /// The integral in body axes, and ref - y in NED then dt T^T (ref - y) (n).
+    e_body: DVector<f64>,
+    inc: DVector<f64>,
+    inc_body: DVector<f64>,
+}
+
+impl Work {
+    fn new(n: usize) -> Work {
+        Work {
+            ts: DMatrix::zeros(2 * n, 2 * n),
+            tn: DMatrix::zeros(n, n),
+            err: DVector::zeros(2 * n),
+            err_body: DVector::zeros(2 * n),
+            e_body: DVector::zeros(n),
+            inc: DVector::zeros(n),
+            inc_body: DVector::zeros(n),
+        }
     }
 }
 
@@ -176,6 +193,7 @@ pub struct Controller {
     /// A mode switch waiting for the next step's bumpless initialisation.
     pending_switch: bool,
     anti_windup: bool,
+    work: Work,
 }
 
 impl Controller {
@@ -231,6 +249,7 @@ impl Controller {
             last_tau: DVector::zeros(n),
             pending_switch: false,
             anti_windup: true,
+            work: Work::new(n),
         })
     }
 
@@ -256,16 +275,15 @@ impl Controller {
     /// output continues from `previous`'s last output (bumpless, as for a mode switch).
     pub fn adopt(&mut self, previous: &Controller) {
         self.mode = previous.mode;
-        self.last_tau = previous.last_tau.clone();
+        self.last_tau.copy_from(&previous.last_tau);
         self.pending_switch = true;
     }
 
     /// Zero the integrators and the last output (e.g. on arming, after zero thrust).
     pub fn reset(&mut self) {
-        let n = self.layout.n();
-        self.e_ilqg = Integrator::zeros(n);
-        self.e_pid = Integrator::zeros(n);
-        self.last_tau = DVector::zeros(n);
+        self.e_ilqg.e_ned.fill(0.0);
+        self.e_pid.e_ned.fill(0.0);
+        self.last_tau.fill(0.0);
         self.pending_switch = false;
     }
 
@@ -302,32 +320,87 @@ impl Controller {
         let n = self.layout.n();
         ensure_len(&mut out.tau_body, n);
         ensure_len(&mut out.tau_demand_body, n);
-        if out.clipped.len() != n {
-            out.clipped = vec![false; n];
+        out.clipped.resize(n, false);
+
+        // 1. err_b = T_s^T (x_hat - x_ref), heading error the short way.
+        let w = &mut self.work;
+        self.layout
+            .state_rotation_into(input.heading_rad, &mut w.ts);
+        self.layout.rotation_into(input.heading_rad, &mut w.tn);
+        w.err.copy_from(input.x_hat_ned);
+        w.err.rows_mut(0, n).sub_assign(&input.reference.position);
+        w.err.rows_mut(n, n).sub_assign(&input.reference.velocity);
+        self.layout.wrap_angles(&mut w.err);
+        w.err_body.gemv_tr(1.0, &w.ts, &w.err, 0.0);
+        if std::mem::replace(&mut self.pending_switch, false) {
+            self.bumpless_entry();
         }
-        by_dofs!(n, step_fixed(self, input, out));
+
+        // 2. u = law(err_b, e_b), clipped to tau_max.
+        let w = &mut self.work;
+        let integrator = match self.mode {
+            ControlMode::Ilqg => Some(&mut self.e_ilqg),
+            ControlMode::Pid => Some(&mut self.e_pid),
+            ControlMode::Lqg => None,
+        };
+        match &integrator {
+            Some(integ) => w.e_body.gemv_tr(1.0, &w.tn, &integ.e_ned, 0.0),
+            None => w.e_body.fill(0.0),
+        }
+        let demand = &mut out.tau_demand_body;
+        match self.mode {
+            ControlMode::Ilqg => self.ilqg.output(&w.err_body, &w.e_body, demand),
+            ControlMode::Lqg => self.lqg.output(&w.err_body, demand),
+            ControlMode::Pid => self.pid.output(&w.err_body, &w.e_body, demand),
+        }
+        out.tau_body.copy_from(demand);
+        for ((t, clipped), &lim) in out
+            .tau_body
+            .iter_mut()
+            .zip(&mut out.clipped)
+            .zip(self.tau_max.iter())
+        {
+            *clipped = t.abs() > lim;
+            *t = t.clamp(-lim, lim);
+        }
+
+        // 3. e += dt T^T (ref - y), heading the short way, under the anti-windup rule.
+        if let (Some(y), Some(integ)) = (input.y_ned, integrator) {
+            w.inc.copy_from(&input.reference.position);
+            w.inc.sub_assign(y);
+            self.layout.wrap_angles(&mut w.inc);
+            w.inc_body.gemv_tr(input.dt_s, &w.tn, &w.inc, 0.0);
+            let saturated = |i: usize| out.clipped[i] || input.saturated.get(i) == Some(&true);
+            integ.advance(
+                &w.tn,
+                &mut w.e_body,
+                &w.inc_body,
+                saturated,
+                self.anti_windup,
+            );
+        }
+        self.last_tau.copy_from(&out.tau_body);
         Ok(())
     }
 
     /// The bumpless entry of a switched law (module docs): its integrator set so that its
-    /// first output equals the last one.
-    fn bumpless_entry(&mut self, psi: HeadingTrig, err_body: &[f64]) {
-        let n = self.layout.n();
-        let err_b = DVector::from_column_slice(err_body);
-        match self.mode {
-            ControlMode::Ilqg => {
-                let e = self
-                    .ilqg
-                    .integral_for_output(&self.last_tau, &err_b)
-                    .unwrap_or_else(|| DVector::zeros(n));
-                self.e_ilqg.set_body(&self.layout, psi, e.as_slice());
-            }
-            ControlMode::Pid => {
-                let e = self.pid.integral_for_output(&self.last_tau, &err_b);
-                self.e_pid.set_body(&self.layout, psi, e.as_slice());
-            }
-            ControlMode::Lqg => {}
-        }
+    /// first output equals the last one (from this step's err_b in `work`).
+    fn bumpless_entry(&mut self) {
+        let w = &self.work;
+        let e_body = match self.mode {
+            ControlMode::Ilqg => self
+                .ilqg
+                .integral_for_output(&self.last_tau, &w.err_body)
+                .unwrap_or_else(|| DVector::zeros(self.layout.n())),
+            ControlMode::Pid => self.pid.integral_for_output(&self.last_tau, &w.err_body),
+            ControlMode::Lqg => return,
+        };
+        let integ = match self.mode {
+            ControlMode::Pid => &mut self.e_pid,
+            _ => &mut self.e_ilqg,
+        };
+        // e_n = T e_b
+        integ.e_ned.gemv(1.0, &w.tn, &e_body, 0.0);
     }
 
     fn check(&self, input: &ControlInput<'_>) -> Result<(), ControlError> {
@@ -359,83 +432,6 @@ impl Controller {
         }
         Ok(())
     }
-}
-
-/// [`Controller::step_into`] for n = N DOFs (M = 2N) once its inputs are checked: the steps
-/// of the module docs on stack arrays.
-fn step_fixed<const N: usize, const M: usize>(
-    c: &mut Controller,
-    input: &ControlInput<'_>,
-    out: &mut ControlOutput,
-) {
-    // sin and cos once for every rotation of this step
-    let psi = HeadingTrig::new(input.heading_rad);
-    let x_hat = arr::<M>(input.x_hat_ned.as_slice());
-    let ref_pose = arr::<N>(input.reference.position.as_slice());
-    let ref_vel = arr::<N>(input.reference.velocity.as_slice());
-
-    // 1. err_b = T^T (x_hat - x_ref), heading wrapped.
-    let mut err = [0.0; M];
-    for i in 0..N {
-        err[i] = x_hat[i] - ref_pose[i];
-        err[N + i] = x_hat[N + i] - ref_vel[i];
-    }
-    c.layout.wrap_angles_slice(&mut err[..N]);
-    c.layout.rotate_state_slice(&mut err, psi, true);
-    if c.pending_switch {
-        c.pending_switch = false;
-        c.bumpless_entry(psi, &err);
-    }
-
-    // 2. u = law(err_b, e_b), clipped to tau_max.
-    let layout = &c.layout;
-    let integrator = match c.mode {
-        ControlMode::Ilqg => Some(&mut c.e_ilqg),
-        ControlMode::Pid => Some(&mut c.e_pid),
-        ControlMode::Lqg => None,
-    };
-    let mut e_body = [0.0; N];
-    if let Some(integ) = &integrator {
-        integ.body_into(layout, psi, &mut e_body);
-    }
-    let demand = match c.mode {
-        ControlMode::Ilqg => c.ilqg.output_fixed::<N, M>(&err, &e_body),
-        ControlMode::Lqg => c.lqg.output_fixed::<N, M>(&err),
-        ControlMode::Pid => c.pid.output_fixed::<N, M>(&err, &e_body),
-    };
-    let mut tau = demand;
-    let mut clipped = [false; N];
-    for ((t, cl), &lim) in tau
-        .iter_mut()
-        .zip(&mut clipped)
-        .zip(arr::<N>(c.tau_max.as_slice()))
-    {
-        if t.abs() > lim {
-            *t = t.clamp(-lim, lim);
-            *cl = true;
-        }
-    }
-
-    // 3. e += dt T^T (ref - y), heading wrapped, under the anti-windup rule.
-    if let (Some(y), Some(integ)) = (input.y_ned, integrator) {
-        let mut inc = *ref_pose;
-        for (d, &yi) in inc.iter_mut().zip(arr::<N>(y.as_slice())) {
-            *d -= yi;
-        }
-        layout.wrap_angles_slice(&mut inc);
-        layout.rotate_slice(&mut inc, psi, true);
-        for d in &mut inc {
-            *d *= input.dt_s;
-        }
-        let saturated = |i: usize| clipped[i] || input.saturated.get(i).copied().unwrap_or(false);
-        integ.advance(layout, psi, &mut e_body, &inc, saturated, c.anti_windup);
-    }
-
-    out.tau_demand_body.copy_from_slice(&demand);
-    out.tau_body.copy_from_slice(&tau);
-    out.clipped.copy_from_slice(&clipped);
-    ensure_len(&mut c.last_tau, N);
-    c.last_tau.copy_from_slice(&tau);
 }
 
 #[cfg(test)]
@@ -791,17 +787,17 @@ mod tests {
     #[test]
     fn integrator_only_shrinks_on_a_saturated_dof() {
         let layout = DofLayout::new(&DOFS).unwrap();
+        let t = layout.rotation(0.4);
         let mut i = Integrator::zeros(3);
-        let psi = HeadingTrig::new(0.0);
-        i.set_body(&layout, psi, &[1.0, -1.0, 0.5]);
-        let mut e = [0.0; 3];
-        i.body_into(&layout, psi, &mut e);
+        let mut e = v(&[1.0, -1.0, 0.5]);
         let saturated = [true, true, false];
-        i.advance(&layout, psi, &mut e, &[0.1; 3], |k| saturated[k], true);
-        assert_eq!(e, [1.0, -0.9, 0.6]);
-        let mut stored = [0.0; 3];
-        i.body_into(&layout, psi, &mut stored);
-        assert_eq!(stored, e);
+        i.advance(&t, &mut e, &v(&[0.1; 3]), |k| saturated[k], true);
+        assert_eq!(e, v(&[1.0, -0.9, 0.6]), "want x held, y and yaw moved");
+        let stored = t.tr_mul(&i.e_ned);
+        assert!(
+            (&stored - &e).amax() < 1e-15,
+            "want e_n = T e_b, got {stored}"
+        );
     }
 
     #[test]

@@ -51,19 +51,7 @@ impl PidLaw {
         self.terms(u.as_mut_slice(), &err[..n], &err[n..], e_body.as_slice());
     }
 
-    /// [`output`](Self::output) for n = N, M = 2N.
-    pub(super) fn output_fixed<const N: usize, const M: usize>(
-        &self,
-        err: &[f64; M],
-        e: &[f64; N],
-    ) -> [f64; N] {
-        let mut u = [0.0; N];
-        self.terms(&mut u, &err[..N], &err[N..], e);
-        u
-    }
-
     /// u_i = -Kp_i err_eta_i - Kd_i err_nu_i + Ki_i e_i.
-    #[inline]
     fn terms(&self, u: &mut [f64], eta: &[f64], nu: &[f64], e: &[f64]) {
         let (kp, ki, kd) = (self.kp.as_slice(), self.ki.as_slice(), self.kd.as_slice());
         for (i, ui) in u.iter_mut().enumerate() {

@@ -658,7 +658,7 @@ impl Core {
         let command = self.control(now, o.time_usec, y, steps as f64 * self.dt_s);
         self.measurement_buf = mbuf;
         send(&command);
-        self.filter.finish(&self.tau_applied);
+        self.filter.finish();
         out.append(&mut self.pending_texts);
         for e in self.supervisor.tick(t) {
             out.push(event_text(&e));

@@ -1,40 +1,44 @@
-//! The running discrete Kalman filter (paper eq. 9-11, discretized: REPORT sec. 5) on the
+//! The running discrete Kalman filter (paper eq. 9-11, discretized by zero-order hold) on the
 //! plant x = [eta; nu] of the controlled DOFs, with an innovation gate.
 //!
 //! # Frames
 //! The state is kept in NED: positions and heading, and NED velocities R(psi) nu. The design
 //! matrices (Ad, Bd, Wd, Vd) are those of the psi = 0 design; each time update transforms the
-//! state and covariance to body-aligned coordinates with T(psi_hat) (see
+//! state and covariance to body-aligned coordinates with T_s(psi_hat) = blockdiag(T, T) (see
 //! [`crate::control::frame`]), applies Ad, Bd (tau in body axes) and Wd, and transforms back.
 //! The heading estimate is kept continuous (unwrapped) inside and wrapped on output; heading
 //! innovations are wrapped to (-pi, pi].
 //!
-//! # Order (current-estimator form, REPORT sec. 5)
+//! # One sample (current-estimator form)
 //! [`KalmanFilter::step`] with sample y_k and the tau that was applied since the last sample:
 //! 1. time update from the last sample to this one with that tau held (k = round(gap / dt)
-//!    nominal steps, k >= 1), which is the "time update with u_{k-1}" of the previous cycle;
-//! 2. measurement update with y_k (gated).
+//!    nominal steps, k >= 1):
+//!    x^- = T_s (Ad T_s^T x + Bd tau),  P^- = T_s (Ad T_s^T P T_s Ad^T + Wd) T_s^T;
+//! 2. measurement update with y_k: nu = y - C x^- (heading wrapped), S = C P^- C^T + V,
+//!    refused when some |nu_i| / sqrt(S_ii) exceeds the gate; else K = P^- C^T S^-1 (by
+//!    Cholesky), x^+ = x^- + K nu, and the Joseph form
+//!    P^+ = (I - K C) P^- (I - K C)^T + K V K^T, which stays symmetric positive definite.
 //!
-//! The controller then computes u_k from the a-posteriori estimate, and the tau actually
-//! applied (after saturation) is passed to the next `step`. [`predict`](KalmanFilter::predict)
-//! and [`update`](KalmanFilter::update) are the two halves, without time bookkeeping.
+//! The controller then computes u_k from x^+, and the tau actually applied (after
+//! saturation) is passed to the next `step`. [`predict`](KalmanFilter::predict) and
+//! [`update`](KalmanFilter::update) are the two halves, without time bookkeeping.
 //!
-//! # Work after the command (the daemon's split)
-//! Only x_hat^+ is needed for u_k; the covariance update and the next sample's time update
-//! are not. [`KalmanFilter::step_deferred`] does the time update (taking one step computed
-//! ahead when there is one) and the state update and leaves the Joseph-form covariance
-//! update pending; [`KalmanFilter::finish`], called once the command is out, does it and
-//! runs the next nominal time update ahead with the tau just applied. The same operations
-//! on the same operands: the numbers are bit-identical to [`KalmanFilter::step`]
-//! (tests/step_exact.rs).
+//! # Command before covariance (the daemon's split)
+//! u_k needs only x^+. [`KalmanFilter::step_deferred`] does everything but the covariance
+//! update P^+, which [`KalmanFilter::finish`] does once the command is out; every other
+//! entry point runs a pending one first, so the two orders give the same numbers.
+//!
+//! # No allocation per sample
+//! Every product writes into a buffer sized at construction (nalgebra's `gemv`,
+//! `quadform_*_with_workspace`, `gemm_tr`; its `gemm` is avoided because on matrices larger
+//! than 5 x 5 it calls matrixmultiply, which allocates packing buffers), so a fused sample
+//! allocates nothing (tests/control_path_alloc.rs).
 
-mod kernels;
-
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{Cholesky, DMatrix, DVector};
 
 use crate::config::Dof;
 use crate::control::ControlError;
-use crate::control::frame::{DofLayout, HeadingTrig};
+use crate::control::frame::DofLayout;
 
 /// Design matrices of the filter (n DOFs, 2n states), psi = 0, body-aligned.
 #[derive(Debug, Clone)]
@@ -161,8 +165,8 @@ pub struct Innovation {
 #[derive(Debug, Clone)]
 pub struct KalmanFilter {
     m: KalmanMatrices,
-    /// `m.ad`'s non-zero entries (the time update's products skip the exact zeros).
-    ad: kernels::SparseRows,
+    /// C^T (2n x n), so that C P is a `gemm_tr` (see the module docs on allocation).
+    ct: DMatrix<f64>,
     layout: DofLayout,
     gate_sigma: f64,
     /// Gaps longer than this many nominal steps restart the filter from the sample.
@@ -171,43 +175,61 @@ pub struct KalmanFilter {
     p: DMatrix<f64>,
     time_usec: Option<u64>,
     rejects: RejectCounts,
-    /// Buffers of the per-sample algebra (no allocation in the time update).
     work: Work,
-    /// The Joseph covariance update of the last [`step_deferred`](Self::step_deferred) is
-    /// still to run (its operands are in `work`).
-    joseph_pending: bool,
-    /// One nominal time update from (x, P), run by [`finish`](Self::finish) with `tau`.
-    ahead: Ahead,
+    /// The covariance half of the last measurement update is still to run (its operands
+    /// K^T and V are in `work`).
+    covariance_pending: bool,
 }
 
-/// A time-update step computed before its sample arrived; also the output buffers of every
-/// time-update step (each step writes here and swaps with the filter's x and P).
-#[derive(Debug, Clone)]
-struct Ahead {
-    x: DVector<f64>,
-    p: DMatrix<f64>,
-    /// The tau it was computed with (compared bit for bit before use).
-    tau: DVector<f64>,
-    /// Holds a step from the current (x, P); cleared by anything that changes them.
-    valid: bool,
-}
-
-/// Preallocated storage for [`KalmanFilter::predict`] (Bd tau; the body-frame copies are on
-/// the time-update kernel's stack) and the gain and Joseph-form update: a fused sample
-/// allocates only the two vectors it reports.
+/// Buffers of the per-sample algebra, sized at construction (2n states, n measured).
 #[derive(Debug, Clone)]
 struct Work {
-    /// Bd tau (2n).
+    /// T_s(psi) = blockdiag(T, T) (2n x 2n) and T(psi) (n x n).
+    ts: DMatrix<f64>,
+    tn: DMatrix<f64>,
+    /// Bd tau, the state in body-aligned coordinates before and after Ad (2n).
     bu: DVector<f64>,
-    /// NED measurement noise V (n x n).
-    v: DMatrix<f64>,
-    /// Innovation covariance S = C P C^T + V, then its Cholesky factor (n x n).
-    s: DMatrix<f64>,
-    /// K^T = S^-1 C P (n x 2n).
-    kt: DMatrix<f64>,
+    xb: DVector<f64>,
+    xb_next: DVector<f64>,
+    /// The covariance in body-aligned coordinates, and the next covariance (2n x 2n).
+    pb: DMatrix<f64>,
+    p_next: DMatrix<f64>,
+    /// I - K C (2n x 2n).
+    ikc: DMatrix<f64>,
+    /// Workspaces of the quadratic forms (2n and n).
+    col: DVector<f64>,
+    col_n: DVector<f64>,
     /// Innovation and |nu_i| / sqrt(S_ii) of the last update (n).
     nu: DVector<f64>,
     normalized: DVector<f64>,
+    /// NED measurement noise V, innovation covariance S then its Cholesky factor (n x n).
+    v: DMatrix<f64>,
+    s: DMatrix<f64>,
+    /// K^T = S^-1 C P (n x 2n).
+    kt: DMatrix<f64>,
+}
+
+impl Work {
+    fn new(n: usize) -> Work {
+        let m = 2 * n;
+        Work {
+            ts: DMatrix::zeros(m, m),
+            tn: DMatrix::zeros(n, n),
+            bu: DVector::zeros(m),
+            xb: DVector::zeros(m),
+            xb_next: DVector::zeros(m),
+            pb: DMatrix::zeros(m, m),
+            p_next: DMatrix::zeros(m, m),
+            ikc: DMatrix::zeros(m, m),
+            col: DVector::zeros(m),
+            col_n: DVector::zeros(n),
+            nu: DVector::zeros(n),
+            normalized: DVector::zeros(n),
+            v: DMatrix::zeros(n, n),
+            s: DMatrix::zeros(n, n),
+            kt: DMatrix::zeros(n, m),
+        }
+    }
 }
 
 /// What a fused sample did, without the vectors of [`StepReport`] (see
@@ -253,6 +275,7 @@ impl KalmanFilter {
                 return Err(EstimatorError::Invalid(what));
             }
         }
+        // The heading innovation is wrapped, so the heading must be measured directly.
         let mut c_want = DMatrix::zeros(n, 2 * n);
         c_want.view_mut((0, 0), (n, n)).fill_with_identity();
         if (&m.c - c_want).amax() > 1e-12 {
@@ -264,35 +287,18 @@ impl KalmanFilter {
         if !(gate_sigma.is_finite() && gate_sigma > 0.0) {
             return Err(EstimatorError::Invalid("innovation_gate_sigma"));
         }
-        let max_gap_steps = (DEFAULT_MAX_GAP_S / m.dt_s).round().max(1.0) as u64;
-        let p = m.p0.clone();
-        let work = Work {
-            bu: DVector::zeros(2 * n),
-            v: DMatrix::zeros(n, n),
-            s: DMatrix::zeros(n, n),
-            kt: DMatrix::zeros(n, 2 * n),
-            nu: DVector::zeros(n),
-            normalized: DVector::zeros(n),
-        };
-        let ahead = Ahead {
-            x: DVector::zeros(2 * n),
-            p: DMatrix::zeros(2 * n, 2 * n),
-            tau: DVector::zeros(n),
-            valid: false,
-        };
         Ok(KalmanFilter {
-            ad: kernels::SparseRows::new(&m.ad),
+            ct: m.c.transpose(),
+            max_gap_steps: gap_steps(DEFAULT_MAX_GAP_S, m.dt_s),
+            p: m.p0.clone(),
             m,
             layout,
             gate_sigma,
-            max_gap_steps,
             x: DVector::zeros(2 * n),
-            p,
             time_usec: None,
             rejects: RejectCounts::default(),
-            work,
-            joseph_pending: false,
-            ahead,
+            work: Work::new(n),
+            covariance_pending: false,
         })
     }
 
@@ -307,10 +313,8 @@ impl KalmanFilter {
     /// its covariance, so the filter carries on without a jump.
     pub fn replace_matrices(&mut self, m: KalmanMatrices) -> Result<(), EstimatorError> {
         let fresh = KalmanFilter::new(m, self.layout.dofs(), self.gate_sigma)?;
-        self.settle();
-        self.ahead.valid = false;
+        self.finish();
         self.max_gap_steps = fresh.max_gap_steps;
-        self.ad = fresh.ad;
         self.m = fresh.m;
         Ok(())
     }
@@ -318,7 +322,7 @@ impl KalmanFilter {
     /// Gaps longer than `max_gap_s` restart the filter from the sample (default 10 s).
     pub fn set_max_gap_s(&mut self, max_gap_s: f64) {
         if max_gap_s.is_finite() && max_gap_s > 0.0 {
-            self.max_gap_steps = (max_gap_s / self.m.dt_s).round().max(1.0) as u64;
+            self.max_gap_steps = gap_steps(max_gap_s, self.m.dt_s);
         }
     }
 
@@ -363,9 +367,7 @@ impl KalmanFilter {
 
     /// Heading estimate for the body-aligned transform, wrapped (0 if yaw is not controlled).
     pub fn heading_rad(&self) -> f64 {
-        self.layout
-            .yaw_index()
-            .map_or(0.0, |k| crate::control::wrap_pi(self.x[k]))
+        crate::control::wrap_pi(self.psi())
     }
 
     fn psi(&self) -> f64 {
@@ -375,7 +377,7 @@ impl KalmanFilter {
     /// Covariance P in NED. Not between [`step_deferred`](Self::step_deferred) and
     /// [`finish`](Self::finish) (P is then still the a-priori one).
     pub fn covariance_ned(&self) -> &DMatrix<f64> {
-        debug_assert!(!self.joseph_pending, "covariance read before finish()");
+        debug_assert!(!self.covariance_pending, "covariance read before finish()");
         &self.p
     }
 
@@ -385,112 +387,97 @@ impl KalmanFilter {
 
     /// Forget the state; the next sample initializes (counters kept).
     pub fn reset(&mut self) {
-        self.joseph_pending = false;
-        self.ahead.valid = false;
+        self.covariance_pending = false;
         self.time_usec = None;
         self.x.fill(0.0);
-        self.p = self.m.p0.clone();
+        self.p.copy_from(&self.m.p0);
     }
 
-    /// Start at pose `y` (NED), zero velocity, P = T P0 T^T.
+    /// Start at pose `y` (NED), zero velocity, P = T_s P0 T_s^T.
     pub fn initialize(&mut self, time_usec: u64, y: &DVector<f64>) {
-        self.joseph_pending = false;
-        self.ahead.valid = false;
+        self.covariance_pending = false;
         let n = self.n();
-        self.x = DVector::zeros(2 * n);
+        self.x.fill(0.0);
         self.x.rows_mut(0, n).copy_from(y);
-        let t = self.layout.state_rotation(self.psi());
-        self.p = &t * &self.m.p0 * t.transpose();
+        let psi = self.psi();
+        let w = &mut self.work;
+        self.layout.state_rotation_into(psi, &mut w.ts);
+        self.p
+            .quadform_tr_with_workspace(&mut w.col, 1.0, &w.ts, &self.m.p0, 0.0);
         self.time_usec = Some(time_usec);
     }
 
-    /// `steps` nominal time updates with `tau_body` held (body axes, N / N m):
-    /// x_b = T^T x_n; x_b+ = Ad x_b + Bd tau; P_b+ = Ad P_b Ad^T + Wd; back to NED.
-    /// Does nothing before initialization or with a non-finite or wrong-size tau.
-    /// The first step is the one [`finish`](Self::finish) computed ahead when it was made
-    /// from this (x, P) with the same tau.
-    pub fn predict(&mut self, tau_body: &DVector<f64>, mut steps: u64) {
-        self.settle();
-        if !self.usable_tau(tau_body) {
-            return;
-        }
-        let ahead = std::mem::replace(&mut self.ahead.valid, false);
-        if steps > 0 && ahead && same_bits(&self.ahead.tau, tau_body) {
-            self.take_ahead();
-            steps -= 1;
-        }
-        if steps == 0 {
+    /// `steps` nominal time updates with `tau_body` held (body axes, N / N m), see the
+    /// module docs. Does nothing before initialization or with a non-finite or wrong-size tau.
+    pub fn predict(&mut self, tau_body: &DVector<f64>, steps: u64) {
+        self.finish();
+        let usable = tau_body.len() == self.n() && tau_body.iter().all(|v| v.is_finite());
+        if !(self.is_initialized() && usable) {
             return;
         }
         self.work.bu.gemv(1.0, &self.m.bd, tau_body, 0.0);
         for _ in 0..steps {
-            self.time_update_ahead();
-            self.take_ahead();
+            self.time_update();
         }
     }
 
-    fn usable_tau(&self, tau_body: &DVector<f64>) -> bool {
-        self.is_initialized()
-            && tau_body.len() == self.n()
-            && tau_body.iter().all(|v| v.is_finite())
+    /// One nominal time update of (x, P) with `work.bu` = Bd tau.
+    fn time_update(&mut self) {
+        let psi = self.psi();
+        let (m, w) = (&self.m, &mut self.work);
+        self.layout.state_rotation_into(psi, &mut w.ts);
+        // body-aligned: x_b = T_s^T x, P_b = T_s^T P T_s
+        w.xb.gemv_tr(1.0, &w.ts, &self.x, 0.0);
+        w.pb.quadform_with_workspace(&mut w.col, 1.0, &self.p, &w.ts, 0.0);
+        // x_b+ = Ad x_b + Bd tau, P_b+ = Ad P_b Ad^T + Wd
+        w.xb_next.copy_from(&w.bu);
+        w.xb_next.gemv(1.0, &m.ad, &w.xb, 1.0);
+        w.p_next.copy_from(&m.wd);
+        w.p_next
+            .quadform_tr_with_workspace(&mut w.col, 1.0, &m.ad, &w.pb, 1.0);
+        // back to NED: x = T_s x_b+, P = T_s P_b+ T_s^T
+        self.x.gemv(1.0, &w.ts, &w.xb_next, 0.0);
+        self.p
+            .quadform_tr_with_workspace(&mut w.col, 1.0, &w.ts, &w.p_next, 0.0);
+        symmetrize(&mut self.p, &mut w.p_next);
     }
 
-    /// One nominal time update of (x, P) with `work.bu` = Bd tau, into `ahead`.
-    fn time_update_ahead(&mut self) {
-        // The frame rotation T_s only mixes the (x, y) pair: applied in place
-        // (`rotate_state_*`) rather than as dense 2n x 2n products.
-        let update = kernels::TimeUpdate {
-            ad: &self.ad,
-            wd: self.m.wd.as_slice(),
-            bu: self.work.bu.as_slice(),
-            layout: &self.layout,
-            psi: HeadingTrig::new(self.psi()),
-        };
-        kernels::time_update(
-            self.ahead.x.as_mut_slice(),
-            self.ahead.p.as_mut_slice(),
-            self.x.as_slice(),
-            self.p.as_slice(),
-            &update,
-            self.layout.n(),
-        );
-    }
-
-    /// (x, P) <- the step in `ahead` (swapped: its buffers become the next step's output).
-    fn take_ahead(&mut self) {
-        std::mem::swap(&mut self.x, &mut self.ahead.x);
-        std::mem::swap(&mut self.p, &mut self.ahead.p);
-        self.ahead.valid = false;
-    }
-
-    /// The work a sample leaves after its command: the pending covariance update, then the
-    /// next nominal time update with `tau_next_body` (the tau just applied), kept for the
-    /// next [`predict`](Self::predict). Harmless to call at any time.
-    pub fn finish(&mut self, tau_next_body: &DVector<f64>) {
-        self.settle();
-        self.ahead.valid = false;
-        if !self.usable_tau(tau_next_body) {
+    /// The covariance half of a measurement update (Joseph form) from the K^T and V the
+    /// state half left in `work`; harmless to call at any time (the daemon calls it once
+    /// the command is out).
+    pub fn finish(&mut self) {
+        if !std::mem::replace(&mut self.covariance_pending, false) {
             return;
         }
-        self.work.bu.gemv(1.0, &self.m.bd, tau_next_body, 0.0);
-        self.time_update_ahead();
-        self.ahead.tau.copy_from(tau_next_body);
-        self.ahead.valid = true;
-    }
-
-    /// Runs a pending covariance update.
-    fn settle(&mut self) {
-        if self.joseph_pending {
-            self.joseph_pending = false;
-            self.joseph();
-        }
+        let w = &mut self.work;
+        // P+ = (I - K C) P (I - K C)^T + K V K^T
+        w.ikc.fill_with_identity();
+        w.ikc.gemm_tr(-1.0, &w.kt, &self.m.c, 1.0);
+        w.p_next
+            .quadform_tr_with_workspace(&mut w.col, 1.0, &w.ikc, &self.p, 0.0);
+        w.p_next
+            .quadform_with_workspace(&mut w.col_n, 1.0, &w.v, &w.kt, 1.0);
+        std::mem::swap(&mut self.p, &mut w.p_next);
+        symmetrize(&mut self.p, &mut w.p_next);
     }
 
     /// Measurement noise covariance in NED: diag(variance) if given, else T Vd T^T.
     fn noise_ned(&self, variance: Option<&DVector<f64>>) -> DMatrix<f64> {
         let n = self.n();
-        let mut v = DMatrix::zeros(n, n);
-        noise_ned_into(&self.m.vd, &self.layout, self.psi(), variance, &mut v);
+        let (mut v, mut tn, mut col) = (
+            DMatrix::zeros(n, n),
+            DMatrix::zeros(n, n),
+            DVector::zeros(n),
+        );
+        noise_ned_into(
+            &self.m.vd,
+            &self.layout,
+            self.psi(),
+            variance,
+            &mut tn,
+            &mut col,
+            &mut v,
+        );
         v
     }
 
@@ -498,18 +485,11 @@ impl KalmanFilter {
     /// 2n x n). P is a-priori only after [`predict`](Self::predict) or right after
     /// initialization; after a `step` it is a-posteriori.
     pub fn gain(&self, variance: Option<&DVector<f64>>) -> Option<DMatrix<f64>> {
-        debug_assert!(!self.joseph_pending, "gain read before finish()");
-        self.gain_with_noise(&self.noise_ned(variance))
-    }
-
-    /// [`gain`](Self::gain) with the NED measurement noise already formed.
-    fn gain_with_noise(&self, v: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-        let n = self.n();
-        let s = self.p.view((0, 0), (n, n)) + v;
-        let chol = s.cholesky()?;
-        let pct = self.p.columns(0, n).into_owned();
-        // K = P C^T S^-1, S symmetric: K^T = S^-1 C P.
-        Some(chol.solve(&pct.transpose()).transpose())
+        debug_assert!(!self.covariance_pending, "gain read before finish()");
+        let c = &self.m.c;
+        let s = c * &self.p * c.transpose() + self.noise_ned(variance);
+        // K^T = S^-1 C P (S and P symmetric)
+        Some(s.cholesky()?.solve(&(c * &self.p)).transpose())
     }
 
     /// Measurement update with y (gated). Does not touch the time; checks values.
@@ -518,65 +498,79 @@ impl KalmanFilter {
         y: &DVector<f64>,
         variance: Option<&DVector<f64>>,
     ) -> Result<Innovation, RejectReason> {
-        self.settle();
-        self.update_in_place(y, variance)?;
-        self.settle();
+        self.finish();
+        self.update_counted(y, variance)?;
+        self.finish();
         Ok(Innovation {
             innovation: self.work.nu.clone(),
             normalized: self.work.normalized.clone(),
         })
     }
 
-    /// [`update`](Self::update) leaving the innovation in `work` (no allocation) and the
-    /// covariance update pending (see [`settle`](Self::settle)).
-    fn update_in_place(
+    /// The state half of [`update`](Self::update), refusals counted, the covariance half
+    /// left to [`finish`](Self::finish).
+    fn update_counted(
         &mut self,
         y: &DVector<f64>,
         variance: Option<&DVector<f64>>,
     ) -> Result<(), RejectReason> {
-        let r = self.try_update(y, variance);
+        let r = check_values(y, variance, self.n()).and_then(|()| self.update_state(y, variance));
         if let Err(e) = &r {
             self.rejects.count(e);
         }
         r
     }
 
-    fn try_update(
+    /// nu, V, S, the gate, K^T and x^+ (module docs). On a refusal x and P are unchanged.
+    fn update_state(
         &mut self,
         y: &DVector<f64>,
         variance: Option<&DVector<f64>>,
     ) -> Result<(), RejectReason> {
-        let n = self.n();
-        check_values(y, variance, n)?;
-        let update = kernels::MeasurementUpdate {
-            y: y.as_slice(),
-            variance: variance.map(|v| v.as_slice()),
-            vd: self.m.vd.as_slice(),
-            layout: &self.layout,
-            psi_rad: self.psi(),
-            gate_sigma: self.gate_sigma,
+        let psi = self.psi();
+        let (m, w) = (&self.m, &mut self.work);
+        // nu = y - C x, the heading the short way
+        w.nu.copy_from(y);
+        w.nu.gemv(-1.0, &m.c, &self.x, 1.0);
+        self.layout.wrap_angles(&mut w.nu);
+        noise_ned_into(
+            &m.vd,
+            &self.layout,
+            psi,
+            variance,
+            &mut w.tn,
+            &mut w.col_n,
+            &mut w.v,
+        );
+        // S = C P C^T + V
+        w.s.copy_from(&w.v);
+        w.s.quadform_tr_with_workspace(&mut w.col_n, 1.0, &m.c, &self.p, 1.0);
+        for (i, z) in w.normalized.iter_mut().enumerate() {
+            *z = w.nu[i].abs() / w.s[(i, i)].sqrt();
+        }
+        let gate_sigma = self.gate_sigma;
+        let outside = |(_, z): &(usize, &f64)| !z.is_finite() || **z > gate_sigma;
+        if let Some((axis, &normalized)) = w.normalized.iter().enumerate().find(outside) {
+            return Err(RejectReason::Gate {
+                axis,
+                normalized,
+                gate_sigma,
+            });
+        }
+        // K^T = S^-1 C P (K = P C^T S^-1 transposed; S and P symmetric). The factor is
+        // computed in S's own buffer, which is put back.
+        w.kt.gemm_tr(1.0, &self.ct, &self.p, 0.0);
+        let n = w.s.nrows();
+        let Some(chol) = Cholesky::new(std::mem::replace(&mut w.s, DMatrix::zeros(0, 0))) else {
+            w.s = DMatrix::zeros(n, n);
+            return Err(RejectReason::Singular);
         };
-        let w = &mut self.work;
-        let mut work = kernels::UpdateWork {
-            nu: w.nu.as_mut_slice(),
-            normalized: w.normalized.as_mut_slice(),
-            v: w.v.as_mut_slice(),
-            s: w.s.as_mut_slice(),
-            kt: w.kt.as_mut_slice(),
-        };
-        kernels::measurement_update(self.x.as_mut_slice(), self.p.as_slice(), &update, &mut work)?;
-        self.ahead.valid = false;
-        self.joseph_pending = true;
+        chol.solve_mut(&mut w.kt);
+        w.s = chol.unpack_dirty();
+        // x+ = x- + K nu
+        self.x.gemv_tr(1.0, &w.kt, &w.nu, 1.0);
+        self.covariance_pending = true;
         Ok(())
-    }
-
-    /// The covariance half of the update, from the K^T, V and a-priori P it left (Joseph
-    /// form, [`kernels::joseph`]).
-    fn joseph(&mut self) {
-        let n = self.n();
-        let w = &mut self.work;
-        kernels::joseph(self.p.as_mut_slice(), w.kt.as_slice(), w.v.as_slice(), n);
-        kernels::symmetrize(self.p.as_mut_slice(), n);
     }
 
     /// One sample: time update from the last sample with `tau_applied_body` held, then the
@@ -609,7 +603,7 @@ impl KalmanFilter {
         tau_applied_body: &DVector<f64>,
     ) -> Result<Fused, RejectReason> {
         let r = self.step_deferred(meas, tau_applied_body);
-        self.settle();
+        self.finish();
         r
     }
 
@@ -621,7 +615,7 @@ impl KalmanFilter {
         meas: &Measurement,
         tau_applied_body: &DVector<f64>,
     ) -> Result<Fused, RejectReason> {
-        self.settle();
+        self.finish();
         let n = self.n();
         let pre = check_values(&meas.y, meas.variance.as_ref(), n).and_then(|()| {
             if tau_applied_body.len() != n {
@@ -664,7 +658,7 @@ impl KalmanFilter {
         }
         self.predict(tau_applied_body, steps);
         self.time_usec = Some(meas.time_usec);
-        self.update_in_place(&meas.y, meas.variance.as_ref())?;
+        self.update_counted(&meas.y, meas.variance.as_ref())?;
         Ok(Fused {
             time_usec: meas.time_usec,
             predicted_steps: steps,
@@ -673,20 +667,27 @@ impl KalmanFilter {
     }
 }
 
-/// Equal bit for bit (so a step computed ahead is used only when it is exactly the one asked).
-fn same_bits(a: &DVector<f64>, b: &DVector<f64>) -> bool {
-    a.len() == b.len()
-        && a.iter()
-            .zip(b.iter())
-            .all(|(x, y)| x.to_bits() == y.to_bits())
+/// A gap of `gap_s` in nominal steps of `dt_s` (at least one).
+fn gap_steps(gap_s: f64, dt_s: f64) -> u64 {
+    (gap_s / dt_s).round().max(1.0) as u64
 }
 
-/// [`KalmanFilter::noise_ned`] into `out` (n x n): diag(variance) if given, else T Vd T^T.
+/// P <- (P + P^T) / 2, with `pt` (same shape) as the buffer for P^T.
+fn symmetrize(p: &mut DMatrix<f64>, pt: &mut DMatrix<f64>) {
+    p.transpose_to(pt);
+    *p += &*pt;
+    *p *= 0.5;
+}
+
+/// The NED measurement noise V into `out` (n x n): diag(variance) if given, else
+/// T(psi) Vd T(psi)^T (`tn` and `col` are buffers, n x n and n).
 fn noise_ned_into(
     vd: &DMatrix<f64>,
     layout: &DofLayout,
     psi_rad: f64,
     variance: Option<&DVector<f64>>,
+    tn: &mut DMatrix<f64>,
+    col: &mut DVector<f64>,
     out: &mut DMatrix<f64>,
 ) {
     match variance {
@@ -695,8 +696,8 @@ fn noise_ned_into(
             out.set_diagonal(v);
         }
         None => {
-            out.copy_from(vd);
-            layout.rotate_cov(out, psi_rad, false);
+            layout.rotation_into(psi_rad, tn);
+            out.quadform_tr_with_workspace(col, 1.0, tn, vd, 0.0);
         }
     }
 }
@@ -762,21 +763,16 @@ mod tests {
         }
     }
 
-    fn bits(v: &[f64]) -> Vec<u64> {
-        v.iter().map(|x| x.to_bits()).collect()
-    }
-
-    /// The daemon's split (state update, command, then covariance and the next time update
-    /// ahead) gives the numbers of the plain step bit for bit, through the cases that must
-    /// not use the step computed ahead: gaps of several samples, gated samples, a tau that
-    /// changed after `finish`, a restart, and a design swap.
+    /// The daemon's split (state update, command, then the covariance update) gives the
+    /// numbers of the plain step, through gaps of several samples, gated samples, message
+    /// variances, a restart and a design swap; the state is final before `finish`.
     #[test]
-    fn deferred_step_with_finish_is_bit_identical_to_step() {
+    fn deferred_step_with_finish_equals_step() {
         let mut plain = filter();
         let mut split = filter();
         let mut t = 1_000_000u64;
         let mut tau = DVector::from_vec(vec![0.0, 0.0, 0.0]);
-        let (mut gated, mut gaps, mut used_ahead) = (0, 0, 0);
+        let (mut gated, mut gaps) = (0, 0);
         for k in 0..400u64 {
             let gap = if k % 37 == 5 { 3 } else { 1 };
             gaps += usize::from(gap > 1);
@@ -805,31 +801,21 @@ mod tests {
                 split.replace_matrices(swapped).unwrap();
             }
             let a = plain.step_fused(&m, &tau);
-            used_ahead += usize::from(split.ahead.valid && same_bits(&split.ahead.tau, &tau));
             let b = split.step_deferred(&m, &tau);
             assert_eq!(a, b, "sample {k}");
             gated += usize::from(matches!(a, Err(RejectReason::Gate { .. })));
-            // the state is final before finish: the command is computed from it
             assert_eq!(
-                bits(plain.x.as_slice()),
-                bits(split.x.as_slice()),
-                "x at {k}"
+                plain.x, split.x,
+                "x at {k}: want the plain step's, got the split's"
             );
-            let next = DVector::from_vec(vec![40.0 * s.sin(), -25.0 * s.cos(), 3.0]);
-            split.finish(&next);
-            tau = if k % 11 == 4 { next * 0.5 } else { next };
+            split.finish();
             assert_eq!(
-                bits(plain.p.as_slice()),
-                bits(split.p.as_slice()),
-                "P at {k}"
+                plain.p, split.p,
+                "P at {k}: want the plain step's, got the split's"
             );
+            tau = DVector::from_vec(vec![40.0 * s.sin(), -25.0 * s.cos(), 3.0]);
         }
-        assert_eq!(bits(plain.x.as_slice()), bits(split.x.as_slice()));
         assert!(gated >= 5 && gaps >= 10, "gated {gated}, gaps {gaps}");
-        assert!(
-            used_ahead > 300,
-            "the step ahead was used {used_ahead} times"
-        );
     }
 
     fn zero() -> DVector<f64> {
