@@ -82,18 +82,9 @@ fn benches(c: &mut Criterion) {
     });
 
     // --- the pieces, wired as Core::new does ----------------------------------------------
-    let (ad, bd) = design.discrete_plant();
     let (kx, ke) = design.discrete_gains();
     let mut filter = KalmanFilter::new(
-        KalmanMatrices {
-            ad,
-            bd,
-            c: design.plant.c.clone(),
-            wd: design.discrete.wd.clone(),
-            vd: design.discrete.vd.clone(),
-            p0: design.extra.s_pred.clone(),
-            dt_s,
-        },
+        KalmanMatrices::from_design(&design),
         &dofs,
         config.estimator.innovation_gate_sigma,
     )

@@ -2,7 +2,7 @@
 //! LQG baseline u = -K0 (x - x_ref) (paper eq. 11 with the setpoint subtracted).
 //!
 //! Both laws are pure: they map the body-aligned error and (for integral LQG) the body-aligned
-//! integral e = int(ref - y) to tau. Ke is negative with this sign of e (REPORT sec. 6, 10.2).
+//! integral e = int(ref - y) to tau. Ke is negative with this sign of e.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -87,7 +87,7 @@ impl IlqgLaw {
 }
 
 /// Plain LQG: u = -K0 (x - x_ref), no integral action. A constant disturbance leaves an offset
-/// (paper sec. 4.2, REPORT sec. 7: about 1 m in the paper's current).
+/// (paper sec. 4.2: about 1 m in the paper's current).
 #[derive(Debug, Clone)]
 pub struct LqgLaw {
     k0: DMatrix<f64>,

@@ -630,8 +630,8 @@ mod tests {
         max_step_change: f64,
     }
 
-    /// The full loop on the paper AUV's linear model with the current force (REPORT sec. 7,
-    /// constant in NED): KF + controller + reference model, no noise.
+    /// The full loop on the paper AUV's linear model with the current force
+    /// (constant in NED): KF + controller + reference model, no noise.
     fn current_loop(mode: ControlMode, t_s: f64, switches: &[(f64, ControlMode)]) -> Run {
         let dt = paper::DT_S;
         let mut plant = Plant::new([0.8, -0.5, 0.3]);
@@ -695,7 +695,7 @@ mod tests {
         let off = ilqg.eta.rows(0, 2).norm();
         assert!(off < 1e-3, "integral LQG offset {off} m, {:?}", ilqg.eta);
         assert!(wrap_pi(ilqg.eta[2]).abs() < 1e-3, "heading {}", ilqg.eta[2]);
-        // Sign of Ke (REPORT sec. 10.2): the steady tau cancels the current, tau = -tau_c.
+        // Sign of Ke: the steady tau cancels the current, tau = -tau_c.
         let tau_c = DVector::from_row_slice(&paper::TAU_C);
         assert!(
             (&ilqg.tau + &tau_c).amax() < 1e-3,
@@ -707,7 +707,7 @@ mod tests {
         let off = lqg.eta.rows(0, 2).norm();
         assert!(
             off > 0.5,
-            "plain LQG offset {off} m (REPORT sec. 7: about 1 m)"
+            "plain LQG offset {off} m (about 1 m in the paper's current)"
         );
     }
 

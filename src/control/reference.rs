@@ -179,7 +179,7 @@ impl ReferenceModel {
     }
 
     /// Advance by `dt_s` and return the new state. With `enabled = false` the reference is the
-    /// target itself at rest (the raw law, which overshoots 21-26 %: REPORT sec. 6). A
+    /// target itself at rest (the raw law, which overshoots 21-26 %). A
     /// non-finite or non-positive `dt_s` does not advance.
     pub fn step(&mut self, dt_s: f64) -> RefState {
         self.advance(dt_s);

@@ -1,26 +1,26 @@
-//! Test-only fixtures: the paper AUV design (REPORT sec. 5-6, `results.json`
+//! Test-only fixtures: the paper AUV design (`results.json`
 //! `paper_auv.design.discrete` and `design_extra`), inlined so CI reads no shared files.
 
 pub mod paper {
     use nalgebra::{DMatrix, DVector};
 
     pub const DT_S: f64 = 0.02;
-    /// M and D diagonals (REPORT sec. 2).
+    /// M and D diagonals.
     pub const M: [f64; 3] = [1297.707, 2588.058, 628.098];
     pub const D: [f64; 3] = [64.885, 129.403, 125.620];
-    /// Current force tau_c (REPORT sec. 2, sec. 7).
+    /// Current force tau_c (paper sec. 4.2).
     pub const TAU_C: [f64; 3] = [52.63, 160.12, -161.29];
     pub const TAU_MAX: [f64; 3] = [500.0, 500.0, 300.0];
     pub const SIGMA_Y: [f64; 3] = [0.05, 0.05, 0.02];
     pub const PROCESS_STD: f64 = 100.0;
 
-    /// Discrete K (DARE at 50 Hz, REPORT sec. 6).
+    /// Discrete K (DARE at 50 Hz).
     const K_POS: [f64; 3] = [407.46442805874733, 443.3294388867268, 240.53835354938187];
     const K_VEL: [f64; 3] = [1012.0751697372851, 1422.920907213696, 468.97231923934197];
     const K_E: [f64; 3] = [-31.376059018942183, -31.44889031893889, -18.831912226238053];
     const K0_POS: [f64; 3] = [314.04982239898175, 314.7712096025796, 188.49311818298588];
     const K0_VEL: [f64; 3] = [893.381454103912, 1191.8758844740867, 411.37263631948474];
-    /// Discrete measurement-update gain L (REPORT sec. 6).
+    /// Discrete measurement-update gain L.
     pub const L_POS: [f64; 3] = [
         0.03355133301208551,
         0.023601090161222818,

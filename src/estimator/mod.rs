@@ -59,6 +59,23 @@ pub struct KalmanMatrices {
     pub dt_s: f64,
 }
 
+impl KalmanMatrices {
+    /// The plant part of a design's discrete model, its noise covariances, and its
+    /// a-priori steady-state covariance as P0.
+    pub fn from_design(design: &crate::design::Design) -> KalmanMatrices {
+        let (ad, bd) = design.discrete_plant();
+        KalmanMatrices {
+            ad,
+            bd,
+            c: design.plant.c.clone(),
+            wd: design.discrete.wd.clone(),
+            vd: design.discrete.vd.clone(),
+            p0: design.extra.s_pred.clone(),
+            dt_s: design.dt_s,
+        }
+    }
+}
+
 /// Construction errors.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EstimatorError {
