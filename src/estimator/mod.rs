@@ -1,40 +1,46 @@
-//! The running discrete Kalman filter (paper eq. 9-11, discretized: REPORT sec. 5) on the
+//! The running discrete Kalman filter (paper eq. 9-11, discretized by zero-order hold) on the
 //! plant x = [eta; nu] of the controlled DOFs, with an innovation gate.
 //!
 //! # Frames
 //! The state is kept in NED: positions and heading, and NED velocities R(psi) nu. The design
 //! matrices (Ad, Bd, Wd, Vd) are those of the psi = 0 design; each time update transforms the
-//! state and covariance to body-aligned coordinates with T(psi_hat) (see
+//! state and covariance to body-aligned coordinates with T_s(psi_hat) = blockdiag(T, T) (see
 //! [`crate::control::frame`]), applies Ad, Bd (tau in body axes) and Wd, and transforms back.
 //! The heading estimate is kept continuous (unwrapped) inside and wrapped on output; heading
 //! innovations are wrapped to (-pi, pi].
 //!
-//! # Order (current-estimator form, REPORT sec. 5)
+//! # One sample (current-estimator form)
 //! [`KalmanFilter::step`] with sample y_k and the tau that was applied since the last sample:
 //! 1. time update from the last sample to this one with that tau held (k = round(gap / dt)
-//!    nominal steps, k >= 1), which is the "time update with u_{k-1}" of the previous cycle;
-//! 2. measurement update with y_k (gated).
+//!    nominal steps, k >= 1):
+//!    x^- = T_s (Ad T_s^T x + Bd tau),  P^- = T_s (Ad T_s^T P T_s Ad^T + Wd) T_s^T;
+//! 2. measurement update with y_k: nu = y - C x^- (heading wrapped), S = C P^- C^T + V,
+//!    refused when some |nu_i| / sqrt(S_ii) exceeds the gate; else K = P^- C^T S^-1 (by
+//!    Cholesky), x^+ = x^- + K nu, and the Joseph form
+//!    P^+ = (I - K C) P^- (I - K C)^T + K V K^T, which stays symmetric positive definite.
 //!
-//! The controller then computes u_k from the a-posteriori estimate, and the tau actually
-//! applied (after saturation) is passed to the next `step`. [`predict`](KalmanFilter::predict)
-//! and [`update`](KalmanFilter::update) are the two halves, without time bookkeeping.
+//! The controller then computes u_k from x^+, and the tau actually applied (after
+//! saturation) is passed to the next `step`. [`predict`](KalmanFilter::predict) and
+//! [`update`](KalmanFilter::update) are the two halves, without time bookkeeping.
 //!
-//! # Work after the command (the daemon's split)
-//! Only x_hat^+ is needed for u_k; the covariance update and the next sample's time update
-//! are not. [`KalmanFilter::step_deferred`] does the time update (taking one step computed
-//! ahead when there is one) and the state update and leaves the Joseph-form covariance
-//! update pending; [`KalmanFilter::finish`], called once the command is out, does it and
-//! runs the next nominal time update ahead with the tau just applied. The same operations
-//! on the same operands: the numbers are bit-identical to [`KalmanFilter::step`]
-//! (tests/step_exact.rs).
+//! # Command before covariance (the daemon's split)
+//! u_k needs only x^+. [`KalmanFilter::step_deferred`] does everything but the covariance
+//! update P^+, which [`KalmanFilter::finish`] does once the command is out; every other
+//! entry point runs a pending one first, so the two orders give the same numbers.
+//!
+//! # No allocation per sample
+//! Every product writes into a buffer sized at construction (nalgebra's `gemv`,
+//! `quadform_*_with_workspace`, `gemm_tr`; its `gemm` is avoided because on matrices larger
+//! than 5 x 5 it calls matrixmultiply, which allocates packing buffers), so a fused sample
+//! allocates nothing (tests/control_path_alloc.rs).
 
-mod kernels;
+mod filter;
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::config::Dof;
 use crate::control::ControlError;
-use crate::control::frame::{DofLayout, HeadingTrig};
+
+pub use filter::KalmanFilter;
 
 /// Design matrices of the filter (n DOFs, 2n states), psi = 0, body-aligned.
 #[derive(Debug, Clone)]
@@ -53,6 +59,23 @@ pub struct KalmanMatrices {
     pub p0: DMatrix<f64>,
     /// Design sample time, s.
     pub dt_s: f64,
+}
+
+impl KalmanMatrices {
+    /// The plant part of a design's discrete model, its noise covariances, and its
+    /// a-priori steady-state covariance as P0.
+    pub fn from_design(design: &crate::design::Design) -> KalmanMatrices {
+        let (ad, bd) = design.discrete_plant();
+        KalmanMatrices {
+            ad,
+            bd,
+            c: design.plant.c.clone(),
+            wd: design.discrete.wd.clone(),
+            vd: design.discrete.vd.clone(),
+            p0: design.extra.s_pred.clone(),
+            dt_s: design.dt_s,
+        }
+    }
 }
 
 /// Construction errors.
@@ -157,59 +180,6 @@ pub struct Innovation {
     pub normalized: DVector<f64>,
 }
 
-/// Time-varying discrete Kalman filter (see module docs).
-#[derive(Debug, Clone)]
-pub struct KalmanFilter {
-    m: KalmanMatrices,
-    /// `m.ad`'s non-zero entries (the time update's products skip the exact zeros).
-    ad: kernels::SparseRows,
-    layout: DofLayout,
-    gate_sigma: f64,
-    /// Gaps longer than this many nominal steps restart the filter from the sample.
-    max_gap_steps: u64,
-    x: DVector<f64>,
-    p: DMatrix<f64>,
-    time_usec: Option<u64>,
-    rejects: RejectCounts,
-    /// Buffers of the per-sample algebra (no allocation in the time update).
-    work: Work,
-    /// The Joseph covariance update of the last [`step_deferred`](Self::step_deferred) is
-    /// still to run (its operands are in `work`).
-    joseph_pending: bool,
-    /// One nominal time update from (x, P), run by [`finish`](Self::finish) with `tau`.
-    ahead: Ahead,
-}
-
-/// A time-update step computed before its sample arrived; also the output buffers of every
-/// time-update step (each step writes here and swaps with the filter's x and P).
-#[derive(Debug, Clone)]
-struct Ahead {
-    x: DVector<f64>,
-    p: DMatrix<f64>,
-    /// The tau it was computed with (compared bit for bit before use).
-    tau: DVector<f64>,
-    /// Holds a step from the current (x, P); cleared by anything that changes them.
-    valid: bool,
-}
-
-/// Preallocated storage for [`KalmanFilter::predict`] (Bd tau; the body-frame copies are on
-/// the time-update kernel's stack) and the gain and Joseph-form update: a fused sample
-/// allocates only the two vectors it reports.
-#[derive(Debug, Clone)]
-struct Work {
-    /// Bd tau (2n).
-    bu: DVector<f64>,
-    /// NED measurement noise V (n x n).
-    v: DMatrix<f64>,
-    /// Innovation covariance S = C P C^T + V, then its Cholesky factor (n x n).
-    s: DMatrix<f64>,
-    /// K^T = S^-1 C P (n x 2n).
-    kt: DMatrix<f64>,
-    /// Innovation and |nu_i| / sqrt(S_ii) of the last update (n).
-    nu: DVector<f64>,
-    normalized: DVector<f64>,
-}
-
 /// What a fused sample did, without the vectors of [`StepReport`] (see
 /// [`KalmanFilter::step_fused`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -224,514 +194,10 @@ pub struct Fused {
 /// Default restart threshold: a gap longer than this (s) restarts the filter.
 pub const DEFAULT_MAX_GAP_S: f64 = 10.0;
 
-impl KalmanFilter {
-    /// Check shapes (C = [I 0]) and build; `gate_sigma` = `estimator.innovation_gate_sigma`.
-    pub fn new(
-        m: KalmanMatrices,
-        dofs: &[Dof],
-        gate_sigma: f64,
-    ) -> Result<KalmanFilter, EstimatorError> {
-        let layout = DofLayout::new(dofs)?;
-        let n = layout.n();
-        let shapes = [
-            ("Ad", &m.ad, 2 * n, 2 * n),
-            ("Bd", &m.bd, 2 * n, n),
-            ("C", &m.c, n, 2 * n),
-            ("Wd", &m.wd, 2 * n, 2 * n),
-            ("Vd", &m.vd, n, n),
-            ("P0", &m.p0, 2 * n, 2 * n),
-        ];
-        for (what, a, r, c) in shapes {
-            if a.nrows() != r || a.ncols() != c {
-                return Err(EstimatorError::Shape {
-                    what,
-                    expected: (r, c),
-                    got: (a.nrows(), a.ncols()),
-                });
-            }
-            if a.iter().any(|v| !v.is_finite()) {
-                return Err(EstimatorError::Invalid(what));
-            }
-        }
-        let mut c_want = DMatrix::zeros(n, 2 * n);
-        c_want.view_mut((0, 0), (n, n)).fill_with_identity();
-        if (&m.c - c_want).amax() > 1e-12 {
-            return Err(EstimatorError::Invalid("C (must be [I 0])"));
-        }
-        if !(m.dt_s.is_finite() && m.dt_s > 0.0) {
-            return Err(EstimatorError::Invalid("dt_s"));
-        }
-        if !(gate_sigma.is_finite() && gate_sigma > 0.0) {
-            return Err(EstimatorError::Invalid("innovation_gate_sigma"));
-        }
-        let max_gap_steps = (DEFAULT_MAX_GAP_S / m.dt_s).round().max(1.0) as u64;
-        let p = m.p0.clone();
-        let work = Work {
-            bu: DVector::zeros(2 * n),
-            v: DMatrix::zeros(n, n),
-            s: DMatrix::zeros(n, n),
-            kt: DMatrix::zeros(n, 2 * n),
-            nu: DVector::zeros(n),
-            normalized: DVector::zeros(n),
-        };
-        let ahead = Ahead {
-            x: DVector::zeros(2 * n),
-            p: DMatrix::zeros(2 * n, 2 * n),
-            tau: DVector::zeros(n),
-            valid: false,
-        };
-        Ok(KalmanFilter {
-            ad: kernels::SparseRows::new(&m.ad),
-            m,
-            layout,
-            gate_sigma,
-            max_gap_steps,
-            x: DVector::zeros(2 * n),
-            p,
-            time_usec: None,
-            rejects: RejectCounts::default(),
-            work,
-            joseph_pending: false,
-            ahead,
-        })
-    }
-
-    /// Changes the innovation gate (parameter `EST_GATE`); non-positive or non-finite is ignored.
-    pub fn set_gate_sigma(&mut self, gate_sigma: f64) {
-        if gate_sigma.is_finite() && gate_sigma > 0.0 {
-            self.gate_sigma = gate_sigma;
-        }
-    }
-
-    /// Swaps in the matrices of a new design (noise levels changed), keeping the estimate and
-    /// its covariance, so the filter carries on without a jump.
-    pub fn replace_matrices(&mut self, m: KalmanMatrices) -> Result<(), EstimatorError> {
-        let fresh = KalmanFilter::new(m, self.layout.dofs(), self.gate_sigma)?;
-        self.settle();
-        self.ahead.valid = false;
-        self.max_gap_steps = fresh.max_gap_steps;
-        self.ad = fresh.ad;
-        self.m = fresh.m;
-        Ok(())
-    }
-
-    /// Gaps longer than `max_gap_s` restart the filter from the sample (default 10 s).
-    pub fn set_max_gap_s(&mut self, max_gap_s: f64) {
-        if max_gap_s.is_finite() && max_gap_s > 0.0 {
-            self.max_gap_steps = (max_gap_s / self.m.dt_s).round().max(1.0) as u64;
-        }
-    }
-
-    pub fn n(&self) -> usize {
-        self.layout.n()
-    }
-
-    pub fn is_initialized(&self) -> bool {
-        self.time_usec.is_some()
-    }
-
-    /// Time of the state (the last sample fused or gated), if any.
-    pub fn time_usec(&self) -> Option<u64> {
-        self.time_usec
-    }
-
-    /// x_hat = [eta; R nu] in NED, heading wrapped.
-    pub fn state_ned(&self) -> DVector<f64> {
-        let mut x = self.x.clone();
-        self.layout.wrap_angles(&mut x);
-        x
-    }
-
-    /// [`state_ned`](Self::state_ned) into `out` (2n).
-    pub fn state_ned_into(&self, out: &mut DVector<f64>) {
-        crate::control::ensure_len(out, self.x.len());
-        out.copy_from(&self.x);
-        self.layout.wrap_angles(out);
-    }
-
-    /// Pose part of x_hat (n), heading wrapped.
-    pub fn pose_ned(&self) -> DVector<f64> {
-        let mut p = self.x.rows(0, self.n()).into_owned();
-        self.layout.wrap_angles(&mut p);
-        p
-    }
-
-    /// Velocity part of x_hat (n), NED.
-    pub fn velocity_ned(&self) -> DVector<f64> {
-        self.x.rows(self.n(), self.n()).into_owned()
-    }
-
-    /// Heading estimate for the body-aligned transform, wrapped (0 if yaw is not controlled).
-    pub fn heading_rad(&self) -> f64 {
-        self.layout
-            .yaw_index()
-            .map_or(0.0, |k| crate::control::wrap_pi(self.x[k]))
-    }
-
-    fn psi(&self) -> f64 {
-        self.layout.yaw_index().map_or(0.0, |k| self.x[k])
-    }
-
-    /// Covariance P in NED. Not between [`step_deferred`](Self::step_deferred) and
-    /// [`finish`](Self::finish) (P is then still the a-priori one).
-    pub fn covariance_ned(&self) -> &DMatrix<f64> {
-        debug_assert!(!self.joseph_pending, "covariance read before finish()");
-        &self.p
-    }
-
-    pub fn rejects(&self) -> RejectCounts {
-        self.rejects
-    }
-
-    /// Forget the state; the next sample initializes (counters kept).
-    pub fn reset(&mut self) {
-        self.joseph_pending = false;
-        self.ahead.valid = false;
-        self.time_usec = None;
-        self.x.fill(0.0);
-        self.p = self.m.p0.clone();
-    }
-
-    /// Start at pose `y` (NED), zero velocity, P = T P0 T^T.
-    pub fn initialize(&mut self, time_usec: u64, y: &DVector<f64>) {
-        self.joseph_pending = false;
-        self.ahead.valid = false;
-        let n = self.n();
-        self.x = DVector::zeros(2 * n);
-        self.x.rows_mut(0, n).copy_from(y);
-        let t = self.layout.state_rotation(self.psi());
-        self.p = &t * &self.m.p0 * t.transpose();
-        self.time_usec = Some(time_usec);
-    }
-
-    /// `steps` nominal time updates with `tau_body` held (body axes, N / N m):
-    /// x_b = T^T x_n; x_b+ = Ad x_b + Bd tau; P_b+ = Ad P_b Ad^T + Wd; back to NED.
-    /// Does nothing before initialization or with a non-finite or wrong-size tau.
-    /// The first step is the one [`finish`](Self::finish) computed ahead when it was made
-    /// from this (x, P) with the same tau.
-    pub fn predict(&mut self, tau_body: &DVector<f64>, mut steps: u64) {
-        self.settle();
-        if !self.usable_tau(tau_body) {
-            return;
-        }
-        let ahead = std::mem::replace(&mut self.ahead.valid, false);
-        if steps > 0 && ahead && same_bits(&self.ahead.tau, tau_body) {
-            self.take_ahead();
-            steps -= 1;
-        }
-        if steps == 0 {
-            return;
-        }
-        self.work.bu.gemv(1.0, &self.m.bd, tau_body, 0.0);
-        for _ in 0..steps {
-            self.time_update_ahead();
-            self.take_ahead();
-        }
-    }
-
-    fn usable_tau(&self, tau_body: &DVector<f64>) -> bool {
-        self.is_initialized()
-            && tau_body.len() == self.n()
-            && tau_body.iter().all(|v| v.is_finite())
-    }
-
-    /// One nominal time update of (x, P) with `work.bu` = Bd tau, into `ahead`.
-    fn time_update_ahead(&mut self) {
-        // The frame rotation T_s only mixes the (x, y) pair: applied in place
-        // (`rotate_state_*`) rather than as dense 2n x 2n products.
-        let update = kernels::TimeUpdate {
-            ad: &self.ad,
-            wd: self.m.wd.as_slice(),
-            bu: self.work.bu.as_slice(),
-            layout: &self.layout,
-            psi: HeadingTrig::new(self.psi()),
-        };
-        kernels::time_update(
-            self.ahead.x.as_mut_slice(),
-            self.ahead.p.as_mut_slice(),
-            self.x.as_slice(),
-            self.p.as_slice(),
-            &update,
-            self.layout.n(),
-        );
-    }
-
-    /// (x, P) <- the step in `ahead` (swapped: its buffers become the next step's output).
-    fn take_ahead(&mut self) {
-        std::mem::swap(&mut self.x, &mut self.ahead.x);
-        std::mem::swap(&mut self.p, &mut self.ahead.p);
-        self.ahead.valid = false;
-    }
-
-    /// The work a sample leaves after its command: the pending covariance update, then the
-    /// next nominal time update with `tau_next_body` (the tau just applied), kept for the
-    /// next [`predict`](Self::predict). Harmless to call at any time.
-    pub fn finish(&mut self, tau_next_body: &DVector<f64>) {
-        self.settle();
-        self.ahead.valid = false;
-        if !self.usable_tau(tau_next_body) {
-            return;
-        }
-        self.work.bu.gemv(1.0, &self.m.bd, tau_next_body, 0.0);
-        self.time_update_ahead();
-        self.ahead.tau.copy_from(tau_next_body);
-        self.ahead.valid = true;
-    }
-
-    /// Runs a pending covariance update.
-    fn settle(&mut self) {
-        if self.joseph_pending {
-            self.joseph_pending = false;
-            self.joseph();
-        }
-    }
-
-    /// Measurement noise covariance in NED: diag(variance) if given, else T Vd T^T.
-    fn noise_ned(&self, variance: Option<&DVector<f64>>) -> DMatrix<f64> {
-        let n = self.n();
-        let mut v = DMatrix::zeros(n, n);
-        noise_ned_into(&self.m.vd, &self.layout, self.psi(), variance, &mut v);
-        v
-    }
-
-    /// The gain an update with the current P would use: K = P C^T (C P C^T + V)^-1 (NED,
-    /// 2n x n). P is a-priori only after [`predict`](Self::predict) or right after
-    /// initialization; after a `step` it is a-posteriori.
-    pub fn gain(&self, variance: Option<&DVector<f64>>) -> Option<DMatrix<f64>> {
-        debug_assert!(!self.joseph_pending, "gain read before finish()");
-        self.gain_with_noise(&self.noise_ned(variance))
-    }
-
-    /// [`gain`](Self::gain) with the NED measurement noise already formed.
-    fn gain_with_noise(&self, v: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-        let n = self.n();
-        let s = self.p.view((0, 0), (n, n)) + v;
-        let chol = s.cholesky()?;
-        let pct = self.p.columns(0, n).into_owned();
-        // K = P C^T S^-1, S symmetric: K^T = S^-1 C P.
-        Some(chol.solve(&pct.transpose()).transpose())
-    }
-
-    /// Measurement update with y (gated). Does not touch the time; checks values.
-    pub fn update(
-        &mut self,
-        y: &DVector<f64>,
-        variance: Option<&DVector<f64>>,
-    ) -> Result<Innovation, RejectReason> {
-        self.settle();
-        self.update_in_place(y, variance)?;
-        self.settle();
-        Ok(Innovation {
-            innovation: self.work.nu.clone(),
-            normalized: self.work.normalized.clone(),
-        })
-    }
-
-    /// [`update`](Self::update) leaving the innovation in `work` (no allocation) and the
-    /// covariance update pending (see [`settle`](Self::settle)).
-    fn update_in_place(
-        &mut self,
-        y: &DVector<f64>,
-        variance: Option<&DVector<f64>>,
-    ) -> Result<(), RejectReason> {
-        let r = self.try_update(y, variance);
-        if let Err(e) = &r {
-            self.rejects.count(e);
-        }
-        r
-    }
-
-    fn try_update(
-        &mut self,
-        y: &DVector<f64>,
-        variance: Option<&DVector<f64>>,
-    ) -> Result<(), RejectReason> {
-        let n = self.n();
-        check_values(y, variance, n)?;
-        let update = kernels::MeasurementUpdate {
-            y: y.as_slice(),
-            variance: variance.map(|v| v.as_slice()),
-            vd: self.m.vd.as_slice(),
-            layout: &self.layout,
-            psi_rad: self.psi(),
-            gate_sigma: self.gate_sigma,
-        };
-        let w = &mut self.work;
-        let mut work = kernels::UpdateWork {
-            nu: w.nu.as_mut_slice(),
-            normalized: w.normalized.as_mut_slice(),
-            v: w.v.as_mut_slice(),
-            s: w.s.as_mut_slice(),
-            kt: w.kt.as_mut_slice(),
-        };
-        kernels::measurement_update(self.x.as_mut_slice(), self.p.as_slice(), &update, &mut work)?;
-        self.ahead.valid = false;
-        self.joseph_pending = true;
-        Ok(())
-    }
-
-    /// The covariance half of the update, from the K^T, V and a-priori P it left (Joseph
-    /// form, [`kernels::joseph`]).
-    fn joseph(&mut self) {
-        let n = self.n();
-        let w = &mut self.work;
-        kernels::joseph(self.p.as_mut_slice(), w.kt.as_slice(), w.v.as_slice(), n);
-        kernels::symmetrize(self.p.as_mut_slice(), n);
-    }
-
-    /// One sample: time update from the last sample with `tau_applied_body` held, then the
-    /// gated measurement update (see module docs). The first sample initializes.
-    pub fn step(
-        &mut self,
-        meas: &Measurement,
-        tau_applied_body: &DVector<f64>,
-    ) -> Result<StepReport, RejectReason> {
-        let f = self.step_fused(meas, tau_applied_body)?;
-        let (innovation, normalized_innovation) = if f.initialized {
-            (DVector::zeros(self.n()), DVector::zeros(self.n()))
-        } else {
-            (self.work.nu.clone(), self.work.normalized.clone())
-        };
-        Ok(StepReport {
-            time_usec: f.time_usec,
-            predicted_steps: f.predicted_steps,
-            initialized: f.initialized,
-            innovation,
-            normalized_innovation,
-            fused: true,
-        })
-    }
-
-    /// [`step`](Self::step) without building the report's vectors (no allocation).
-    pub fn step_fused(
-        &mut self,
-        meas: &Measurement,
-        tau_applied_body: &DVector<f64>,
-    ) -> Result<Fused, RejectReason> {
-        let r = self.step_deferred(meas, tau_applied_body);
-        self.settle();
-        r
-    }
-
-    /// [`step_fused`](Self::step_fused) with the covariance update left to
-    /// [`finish`](Self::finish), which must follow (module docs: the daemon's split). The
-    /// state x_hat^+ is final.
-    pub fn step_deferred(
-        &mut self,
-        meas: &Measurement,
-        tau_applied_body: &DVector<f64>,
-    ) -> Result<Fused, RejectReason> {
-        self.settle();
-        let n = self.n();
-        let pre = check_values(&meas.y, meas.variance.as_ref(), n).and_then(|()| {
-            if tau_applied_body.len() != n {
-                Err(RejectReason::Dimension {
-                    expected: n,
-                    got: tau_applied_body.len(),
-                })
-            } else if tau_applied_body.iter().any(|v| !v.is_finite()) {
-                Err(RejectReason::NonFinite)
-            } else {
-                Ok(())
-            }
-        });
-        if let Err(e) = pre {
-            self.rejects.count(&e);
-            return Err(e);
-        }
-        let restart = Fused {
-            time_usec: meas.time_usec,
-            predicted_steps: 0,
-            initialized: true,
-        };
-        let Some(last) = self.time_usec else {
-            self.initialize(meas.time_usec, &meas.y);
-            return Ok(restart);
-        };
-        if meas.time_usec <= last {
-            let e = RejectReason::OutOfOrder {
-                time_usec: meas.time_usec,
-                last_usec: last,
-            };
-            self.rejects.count(&e);
-            return Err(e);
-        }
-        let gap_s = (meas.time_usec - last) as f64 * 1e-6;
-        let steps = ((gap_s / self.m.dt_s).round() as u64).max(1);
-        if steps > self.max_gap_steps {
-            self.initialize(meas.time_usec, &meas.y);
-            return Ok(restart);
-        }
-        self.predict(tau_applied_body, steps);
-        self.time_usec = Some(meas.time_usec);
-        self.update_in_place(&meas.y, meas.variance.as_ref())?;
-        Ok(Fused {
-            time_usec: meas.time_usec,
-            predicted_steps: steps,
-            initialized: false,
-        })
-    }
-}
-
-/// Equal bit for bit (so a step computed ahead is used only when it is exactly the one asked).
-fn same_bits(a: &DVector<f64>, b: &DVector<f64>) -> bool {
-    a.len() == b.len()
-        && a.iter()
-            .zip(b.iter())
-            .all(|(x, y)| x.to_bits() == y.to_bits())
-}
-
-/// [`KalmanFilter::noise_ned`] into `out` (n x n): diag(variance) if given, else T Vd T^T.
-fn noise_ned_into(
-    vd: &DMatrix<f64>,
-    layout: &DofLayout,
-    psi_rad: f64,
-    variance: Option<&DVector<f64>>,
-    out: &mut DMatrix<f64>,
-) {
-    match variance {
-        Some(v) => {
-            out.fill(0.0);
-            out.set_diagonal(v);
-        }
-        None => {
-            out.copy_from(vd);
-            layout.rotate_cov(out, psi_rad, false);
-        }
-    }
-}
-
-fn check_values(
-    y: &DVector<f64>,
-    variance: Option<&DVector<f64>>,
-    n: usize,
-) -> Result<(), RejectReason> {
-    if y.len() != n {
-        return Err(RejectReason::Dimension {
-            expected: n,
-            got: y.len(),
-        });
-    }
-    if y.as_slice().iter().any(|v| !v.is_finite()) {
-        return Err(RejectReason::NonFinite);
-    }
-    if let Some(v) = variance {
-        if v.len() != n {
-            return Err(RejectReason::Dimension {
-                expected: n,
-                got: v.len(),
-            });
-        }
-        if v.as_slice().iter().any(|s| !s.is_finite() || *s <= 0.0) {
-            return Err(RejectReason::BadVariance);
-        }
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Dof;
     use crate::control::test_support::paper;
 
     const DOFS: [Dof; 3] = [Dof::X, Dof::Y, Dof::Yaw];
@@ -762,21 +228,16 @@ mod tests {
         }
     }
 
-    fn bits(v: &[f64]) -> Vec<u64> {
-        v.iter().map(|x| x.to_bits()).collect()
-    }
-
-    /// The daemon's split (state update, command, then covariance and the next time update
-    /// ahead) gives the numbers of the plain step bit for bit, through the cases that must
-    /// not use the step computed ahead: gaps of several samples, gated samples, a tau that
-    /// changed after `finish`, a restart, and a design swap.
+    /// The daemon's split (state update, command, then the covariance update) gives the
+    /// numbers of the plain step, through gaps of several samples, gated samples, message
+    /// variances, a restart and a design swap; the state is final before `finish`.
     #[test]
-    fn deferred_step_with_finish_is_bit_identical_to_step() {
+    fn deferred_step_with_finish_equals_step() {
         let mut plain = filter();
         let mut split = filter();
         let mut t = 1_000_000u64;
         let mut tau = DVector::from_vec(vec![0.0, 0.0, 0.0]);
-        let (mut gated, mut gaps, mut used_ahead) = (0, 0, 0);
+        let (mut gated, mut gaps) = (0, 0);
         for k in 0..400u64 {
             let gap = if k % 37 == 5 { 3 } else { 1 };
             gaps += usize::from(gap > 1);
@@ -805,31 +266,23 @@ mod tests {
                 split.replace_matrices(swapped).unwrap();
             }
             let a = plain.step_fused(&m, &tau);
-            used_ahead += usize::from(split.ahead.valid && same_bits(&split.ahead.tau, &tau));
             let b = split.step_deferred(&m, &tau);
             assert_eq!(a, b, "sample {k}");
             gated += usize::from(matches!(a, Err(RejectReason::Gate { .. })));
-            // the state is final before finish: the command is computed from it
             assert_eq!(
-                bits(plain.x.as_slice()),
-                bits(split.x.as_slice()),
-                "x at {k}"
+                plain.state_ned(),
+                split.state_ned(),
+                "x at {k}: want the plain step's, got the split's"
             );
-            let next = DVector::from_vec(vec![40.0 * s.sin(), -25.0 * s.cos(), 3.0]);
-            split.finish(&next);
-            tau = if k % 11 == 4 { next * 0.5 } else { next };
+            split.finish();
             assert_eq!(
-                bits(plain.p.as_slice()),
-                bits(split.p.as_slice()),
-                "P at {k}"
+                plain.covariance_ned(),
+                split.covariance_ned(),
+                "P at {k}: want the plain step's, got the split's"
             );
+            tau = DVector::from_vec(vec![40.0 * s.sin(), -25.0 * s.cos(), 3.0]);
         }
-        assert_eq!(bits(plain.x.as_slice()), bits(split.x.as_slice()));
         assert!(gated >= 5 && gaps >= 10, "gated {gated}, gaps {gaps}");
-        assert!(
-            used_ahead > 300,
-            "the step ahead was used {used_ahead} times"
-        );
     }
 
     fn zero() -> DVector<f64> {
