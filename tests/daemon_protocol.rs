@@ -52,22 +52,11 @@ fn feed(v: &mut FakeVehicle, from_usec: u64, n: u64) -> u64 {
 }
 
 #[test]
-fn a_steady_50_hz_stream_is_rehearsed_and_each_sample_gets_exactly_its_own_command() {
-    let dir = temp_dir("rehearse");
+fn a_steady_50_hz_stream_gets_exactly_one_command_per_sample() {
+    let dir = temp_dir("paced");
     let vport = free_udp_port();
     let mut gcs = Gcs::new();
-    // A 4 ms lead (the default is 1 ms) tolerates 4 ms of jitter in this sleep-paced stream,
-    // so a test machine busy with other tests still gives steady runs.
-    let config = config_file(
-        &dir,
-        &[("rehearsal_lead_ms = 1.0", "rehearsal_lead_ms = 4.0")],
-    );
-    let mut cmd = daemon_command(
-        &gcs,
-        vport,
-        &dir,
-        &["--config".as_ref(), config.as_os_str()],
-    );
+    let mut cmd = daemon_command(&gcs, vport, &dir, &[]);
     cmd.env("RUST_LOG", "info")
         .stderr(std::process::Stdio::piped());
     let mut daemon = ChildGuard::spawn("holdfast", cmd);
@@ -76,8 +65,8 @@ fn a_steady_50_hz_stream_is_rehearsed_and_each_sample_gets_exactly_its_own_comma
     let mut t = feed(&mut v, 0, 20);
     assert_eq!(gcs.arm(), MavResult::MAV_RESULT_ACCEPTED);
     assert_eq!(gcs.set_mode(16), MavResult::MAV_RESULT_ACCEPTED);
-    // 150 samples paced at 50 Hz, as a vehicle sends them: the control thread rehearses each
-    // one shortly before it is due, and nothing of a rehearsal may reach the vehicle.
+    // 150 samples paced at 50 Hz, as a vehicle sends them: the control thread is idle when
+    // each one comes, and answers it with its own command and nothing else.
     let n = 150;
     let start = std::time::Instant::now();
     for k in 1..=n {
@@ -110,16 +99,11 @@ fn a_steady_50_hz_stream_is_rehearsed_and_each_sample_gets_exactly_its_own_comma
         .lines()
         .find(|l| l.contains("control thread stopped"))
         .unwrap_or_else(|| panic!("no exit line in the log:\n{log}"));
-    let numbers: Vec<u64> = line
+    let answered: Vec<u64> = line
         .split(|c: char| !c.is_ascii_digit())
         .filter_map(|w| w.parse().ok())
         .collect();
-    let (answered, rehearsed) = (numbers[numbers.len() - 2], numbers[numbers.len() - 1]);
-    eprintln!("{line}");
-    assert_eq!(answered, 20 + n, "{line}");
-    // Some intervals may jitter past half a lead and restart the count; most of the 150 are
-    // rehearsed (145 on an idle machine with the 1 ms lead), never more than were answered.
-    assert!(rehearsed >= n / 2 && rehearsed < answered, "{line}");
+    assert_eq!(answered.last(), Some(&(20 + n)), "{line}");
 }
 
 #[test]

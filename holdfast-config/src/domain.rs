@@ -18,7 +18,6 @@ pub struct Config {
     pub failsafe: Failsafe,
     pub sitl: Sitl,
     pub signing: Signing,
-    pub link: Link,
     /// Geodetic anchor of the local NED frame for global-frame mission items (`[origin]`;
     /// SET_GPS_GLOBAL_ORIGIN replaces it at run time).
     pub origin: Option<Origin>,
@@ -336,27 +335,6 @@ impl GcsAction {
     }
 }
 
-/// The shortest rehearsal lead other than 0 (off), ms.
-pub const MIN_REHEARSAL_LEAD_MS: f64 = 0.25;
-
-/// The vehicle link's timing.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Link {
-    /// On a steady odometry stream of at least four leads' period, the control thread
-    /// rehearses the next sample this long before it is due (on a copy of the core, nothing
-    /// sent), so the real one finds its code and data in cache; 0 disables. s.
-    pub rehearsal_lead_s: f64,
-}
-
-impl Default for Link {
-    /// The documented default (`config/default.toml`).
-    fn default() -> Self {
-        Link {
-            rehearsal_lead_s: 0.001,
-        }
-    }
-}
-
 /// MAVLink 2 signing policy (used only with `holdfast run --signing-key`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Signing {
@@ -564,24 +542,6 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
     };
     let sitl = validate_sitl(ctx, raw.sitl, vehicle.thrusters.len())?;
     let signing = validate_signing(ctx, raw.signing)?;
-    let lead_ms = ctx.range(
-        "link.rehearsal_lead_ms",
-        raw.link.rehearsal_lead_ms,
-        0.0,
-        10.0,
-    )?;
-    if lead_ms != 0.0 && lead_ms < MIN_REHEARSAL_LEAD_MS {
-        return Err(ctx.err(
-            "link.rehearsal_lead_ms",
-            format!(
-                "must be 0 (off) or at least {MIN_REHEARSAL_LEAD_MS} ms (a rehearsal takes \
-                 ~0.1 ms and would run into the sample), got {lead_ms}"
-            ),
-        ));
-    }
-    let link = Link {
-        rehearsal_lead_s: lead_ms / 1e3,
-    };
     let origin = match raw.origin {
         Some(o) => Some(Origin {
             lat_deg: ctx.range("origin.lat_deg", o.lat_deg, -85.0, 85.0)?,
@@ -598,7 +558,6 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
         failsafe,
         sitl,
         signing,
-        link,
         origin,
     })
 }

@@ -18,23 +18,7 @@ pub struct FileToml {
     pub sitl: SitlToml,
     #[serde(default)]
     pub signing: SigningToml,
-    #[serde(default)]
-    pub link: LinkToml,
     pub origin: Option<OriginToml>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct LinkToml {
-    pub rehearsal_lead_ms: f64,
-}
-
-impl Default for LinkToml {
-    fn default() -> Self {
-        LinkToml {
-            rehearsal_lead_ms: 1.0,
-        }
-    }
 }
 
 #[derive(Debug, Deserialize)]

@@ -241,32 +241,3 @@ fn an_optional_origin_anchors_global_mission_items() {
     let e = Config::from_toml_str(&bad, "o.toml").unwrap_err();
     assert_eq!(e.key, "origin.lat_deg", "{e}");
 }
-
-#[test]
-fn the_rehearsal_lead_defaults_to_1_ms_and_is_range_checked() {
-    let c = Config::builtin_default().expect("default parses");
-    assert_eq!(c.link.rehearsal_lead_s, 0.001);
-    let off = with("rehearsal_lead_ms = 1.0", "rehearsal_lead_ms = 0.0").expect("0 disables");
-    assert_eq!(off.link.rehearsal_lead_s, 0.0);
-    // The section may be left out (files written before it existed): the default.
-    let without =
-        DEFAULT_TOML
-            .replacen("[link]\n", "", 1)
-            .replacen("rehearsal_lead_ms = 1.0\n", "", 1);
-    let c = Config::from_toml_str(&without, "old.toml").expect("parses without [link]");
-    assert_eq!(c.link, holdfast_config::domain::Link::default());
-    for bad in ["-0.5", "10.5", "nan", "0.1"] {
-        let e = with(
-            "rehearsal_lead_ms = 1.0",
-            &format!("rehearsal_lead_ms = {bad}"),
-        )
-        .unwrap_err();
-        assert_eq!(e.key, "link.rehearsal_lead_ms", "{e}");
-    }
-    let e = with(
-        "rehearsal_lead_ms = 1.0",
-        "rehearsal_lead_ms = 1.0\nlead = 2",
-    )
-    .unwrap_err();
-    assert!(e.to_string().contains("lead"), "{e}");
-}

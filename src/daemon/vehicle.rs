@@ -21,6 +21,8 @@ use crate::types::{Odometry, ThrusterCommand, VehicleStatus};
 
 /// Samples the simulator thread may queue ahead of the control thread.
 const SIM_QUEUE: usize = 64;
+/// Link id the daemon writes into signatures on the vehicle link; GCS endpoint `i` uses `i + 1`.
+pub const VEHICLE_LINK_ID: u8 = 0;
 
 /// What the vehicle side delivers.
 #[derive(Debug, Clone)]
@@ -57,7 +59,7 @@ pub fn open(
     let (decoder, encoder) = match signing {
         Some(s) => (
             Decoder::with_signing(s.clone()),
-            Encoder::autopilot().with_signing(s, super::shell::VEHICLE_LINK_ID),
+            Encoder::autopilot().with_signing(s, VEHICLE_LINK_ID),
         ),
         None => (Decoder::new(), Encoder::autopilot()),
     };
@@ -72,10 +74,6 @@ pub fn open(
         decoder,
         assembler: OdometryAssembler::new(50),
         pending: VecDeque::new(),
-        unsettled: None,
-        yielded_odometry: false,
-        rehearsal: Vec::new(),
-        poll_failed: false,
         buf: vec![0u8; 65536],
     };
     Ok((VehicleRx::Mavlink(Box::new(rx)), VehicleTx::Mavlink(link)))
@@ -100,11 +98,10 @@ pub enum Idle {
 }
 
 impl VehicleRx {
-    /// The next input, waiting at most the poll period, and with `until` no later than then
-    /// (the MAVLink backend; the simulator's queue ignores it).
-    pub fn recv(&mut self, until: Option<Instant>) -> Result<VehicleInput, Idle> {
+    /// The next input, waiting at most the poll period.
+    pub fn recv(&mut self) -> Result<VehicleInput, Idle> {
         match self {
-            VehicleRx::Mavlink(v) => v.recv(until).ok_or(Idle::Timeout),
+            VehicleRx::Mavlink(v) => v.recv().ok_or(Idle::Timeout),
             VehicleRx::Sim { samples, poll } => match samples.recv_timeout(*poll) {
                 Ok(o) => Ok(VehicleInput::Odometry(o)),
                 Err(RecvTimeoutError::Timeout) => Err(Idle::Timeout),
@@ -112,44 +109,10 @@ impl VehicleRx {
             },
         }
     }
-
-    /// The last odometry sample again, decoded from its datagram by a scratch decoder (the
-    /// link's counters, signing state and pairing untouched): the input of a rehearsal
-    /// (`daemon::control_thread`). None for the simulator, which has no cold decode path.
-    /// A split stream (LOCAL_POSITION_NED and ATTITUDE in separate datagrams) gives one only
-    /// when its last datagram held both halves.
-    pub fn rehearsal_odometry(&self) -> Option<Odometry> {
-        match self {
-            VehicleRx::Mavlink(v) => v.rehearsal_odometry(),
-            VehicleRx::Sim { .. } => None,
-        }
-    }
-}
-
-/// The command's MAVLink encoding as [`VehicleTx::send_command`] makes it, on a scratch
-/// encoder, sent nowhere: a rehearsal's last step. Returns the frame length (None if the
-/// command cannot be encoded).
-pub fn rehearse_command(cmd: &ThrusterCommand) -> Option<usize> {
-    encode_command(&mut Encoder::autopilot(), cmd, 1, 1, |bytes| {
-        std::hint::black_box(bytes).len()
-    })
-    .ok()
-}
-
-/// SET_ACTUATOR_CONTROL_TARGET for `cmd`, addressed to (`sys`, `comp`), framed by `encoder`
-/// and handed to `f` from its stack buffer.
-fn encode_command<R>(
-    encoder: &mut Encoder,
-    cmd: &ThrusterCommand,
-    sys: u8,
-    comp: u8,
-    f: impl FnOnce(&[u8]) -> R,
-) -> Result<R, convert::RejectReason> {
-    convert::set_actuator_control_target(cmd, sys, comp).map(|msg| encoder.encode_with(&msg, f))
 }
 
 /// The sending half: thruster commands and heartbeats, from the control thread and from the
-/// async shell alike.
+/// server alike.
 #[derive(Clone)]
 pub enum VehicleTx {
     Mavlink(Arc<MavlinkLink>),
@@ -221,13 +184,14 @@ impl MavlinkLink {
         let Some((addr, sys, comp)) = *lock(&self.source) else {
             return;
         };
-        // Sent from the encoder's stack buffer, under its lock (sequence order); a send
-        // failure is counted by the endpoint.
-        let sent = encode_command(&mut lock(&self.encoder), cmd, sys, comp, |bytes| {
-            self.endpoint.send_to(bytes, addr)
-        });
-        if let Err(e) = sent {
-            tracing::error!("refusing to send a thruster command: {e}");
+        match convert::set_actuator_control_target(cmd, sys, comp) {
+            // Framed in the encoder's stack buffer (no allocation per sample), under its lock
+            // (sequence order); a send failure is counted by the endpoint.
+            Ok(msg) => {
+                let _ = lock(&self.encoder)
+                    .encode_with(&msg, |bytes| self.endpoint.send_to(bytes, addr));
+            }
+            Err(e) => tracing::error!("refusing to send a thruster command: {e}"),
         }
     }
 }
@@ -238,48 +202,19 @@ pub struct MavlinkRx {
     decoder: Decoder,
     assembler: OdometryAssembler,
     pending: VecDeque<VehicleInput>,
-    /// The sender and length of the last datagram, not yet in the peer book: see
-    /// [`MavlinkRx::settle`].
-    unsettled: Option<(SocketAddr, usize)>,
-    /// Whether the last datagram gave an odometry sample (it is then kept for rehearsals).
-    yielded_odometry: bool,
-    /// The last datagram that gave an odometry sample.
-    rehearsal: Vec<u8>,
-    /// The wait for a rehearsal failed once: from then on `until` is ignored.
-    poll_failed: bool,
     buf: Vec<u8>,
 }
 
 impl MavlinkRx {
-    /// The next input, or `None` after the endpoint's read timeout (or at `until`) without
-    /// one.
-    fn recv(&mut self, until: Option<Instant>) -> Option<VehicleInput> {
+    /// The next input, or `None` after the endpoint's read timeout without one.
+    fn recv(&mut self) -> Option<VehicleInput> {
         let deadline = Instant::now() + self.link.endpoint.read_timeout();
         loop {
             if let Some(x) = self.pending.pop_front() {
                 return Some(x);
             }
-            self.settle();
-            let now = Instant::now();
-            if now >= deadline {
+            if Instant::now() >= deadline {
                 return None;
-            }
-            if let Some(until) = until.filter(|_| !self.poll_failed) {
-                // Waits for readability until then (never past the poll period, so a stop is
-                // still seen within it); the blocking receive below then returns at once (one
-                // more system call, only for a sample that comes that early).
-                let wait = until.min(deadline).saturating_duration_since(now);
-                match self.link.endpoint.wait_readable(wait) {
-                    Ok(true) => {}
-                    Ok(false) => return None,
-                    Err(e) => {
-                        // Not retried: rehearsals stop, the link goes on as without them.
-                        tracing::warn!(
-                            "vehicle link: cannot wait for a rehearsal ({e}); rehearsals off"
-                        );
-                        self.poll_failed = true;
-                    }
-                }
             }
             let (n, from) = match self.link.endpoint.recv(&mut self.buf) {
                 Ok(Some(x)) => x,
@@ -291,42 +226,9 @@ impl MavlinkRx {
                     continue;
                 }
             };
-            self.unsettled = Some((from, n));
             self.decode(n, from);
-        }
-    }
-
-    fn rehearsal_odometry(&self) -> Option<Odometry> {
-        let mut decoder = Decoder::new();
-        let mut assembler = self.assembler.clone();
-        let mut odometry = None;
-        decoder.decode_each(&self.rehearsal, |frame| {
-            let Ok(frame) = frame else { return };
-            let o = match convert::vehicle_frame(&frame) {
-                VehicleFrame::Odometry(Ok(o)) => o,
-                VehicleFrame::SplitOdometry => match assembler.push(&frame) {
-                    Some(Ok(o)) => o,
-                    _ => return,
-                },
-                _ => return,
-            };
-            odometry = Some(o);
-        });
-        odometry
-    }
-
-    /// The last datagram's book-keeping, done once all its inputs have been handed out (their
-    /// answers sent): its sender goes into the peer book (heartbeats reach it) and the decoder's
-    /// counters into the shared copy SYS_STATUS reads. Neither is needed for the answer, and on
-    /// a cold cache they cost ~5 us of the odometry-to-command path (docs/benchmarks.md).
-    fn settle(&mut self) {
-        if let Some((from, n)) = self.unsettled.take() {
-            self.link.endpoint.heard(from);
+            // The copy SYS_STATUS reads.
             *lock(&self.link.stats) = *self.decoder.stats();
-            if std::mem::take(&mut self.yielded_odometry) {
-                self.rehearsal.clear();
-                self.rehearsal.extend_from_slice(&self.buf[..n]);
-            }
         }
     }
 
@@ -334,7 +236,6 @@ impl MavlinkRx {
         let datagram = &self.buf[..n];
         let verifies = self.decoder.verifies();
         let (link, assembler, pending) = (&self.link, &mut self.assembler, &mut self.pending);
-        let yielded = &mut self.yielded_odometry;
         let mut unsigned = 0;
         self.decoder.decode_each(datagram, |frame| {
             let Ok(frame) = frame else { return };
@@ -346,10 +247,7 @@ impl MavlinkRx {
                 VehicleFrame::Odometry(r) => {
                     *lock(&link.source) = Some((from, frame.system_id, frame.component_id));
                     match r {
-                        Ok(o) => {
-                            *yielded = true;
-                            VehicleInput::Odometry(o)
-                        }
+                        Ok(o) => VehicleInput::Odometry(o),
                         Err((time_usec, e)) => VehicleInput::Refused {
                             time_usec: Some(time_usec),
                             reason: e.to_string(),
@@ -359,10 +257,7 @@ impl MavlinkRx {
                 VehicleFrame::SplitOdometry => {
                     *lock(&link.source) = Some((from, frame.system_id, frame.component_id));
                     match assembler.push(&frame) {
-                        Some(Ok(o)) => {
-                            *yielded = true;
-                            VehicleInput::Odometry(o)
-                        }
+                        Some(Ok(o)) => VehicleInput::Odometry(o),
                         Some(Err(e)) => VehicleInput::Refused {
                             time_usec: None,
                             reason: e.to_string(),
@@ -465,7 +360,7 @@ mod tests {
     }
 
     #[test]
-    fn a_rehearsal_decodes_the_last_sample_again_and_leaves_the_link_as_it_was() {
+    fn a_sample_is_decoded_counted_and_answered_to_its_sender() {
         let config = Config::load(None).expect("built-in config");
         let poll = Duration::from_millis(500);
         let (mut rx, tx) = open("udpin:127.0.0.1:0", &config, None, None, poll).expect("open");
@@ -474,39 +369,39 @@ mod tests {
         };
         let daemon = link.endpoint.local_addr().expect("bound");
         let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind");
-        let exchange = |rx: &mut VehicleRx, time_usec: u64, x: f32| {
+        vehicle.set_read_timeout(Some(poll)).expect("timeout");
+        for (k, time_usec) in [20_000u64, 40_000].into_iter().enumerate() {
             vehicle
-                .send_to(&odometry(time_usec, x), daemon)
+                .send_to(&odometry(time_usec, 1.5), daemon)
                 .expect("send");
-            match rx.recv(None) {
+            let o = match rx.recv() {
                 Ok(VehicleInput::Odometry(o)) => o,
                 other => panic!("sample {time_usec} decodes: {other:?}"),
-            }
-        };
-        let first = exchange(&mut rx, 20_000, 1.5);
-        assert_eq!(first.time_usec, 20_000);
-        assert_eq!(
-            rx.rehearsal_odometry(),
-            None,
-            "kept only once it is answered"
-        );
-        // The next receive settles the answered datagram, then returns at `until`.
-        let t0 = Instant::now();
-        assert!(matches!(rx.recv(Some(t0)), Err(Idle::Timeout)));
-        assert!(
-            t0.elapsed() < poll,
-            "returned at until, not after the poll period"
-        );
-        let stats = tx.stats();
-        assert_eq!((stats.frames_ok, stats.errors()), (1, 0));
-        assert_eq!(rx.rehearsal_odometry(), Some(first.clone()));
-        assert_eq!(rx.rehearsal_odometry(), Some(first), "as often as asked");
-        assert_eq!(tx.stats(), stats, "the link's counters are untouched");
-        // The link goes on as if nothing happened: the next sample, in order.
-        let second = exchange(&mut rx, 40_000, 1.6);
-        assert_eq!(second.time_usec, 40_000);
-        assert!(matches!(rx.recv(Some(Instant::now())), Err(Idle::Timeout)));
-        assert_eq!(tx.stats().frames_ok, 2);
-        assert_eq!(rx.rehearsal_odometry().map(|o| o.time_usec), Some(40_000));
+            };
+            assert_eq!(o.time_usec, time_usec);
+            let stats = tx.stats();
+            assert_eq!((stats.frames_ok, stats.errors()), (k as u64 + 1, 0));
+            let cmd = ThrusterCommand {
+                time_usec,
+                controls: [0.25; 8],
+                count: 4,
+            };
+            tx.send_command(&cmd);
+            let mut buf = [0u8; 512];
+            let (n, from) = vehicle.recv_from(&mut buf).expect("the command comes back");
+            assert_eq!(from, daemon);
+            let frames = Decoder::new().decode(&buf[..n]);
+            let Some(Ok(frame)) = frames.first() else {
+                panic!("one frame: {frames:?}")
+            };
+            let MavMessage::SET_ACTUATOR_CONTROL_TARGET(d) = &frame.msg else {
+                panic!("a thruster command: {:?}", frame.msg)
+            };
+            assert_eq!(
+                (d.time_usec, d.target_system, d.target_component),
+                (time_usec, 1, 197)
+            );
+        }
+        assert!(matches!(rx.recv(), Err(Idle::Timeout)), "nothing more came");
     }
 }

@@ -420,15 +420,12 @@ impl BlockingEndpoint {
         self.read_timeout
     }
 
-    /// Waits up to the read timeout for one datagram (`Ok(None)` if none came). The tap
-    /// records it here, before any answer; its sender becomes a live peer only when the
-    /// caller says so with [`BlockingEndpoint::heard`], which the vehicle link does after
-    /// its answer has gone out (the peer book's lock and clock read, ~4 us on a cold cache,
-    /// are not on the odometry-to-command path).
+    /// Waits up to the read timeout for one datagram (`Ok(None)` if none came), records it
+    /// in the tap and its sender as a live peer.
     pub fn recv(&self, buf: &mut [u8]) -> io::Result<Option<(usize, SocketAddr)>> {
         match self.socket.recv_from(buf) {
             Ok((n, from)) => {
-                self.book.recorded(&buf[..n]);
+                self.book.received(&buf[..n], from);
                 Ok(Some((n, from)))
             }
             Err(e)
@@ -441,46 +438,6 @@ impl BlockingEndpoint {
             }
             Err(e) => Err(e),
         }
-    }
-
-    /// Waits until a datagram is ready or `timeout` has passed; true if one is ready. A timer
-    /// of the kernel's high-resolution clock (`ppoll`): the socket's own receive timeout
-    /// counts in scheduler ticks (4 ms at HZ=250), too coarse to wake shortly before a
-    /// sample is due.
-    /// Elsewhere than Linux it returns true at once (the caller then blocks as without it).
-    #[cfg(any(target_os = "linux", target_os = "android"))]
-    pub fn wait_readable(&self, timeout: Duration) -> io::Result<bool> {
-        use std::os::fd::AsRawFd;
-        let mut fd = libc::pollfd {
-            fd: self.socket.as_raw_fd(),
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        let ts = libc::timespec {
-            tv_sec: timeout.as_secs().min(i32::MAX as u64) as _,
-            tv_nsec: timeout.subsec_nanos() as _,
-        };
-        // SAFETY: one valid pollfd that outlives the call, a valid timespec, no signal mask.
-        let r = unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
-        match r {
-            0 => Ok(false),
-            // Readable, or an error condition (POLLERR, POLLNVAL) the receive then reports.
-            r if r > 0 => Ok(true),
-            _ => {
-                let e = io::Error::last_os_error();
-                // A signal: report it as "not ready yet"; the caller's loop asks again.
-                if e.kind() == io::ErrorKind::Interrupted {
-                    Ok(false)
-                } else {
-                    Err(e)
-                }
-            }
-        }
-    }
-
-    #[cfg(not(any(target_os = "linux", target_os = "android")))]
-    pub fn wait_readable(&self, _timeout: Duration) -> io::Result<bool> {
-        Ok(true)
     }
 
     /// Records `from` (a sender [`BlockingEndpoint::recv`] returned) as a live peer.
