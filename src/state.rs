@@ -1,11 +1,13 @@
-//! Persistent state in `--state-dir`: parameter values, written atomically (write a temp
-//! file, fsync it, rename over the old one, fsync the directory) so a crash at any moment
-//! leaves the old or the new file, never a broken one.
+//! Persistent state in `--state-dir`: parameter values, the mission and the signing state,
+//! written atomically (write a temp file, fsync it, rename over the old one, fsync the
+//! directory) so a crash at any moment leaves the old or the new file, never a broken one.
+//! While the daemon runs, [`StateWriter`] does the writing on its own thread.
 
 use std::collections::BTreeMap;
 use std::fs;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Condvar, Mutex};
 
 /// A state-file problem; names the file.
 #[derive(Debug, thiserror::Error)]
@@ -316,6 +318,148 @@ fn write_atomic_mode(path: &Path, bytes: &[u8], private: bool) -> Result<(), Sta
     })
 }
 
+/// Writes the state files on a thread of its own, so the async side never waits on a disk
+/// (each write ends in two fsyncs). Each file keeps only its latest value to write: a burst of
+/// changes (a PARAM_SET storm) costs one write per file the thread gets to, in order, and the
+/// newest value always lands. [`StateWriter::finish`] writes what is pending and stops.
+pub struct StateWriter {
+    shared: Arc<(Mutex<Pending>, Condvar)>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+#[derive(Default)]
+struct Pending {
+    params: Option<BTreeMap<String, f64>>,
+    mission: Option<SavedMission>,
+    signing_timestamp: Option<u64>,
+    /// The last write of each file, if it failed (cleared by a later success).
+    failed: BTreeMap<&'static str, StateError>,
+    closed: bool,
+}
+
+impl Pending {
+    fn is_empty(&self) -> bool {
+        self.params.is_none() && self.mission.is_none() && self.signing_timestamp.is_none()
+    }
+}
+
+impl StateWriter {
+    /// Starts the writer for `dir`. `timestamp_saved` is called with each signing timestamp
+    /// once it is on disk.
+    pub fn spawn(
+        dir: StateDir,
+        timestamp_saved: impl Fn(u64) + Send + 'static,
+    ) -> std::io::Result<StateWriter> {
+        let shared = Arc::new((Mutex::new(Pending::default()), Condvar::new()));
+        let theirs = shared.clone();
+        let thread = std::thread::Builder::new()
+            .name("holdfast-state".into())
+            .spawn(move || write_loop(&dir, &theirs, &timestamp_saved))?;
+        Ok(StateWriter {
+            shared,
+            thread: Some(thread),
+        })
+    }
+
+    /// Saves the parameter values (replacing any not yet written).
+    pub fn save_params(&self, params: BTreeMap<String, f64>) {
+        self.submit(|p| p.params = Some(params));
+    }
+
+    /// Saves the mission (replacing any not yet written).
+    pub fn save_mission(&self, mission: SavedMission) {
+        self.submit(|p| p.mission = Some(mission));
+    }
+
+    /// Saves the signing timestamp high-water mark (the larger of those not yet written).
+    pub fn save_signing_timestamp(&self, timestamp: u64) {
+        self.submit(|p| p.signing_timestamp = p.signing_timestamp.max(Some(timestamp)));
+    }
+
+    fn submit(&self, f: impl FnOnce(&mut Pending)) {
+        let (pending, wake) = &*self.shared;
+        f(&mut lock(pending));
+        wake.notify_one();
+    }
+
+    /// Writes what is pending, stops the thread and returns the failure of any file whose
+    /// last write failed.
+    pub fn finish(mut self) -> Result<(), StateError> {
+        self.stop();
+        let mut pending = lock(&self.shared.0);
+        match std::mem::take(&mut pending.failed).into_values().next() {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    fn stop(&mut self) {
+        self.submit(|p| p.closed = true);
+        if let Some(t) = self.thread.take()
+            && t.join().is_err()
+        {
+            tracing::error!("the state writer panicked");
+        }
+    }
+}
+
+impl Drop for StateWriter {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+fn lock(m: &Mutex<Pending>) -> std::sync::MutexGuard<'_, Pending> {
+    // Plain values, each written whole: valid whatever a panicking holder was doing.
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn write_loop(dir: &StateDir, shared: &(Mutex<Pending>, Condvar), timestamp_saved: &dyn Fn(u64)) {
+    let (pending, wake) = shared;
+    loop {
+        let (params, mission, timestamp) = {
+            let mut p = lock(pending);
+            while p.is_empty() && !p.closed {
+                p = wake.wait(p).unwrap_or_else(|e| e.into_inner());
+            }
+            if p.is_empty() {
+                return;
+            }
+            (
+                p.params.take(),
+                p.mission.take(),
+                p.signing_timestamp.take(),
+            )
+        };
+        let mut results = Vec::new();
+        if let Some(params) = params {
+            results.push((PARAMS_FILE, dir.save_params(&params)));
+        }
+        if let Some(mission) = mission {
+            results.push((MISSION_FILE, dir.save_mission(&mission)));
+        }
+        if let Some(ts) = timestamp {
+            let r = dir.save_signing_timestamp(ts);
+            if r.is_ok() {
+                timestamp_saved(ts);
+            }
+            results.push((SIGNING_FILE, r));
+        }
+        let mut p = lock(pending);
+        for (file, r) in results {
+            match r {
+                Ok(()) => {
+                    p.failed.remove(file);
+                }
+                Err(e) => {
+                    tracing::error!("{e}");
+                    p.failed.insert(file, e);
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -407,5 +551,46 @@ mod tests {
         );
         drop(held);
         assert!(s.claim().is_ok(), "released on drop");
+    }
+
+    #[test]
+    fn the_writer_lands_the_latest_value_of_each_file_by_finish() {
+        let d = tmpdir("writer");
+        let saved = Arc::new(Mutex::new(Vec::new()));
+        let seen = saved.clone();
+        let w = StateWriter::spawn(StateDir::open(&d).unwrap(), move |ts| {
+            seen.lock().unwrap().push(ts)
+        })
+        .unwrap();
+        let mut p = BTreeMap::new();
+        for v in 0..50 {
+            p.insert("CTRL_MODE".to_string(), f64::from(v));
+            w.save_params(p.clone());
+        }
+        let mission = SavedMission::default();
+        w.save_mission(mission.clone());
+        w.save_signing_timestamp(7);
+        w.save_signing_timestamp(5);
+        w.finish().expect("every write succeeded");
+        let s = StateDir::open(&d).unwrap();
+        assert_eq!(s.load_params().unwrap()["CTRL_MODE"], 49.0);
+        assert_eq!(s.load_mission().unwrap(), Some(mission));
+        assert_eq!(s.load_signing_timestamp().unwrap(), Some(7));
+        assert_eq!(
+            saved.lock().unwrap().last(),
+            Some(&7),
+            "reported once on disk"
+        );
+        let _ = fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn the_writer_reports_a_write_that_failed() {
+        let d = tmpdir("writer-fails");
+        let w = StateWriter::spawn(StateDir::open(&d).unwrap(), |_| {}).unwrap();
+        fs::remove_dir_all(&d).unwrap();
+        w.save_params(BTreeMap::new());
+        let e = w.finish().expect_err("the directory is gone");
+        assert!(e.to_string().contains(PARAMS_FILE), "{e}");
     }
 }

@@ -1,4 +1,5 @@
-//! Bytes -> MAVLink decoder -> `link::convert` -> `Core`, on both links, with the invariants of
+//! Bytes -> MAVLink decoder -> `link::convert` -> `Core`, on both links (the GCS link through
+//! `holdfast::daemon::dispatch`, as the daemon runs it), with the invariants of
 //! `tests/support/pipeline.rs` (finite thrust in [-1, 1], one COMMAND_ACK per command, bounded
 //! outputs). The input is split into datagrams: the first byte of each chunk picks the link
 //! (bit 0), the time advance (bits 1..7) and, with the next byte, the chunk length.

@@ -1,14 +1,20 @@
 //! Composition root: [`core::Core`] is the synchronous, deterministic autopilot step
 //! (estimator -> control -> allocation, supervisor, parameters); [`control_thread`] runs the
 //! vehicle side of it (odometry in -> core -> command out) on its own OS thread with a
-//! blocking socket; [`shell`] is the thin async shell for the ground stations, the tick and
-//! the shutdown; [`vehicle`] is the one small interface to the vehicle side (MAVLink ODOMETRY
+//! blocking socket; [`server`] is the async side for the ground stations, the tick and the
+//! shutdown, each GCS datagram going through [`dispatch`] (and its signing through
+//! [`signing`]); [`vehicle`] is the one small interface to the vehicle side (MAVLink ODOMETRY
 //! in / SET_ACTUATOR_CONTROL_TARGET out, or the in-process simulator), so other backends can
 //! be added without touching the loop.
+//!
+//! Dependencies point one way: `server` -> `control_thread`, `dispatch`, `signing` ->
+//! `vehicle`, `core`; neither `vehicle` nor `core` knows the others.
 
 pub mod control_thread;
 pub mod core;
-pub mod shell;
+pub mod dispatch;
+pub mod server;
+pub mod signing;
 pub mod vehicle;
 
 use std::path::PathBuf;
@@ -36,5 +42,5 @@ pub fn run(config: Config, options: Options) -> anyhow::Result<()> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
-    runtime.block_on(shell::run(config, options))
+    runtime.block_on(server::run(config, options))
 }

@@ -1,7 +1,7 @@
 //! The daemon's receive path without sockets: datagram bytes -> `codec` decoder ->
-//! `link::convert` -> [`Core`], dispatched exactly as `src/daemon/shell.rs` (GCS link) and
-//! `src/daemon/vehicle.rs` (vehicle link) do, with the invariants every handler must keep
-//! checked on each output. Shared by `tests/proptest_core.rs` and the cargo-fuzz target
+//! `link::convert` -> [`Core`], through the daemon's own `daemon::dispatch` on the GCS link
+//! and as `src/daemon/vehicle.rs` decodes the vehicle link, with the invariants every
+//! handler must keep checked on each output. Shared by `tests/proptest_core.rs` and the cargo-fuzz target
 //! (`fuzz/fuzz_targets/decode_handle.rs`, which includes this file by path).
 //!
 //! A violated invariant panics with the reason, which is what both the property test and the
@@ -12,8 +12,9 @@
 use std::time::{Duration, Instant};
 
 use holdfast::daemon::core::{Core, Outputs, Sender, Step, TickOut};
+use holdfast::daemon::dispatch::{self, Admission, Handled};
 use holdfast::link::LinkStats;
-use holdfast::link::codec::{self, Decoder, FrameError};
+use holdfast::link::codec::Decoder;
 use holdfast::link::convert::{self, OdometryAssembler, VehicleFrame};
 use holdfast::mission::MissionOutput;
 use holdfast::types::{GcsOut, GcsRequest, ThrusterCommand};
@@ -204,7 +205,7 @@ impl Harness {
         self.now_ms = self.now_ms.saturating_add(ms).min(1 << 40);
     }
 
-    /// One GCS request straight into the core (as `shell.rs` does after conversion).
+    /// One GCS request straight into the core (as `daemon::dispatch` does after conversion).
     pub fn gcs(&mut self, sender: Sender, req: GcsRequest, ack: Option<u16>) {
         let now = self.now();
         let o = self.core.on_gcs(now, sender, req.clone(), ack);
@@ -223,7 +224,7 @@ impl Harness {
         }
     }
 
-    /// Runs the pending re-design (the shell does it on a blocking thread).
+    /// Runs the pending re-design (the server does it on a blocking thread).
     pub fn finish_redesigns(&mut self) {
         while let Some(p) = self.redesigns.pop() {
             let result = holdfast::plan::design(p.config());
@@ -242,73 +243,39 @@ impl Harness {
         check_tick(&t);
     }
 
-    /// A datagram on the GCS link: every frame decoded and dispatched as `shell.rs` does.
+    /// A datagram on the GCS link, through the daemon's own dispatch (no signing).
     pub fn gcs_datagram(&mut self, bytes: &[u8]) {
         let now = self.now();
-        let link = 0;
-        for r in self.gcs_decoder.decode(bytes) {
-            let (sender, request, ack) = match r {
-                Ok(frame) => {
-                    let sender = Sender {
-                        system: frame.system_id,
-                        component: frame.component_id,
-                    };
-                    if let Some(input) = convert::mission_from_gcs(&frame, link) {
-                        let o = self.core.on_mission(now, input);
-                        check_gcs_outputs(&self.core, &GcsRequest::ParamRequestList, None, &o);
-                        self.absorb(o);
-                        continue;
-                    }
-                    match convert::from_gcs(&frame) {
-                        Some(req) => {
-                            let ack = convert::ack_for(&frame, &req);
-                            (sender, req, ack)
-                        }
-                        None => continue,
-                    }
+        let handled = dispatch::gcs_datagram(
+            &mut self.core,
+            &mut self.gcs_decoder,
+            Admission::Open,
+            now,
+            bytes,
+            || 0,
+        );
+        for h in handled {
+            match h {
+                Handled::Request {
+                    request,
+                    ack,
+                    outputs,
+                } => {
+                    check_gcs_outputs(&self.core, &request, ack, &outputs);
+                    self.absorb(outputs);
                 }
-                Err(FrameError::InvalidEnum {
-                    header,
-                    command: Some(raw),
-                    ..
-                }) => {
-                    let sender = Sender {
-                        system: header.system_id,
-                        component: header.component_id,
-                    };
-                    match convert::from_raw_command(&raw) {
-                        Some(req) => (sender, req, Some(raw.command)),
-                        None => continue,
-                    }
+                Handled::Mission(o) => {
+                    // A mission message owes no COMMAND_ACK, as a parameter list does not.
+                    check_gcs_outputs(&self.core, &GcsRequest::ParamRequestList, None, &o);
+                    self.absorb(o);
                 }
-                Err(FrameError::InvalidEnum {
-                    header,
-                    command: None,
-                    ..
-                }) if header.message_id == codec::MISSION_ITEM_INT_ID => {
-                    for (h, raw) in codec::raw_mission_items(bytes) {
-                        if h == header
-                            && let Some(input) = convert::mission_from_raw_item(
-                                &raw,
-                                h.system_id,
-                                h.component_id,
-                                link,
-                            )
-                        {
-                            let o = self.core.on_mission(now, input);
-                            check_gcs_outputs(&self.core, &GcsRequest::ParamRequestList, None, &o);
-                            self.absorb(o);
-                        }
-                    }
-                    continue;
-                }
-                Err(_) => continue,
-            };
-            self.gcs(sender, request, ack);
+                // Needs a key (`--signing-key`); without one it is answered by the server.
+                Handled::SetupSigning(_) => {}
+            }
         }
     }
 
-    /// A datagram on the vehicle link, as `vehicle.rs` + `shell.rs` handle it.
+    /// A datagram on the vehicle link, as `vehicle.rs` and the control thread handle it.
     pub fn vehicle_datagram(&mut self, bytes: &[u8]) {
         let now = self.now();
         for frame in self.vehicle_decoder.decode(bytes).into_iter().flatten() {

@@ -1,9 +1,10 @@
-//! The async shell around [`Core`]: one task `select!`s over the GCS datagrams, the texts the
-//! control thread raised, finished re-designs, a 10 Hz tick and the shutdown signal. The
-//! vehicle side (odometry in, command out) runs on its own thread (`control_thread`); both
-//! reach the core through one lock held for a single synchronous call. Each GCS endpoint has
-//! a reader task that only moves datagrams into a bounded channel; a full channel drops and
-//! counts, it never blocks.
+//! The async side of the daemon around [`Core`]: one task `select!`s over the GCS
+//! datagrams (each through [`dispatch::gcs_datagram`]), the texts the control thread raised,
+//! finished re-designs, a 10 Hz tick and the shutdown signal. The vehicle side (odometry in,
+//! command out) runs on its own thread (`control_thread`); both reach the core through one
+//! lock held for a single synchronous call. Each GCS endpoint has a reader task that only
+//! moves datagrams into a bounded channel; a full channel drops and counts, it never blocks.
+//! State files are written by a [`StateWriter`] thread, never on this one.
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -11,20 +12,20 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use mavlink::Message as _;
 use tokio::sync::mpsc;
 
 use super::Options;
-use super::control_thread::{self, Shared};
-use super::core::{Core, CoreError, Outputs, Route, STREAMED, Sender};
+use super::control_thread::{self, LockedCore};
+use super::core::{Core, CoreError, Outputs, Route, STREAMED};
+use super::dispatch::{self, Admission, Handled};
+use super::signing::{self, SigningReport, SigningSetup};
 use super::vehicle::{self, VehicleTx};
 use crate::config::Config;
-use crate::link::codec::{Decoder, Encoder, FrameError, Signature};
+use crate::link::codec::{Decoder, Encoder};
 use crate::link::convert;
-use crate::link::signing::{self, Signing};
 use crate::link::{Endpoint, EndpointUrl, LinkStats};
-use crate::state::StateDir;
-use crate::types::{GcsOut, Severity};
+use crate::state::{StateDir, StateWriter};
+use crate::types::GcsOut;
 
 /// Period of the housekeeping tick (heartbeat, telemetry, failsafe checks).
 const TICK: Duration = Duration::from_millis(100);
@@ -37,116 +38,6 @@ const GCS_QUEUE: usize = 1024;
 /// Most peers with their own message intervals per GCS endpoint (the schedule is per-peer
 /// state: without a bound, SET_MESSAGE_INTERVAL from spoofed source ports grows it forever).
 const MAX_SCHEDULED_PEERS: usize = 64;
-/// At most one "Signing: refused ..." STATUSTEXT per this period.
-const SIGNING_REPORT_PERIOD: Duration = Duration::from_secs(5);
-/// Link id the daemon writes into signatures on the vehicle link; GCS endpoint `i` uses `i + 1`.
-pub const VEHICLE_LINK_ID: u8 = 0;
-
-/// MAVLink 2 signing as configured by `--signing-key` and the `[signing]` section.
-pub struct SigningSetup {
-    pub signing: Arc<Signing>,
-    /// Message ids a GCS endpoint may pass unsigned.
-    pub allow_unsigned: Vec<u32>,
-    /// Sign and verify the vehicle link too.
-    pub vehicle_link: bool,
-}
-
-impl SigningSetup {
-    /// Loads the key (the operator's file, or the one a SETUP_SIGNING rotated to if that is
-    /// newer), starts the clock past the persisted timestamp and persists a fresh reservation
-    /// before anything is signed.
-    pub fn open(
-        key_file: &std::path::Path,
-        config: &Config,
-        state: &StateDir,
-    ) -> anyhow::Result<Self> {
-        let mut key =
-            signing::load_key_file(key_file).map_err(|e| anyhow::anyhow!("--signing-key {e}"))?;
-        let rotated = state.signing_key_path();
-        let modified = |p: &std::path::Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
-        if let (Some(r), Some(k)) = (modified(&rotated), modified(key_file))
-            && r > k
-        {
-            key = signing::load_key_file(&rotated).map_err(|e| anyhow::anyhow!("{e}"))?;
-            tracing::info!(
-                "signing: using the key rotated by SETUP_SIGNING ({}), newer than {}",
-                rotated.display(),
-                key_file.display()
-            );
-        }
-        let mut allow_unsigned = Vec::new();
-        for name in &config.signing.allow_unsigned {
-            match <mavlink::dialects::common::MavMessage as mavlink::Message>::message_id_from_name(
-                name,
-            ) {
-                Some(id) => allow_unsigned.push(id),
-                None => anyhow::bail!(
-                    "{}: signing.allow_unsigned: {name:?} is not a MAVLink message of the common dialect",
-                    config.source
-                ),
-            }
-        }
-        let persisted = state.load_signing_timestamp()?.unwrap_or(0);
-        let signing = Arc::new(Signing::new(key, persisted.saturating_add(1)));
-        if let Some(ts) = signing.reservation() {
-            state.save_signing_timestamp(ts)?;
-            signing.reserved(ts);
-        }
-        Ok(SigningSetup {
-            signing,
-            allow_unsigned,
-            vehicle_link: config.signing.vehicle_link,
-        })
-    }
-
-    /// Whether a GCS frame with this signature state may be acted on.
-    fn admits(&self, signature: Signature, message_id: u32) -> bool {
-        match signature {
-            Signature::Verified { .. } => true,
-            // The decoder verifies every signed frame; an unchecked one never reaches here.
-            Signature::Unchecked { .. } => false,
-            Signature::Unsigned => self.allow_unsigned.contains(&message_id),
-        }
-    }
-}
-
-/// Whether a GCS frame may be acted on: always without signing, else by the policy.
-fn admitted(setup: Option<&SigningSetup>, signature: Signature, message_id: u32) -> bool {
-    setup.is_none_or(|s| s.admits(signature, message_id))
-}
-
-/// Refusal counts already reported by STATUSTEXT, and when.
-#[derive(Default)]
-struct SigningReport {
-    reported: (u64, u64, u64),
-    last: Option<Instant>,
-}
-
-impl SigningReport {
-    /// A STATUSTEXT if refusals grew since the last report and the period has passed.
-    fn due(&mut self, now: Instant, stats: &LinkStats) -> Option<GcsOut> {
-        let totals = (stats.unsigned_refused, stats.bad_signature, stats.replayed);
-        if totals == self.reported
-            || self
-                .last
-                .is_some_and(|t| now.saturating_duration_since(t) < SIGNING_REPORT_PERIOD)
-        {
-            return None;
-        }
-        let (u, b, r) = (
-            totals.0.saturating_sub(self.reported.0),
-            totals.1.saturating_sub(self.reported.1),
-            totals.2.saturating_sub(self.reported.2),
-        );
-        self.reported = totals;
-        self.last = Some(now);
-        Some(GcsOut::StatusText {
-            severity: Severity::Warning,
-            // STATUSTEXT holds 50 characters: "Signing: refused 12 unsig 3 bad 4 replay".
-            text: format!("Signing: refused {u} unsig {b} bad {r} replay"),
-        })
-    }
-}
 
 struct Gcs {
     endpoint: Arc<Endpoint>,
@@ -315,8 +206,18 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         state.path().display()
     );
 
+    let admission = signing_setup
+        .as_ref()
+        .map_or(Admission::Open, SigningSetup::admission);
+    let clock = signer.clone();
+    let writer = StateWriter::spawn(state.clone(), move |ts| {
+        if let Some(s) = &clock {
+            s.reserved(ts);
+        }
+    })
+    .map_err(|e| anyhow::anyhow!("cannot start the state writer: {e}"))?;
     let dropped = Arc::new(AtomicU64::new(0));
-    let core = Shared::new(core);
+    let core = LockedCore::new(core);
     let (text_tx, mut text_rx) = mpsc::channel::<Vec<GcsOut>>(TEXT_QUEUE);
     let control = control_thread::spawn(
         core.clone(),
@@ -324,7 +225,6 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         vehicle.clone(),
         text_tx,
         dropped.clone(),
-        Duration::from_secs_f64(config.link.rehearsal_lead_s),
     )
     .map_err(|e| anyhow::anyhow!("cannot start the control thread: {e}"))?;
     let mut failure = None;
@@ -360,80 +260,35 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
             },
             Some((i, from, bytes)) = rx.recv() => {
                 let now = Instant::now();
-                let frames = gcs[i].decoder.decode(&bytes);
-                for r in frames {
-                    let (sender, request, ack) = match r {
-                        Ok(frame) => {
-                            if !admitted(signing_setup.as_ref(), frame.signature, frame.msg.message_id()) {
-                                tracing::debug!("GCS {from}: unsigned message {} refused", frame.msg.message_id());
-                                gcs[i].decoder.refuse_unsigned();
-                                continue;
-                            }
-                            if let mavlink::dialects::common::MavMessage::SETUP_SIGNING(d) = &frame.msg {
-                                let out = setup_signing(signing_setup.as_ref(), &state, &frame, d);
-                                broadcast(&mut gcs, &out).await;
-                                continue;
-                            }
-                            let sender = Sender { system: frame.system_id, component: frame.component_id };
-                            if let Some(input) = convert::mission_from_gcs(&frame, links.id(i, from)) {
-                                let outputs = on_core(&core, &vehicle, |c| c.on_mission(now, input));
-                                deliver(outputs, &mut gcs, Some((i, from)), &links, &redesign_tx).await;
-                                continue;
-                            }
-                            match convert::from_gcs(&frame) {
-                                Some(req) => {
-                                    let ack = convert::ack_for(&frame, &req);
-                                    (sender, req, ack)
-                                }
-                                None => continue,
-                            }
-                        }
-                        Err(FrameError::InvalidEnum { header, signature, .. })
-                            if !admitted(signing_setup.as_ref(), signature, header.message_id) =>
-                        {
-                            gcs[i].decoder.refuse_unsigned();
-                            continue;
-                        }
-                        Err(FrameError::InvalidEnum { header, command: Some(raw), .. }) => {
-                            let sender = Sender { system: header.system_id, component: header.component_id };
-                            match convert::from_raw_command(&raw) {
-                                Some(req) => (sender, req, Some(raw.command)),
-                                None => continue,
-                            }
-                        }
-                        Err(FrameError::InvalidEnum { header, command: None, .. })
-                            if header.message_id == crate::link::codec::MISSION_ITEM_INT_ID =>
-                        {
-                            // An item whose command or frame the dialect cannot name: still
-                            // answered (UNSUPPORTED) so the upload does not hang.
-                            let link = links.id(i, from);
-                            for (h, raw) in crate::link::codec::raw_mission_items(&bytes) {
-                                if h == header
-                                    && let Some(input) = convert::mission_from_raw_item(&raw, h.system_id, h.component_id, link)
-                                {
-                                    let outputs = on_core(&core, &vehicle, |c| c.on_mission(now, input));
-                                    deliver(outputs, &mut gcs, Some((i, from)), &links, &redesign_tx).await;
-                                }
-                            }
-                            continue;
-                        }
-                        Err(e) => {
-                            tracing::debug!("GCS {from}: dropped: {e}");
-                            continue;
-                        }
-                    };
-                    let outputs = on_core(&core, &vehicle, |c| c.on_gcs(now, sender, request, ack));
-                    for (message_id, interval_us) in &outputs.intervals {
-                        gcs[i].set_interval(from, *message_id, *interval_us);
+                let decoder = &mut gcs[i].decoder;
+                let handled = core.with(|c| {
+                    let mut handled = dispatch::gcs_datagram(c, decoder, admission, now, &bytes, || links.id(i, from));
+                    // Sent under the lock, in the order the core made them.
+                    for cmd in handled.iter_mut().filter_map(|h| h.outputs_mut()?.command.take()) {
+                        vehicle.send_command(&cmd);
                     }
-                    deliver(outputs, &mut gcs, Some((i, from)), &links, &redesign_tx).await;
+                    handled
+                });
+                for h in handled {
+                    match h {
+                        Handled::Request { outputs, .. } | Handled::Mission(outputs) => {
+                            for (message_id, interval_us) in &outputs.intervals {
+                                gcs[i].set_interval(from, *message_id, *interval_us);
+                            }
+                            deliver(outputs, &mut gcs, Some((i, from)), &links, &redesign_tx).await;
+                        }
+                        Handled::SetupSigning(frame) => {
+                            let out = signing::setup_signing(signing_setup.as_ref(), &state, &frame).await;
+                            broadcast(&mut gcs, &out).await;
+                        }
+                    }
                 }
-                persist(&core, &state);
+                persist(&core, &writer);
             }
             Some((proposal, result)) = redesign_rx.recv() => {
                 let outputs = on_core(&core, &vehicle, |c| c.finish_redesign(proposal, result));
                 deliver(outputs, &mut gcs, None, &links, &redesign_tx).await;
-                persist(&core, &state);
+                persist(&core, &writer);
             }
             _ = tick.tick() => {
                 let now = Instant::now();
@@ -453,7 +308,7 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 });
                 if let Some(s) = &signing_setup {
                     tick_out.out.extend(signing_report.due(now, &stats));
-                    persist_signing_clock(&s.signing, &state);
+                    signing::persist_clock(&s.signing, &writer);
                 }
                 if let Some(status) = tick_out.heartbeat {
                     vehicle.send_heartbeat(&status);
@@ -475,15 +330,17 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         tracing::error!("the control thread panicked");
     }
     if let Some(params) = params {
-        state.save_params(&params)?;
+        writer.save_params(params);
     }
     if let Some(mission) = mission {
-        state.save_mission(&mission)?;
+        writer.save_mission(mission);
     }
     if let Some(s) = &signing_setup {
         // Every timestamp used is at or below the clock: the next start begins above it.
-        state.save_signing_timestamp(s.signing.clock())?;
+        writer.save_signing_timestamp(s.signing.clock());
     }
+    // Everything pending is on disk before the process exits.
+    writer.finish()?;
     if let Some(t) = &tlog {
         t.flush();
         tracing::info!("telemetry log {}", t.path());
@@ -497,8 +354,12 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
     }
 }
 
-/// One core call from the shell; the vehicle command it produced is sent under the same lock.
-fn on_core(core: &Shared, vehicle: &VehicleTx, f: impl FnOnce(&mut Core) -> Outputs) -> Outputs {
+/// One core call from the server; the vehicle command it produced is sent under the same lock.
+fn on_core(
+    core: &LockedCore,
+    vehicle: &VehicleTx,
+    f: impl FnOnce(&mut Core) -> Outputs,
+) -> Outputs {
     core.with(|c| {
         let mut outputs = f(c);
         if let Some(cmd) = outputs.command.take() {
@@ -539,94 +400,14 @@ async fn deliver(
     }
 }
 
-/// Writes what changed to `--state-dir` (atomically); a failure is logged, never fatal.
-fn persist(core: &Shared, state: &StateDir) {
-    // Taken under the lock, written after it: the control thread never waits on a disk.
+/// Hands what changed to the state writer (a failed write is logged, never fatal).
+fn persist(core: &LockedCore, writer: &StateWriter) {
     let (params, mission) = core.with(|c| (c.take_dirty_params(), c.take_dirty_mission()));
-    if let Some(params) = params
-        && let Err(e) = state.save_params(&params)
-    {
-        tracing::error!("{e}");
+    if let Some(params) = params {
+        writer.save_params(params);
     }
-    if let Some(mission) = mission
-        && let Err(e) = state.save_mission(&mission)
-    {
-        tracing::error!("{e}");
-    }
-}
-
-/// Keeps the persisted signing timestamp ahead of the clock (a failure is logged; the write
-/// is retried on the next tick).
-fn persist_signing_clock(signing: &Signing, state: &StateDir) {
-    if let Some(ts) = signing.reservation() {
-        match state.save_signing_timestamp(ts) {
-            Ok(()) => signing.reserved(ts),
-            Err(e) => tracing::error!("{e}"),
-        }
-    }
-}
-
-/// SETUP_SIGNING (#256): rotates the key, only from a frame that itself verified (so only a
-/// holder of the current key can change it) and addressed to this system. The new key is
-/// used at once in memory and written to `--state-dir/signing.key` (mode 0600), which the
-/// next start prefers over `--signing-key` while it is the newer file. An all-zero key
-/// (ArduPilot: "disable signing") is refused: signing cannot be switched off over MAVLink.
-fn setup_signing(
-    setup: Option<&SigningSetup>,
-    state: &StateDir,
-    frame: &crate::link::Frame,
-    d: &mavlink::dialects::common::SETUP_SIGNING_DATA,
-) -> Vec<GcsOut> {
-    let text = |severity, text: String| vec![GcsOut::StatusText { severity, text }];
-    let Some(setup) = setup else {
-        tracing::warn!("SETUP_SIGNING ignored: the daemon runs without --signing-key");
-        return text(
-            Severity::Warning,
-            "Signing: SETUP_SIGNING ignored (no --signing-key)".to_string(),
-        );
-    };
-    if d.target_system != crate::link::OUR_SYSTEM_ID
-        || (d.target_component != 0 && d.target_component != crate::link::OUR_COMPONENT_ID)
-    {
-        return Vec::new();
-    }
-    if !matches!(frame.signature, Signature::Verified { .. }) {
-        // An allow-list must never open this; refused and counted like any unsigned frame.
-        return text(
-            Severity::Warning,
-            "Signing: SETUP_SIGNING refused (not signed with the current key)".to_string(),
-        );
-    }
-    if d.secret_key.iter().all(|b| *b == 0) {
-        return text(
-            Severity::Warning,
-            "Signing: SETUP_SIGNING with an all-zero key refused (signing stays on)".to_string(),
-        );
-    }
-    setup.signing.rotate(d.secret_key, d.initial_timestamp);
-    tracing::warn!(
-        "signing: key rotated by SETUP_SIGNING from {}/{}",
-        frame.system_id,
-        frame.component_id
-    );
-    match state.save_signing_key(&signing::key_to_hex(&d.secret_key)) {
-        Ok(()) => text(
-            Severity::Notice,
-            format!(
-                "Signing: key rotated by {}/{} (saved for restarts)",
-                frame.system_id, frame.component_id
-            ),
-        ),
-        Err(e) => {
-            tracing::error!("{e}");
-            text(
-                Severity::Warning,
-                format!(
-                    "Signing: key rotated by {}/{} in memory only (cannot save it)",
-                    frame.system_id, frame.component_id
-                ),
-            )
-        }
+    if let Some(mission) = mission {
+        writer.save_mission(mission);
     }
 }
 
