@@ -35,7 +35,7 @@ fn odometry(k: u64, dt_s: f64) -> Odometry {
 
 fn benches(c: &mut Criterion) {
     let config = Config::builtin_default().expect("built-in config");
-    let design = holdfast::plan::design(&config).expect("built-in design");
+    let design = holdfast::design::for_config(&config).expect("built-in design");
     let dt_s = design.dt_s;
     let dofs = config.controller.dofs.clone();
 

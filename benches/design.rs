@@ -10,7 +10,7 @@ use std::hint::black_box;
 
 fn benches(c: &mut Criterion) {
     let config = Config::builtin_default().expect("the built-in configuration loads");
-    let spec = holdfast::plan::design_spec(&config);
+    let spec = holdfast::design::spec_for_config(&config);
     c.bench_function("design_full paper AUV", |bch| {
         bch.iter(|| design_full(black_box(&spec)).unwrap())
     });

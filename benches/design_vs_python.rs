@@ -1,7 +1,7 @@
 //! Design time, holdfast against python-control (slycot and scipy back-ends) and scipy, on the
 //! same matrices, in one run: `cargo bench --bench design_vs_python`.
 //!
-//! holdfast designs the built-in paper AUV (`plan::design`), writes that design as JSON
+//! holdfast designs the built-in paper AUV (`design::for_config`), writes that design as JSON
 //! (`target/design-bench/design.json`, the object of `holdfast design --json`), and times its
 //! pieces: `lqr` (CARE 9x9, augmented plant), `dlqr` (DARE 9x9), `lqe` (filter CARE 6x6),
 //! `dlqe` (filter DARE 6x6), the ZOH (expm 12x12) and the whole `design_full`. Then
@@ -86,8 +86,8 @@ fn main() {
     }
 
     let config = Config::builtin_default().unwrap_or_else(|e| fail(&format!("config: {e:#}")));
-    let spec = holdfast::plan::design_spec(&config);
-    let d = holdfast::plan::design(&config).unwrap_or_else(|e| fail(&format!("design: {e}")));
+    let spec = holdfast::design::spec_for_config(&config);
+    let d = holdfast::design::for_config(&config).unwrap_or_else(|e| fail(&format!("design: {e}")));
     let target = venv::target_dir();
     let dir = target.join("design-bench");
     let json = dir.join("design.json");

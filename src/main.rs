@@ -73,7 +73,7 @@ struct DesignArgs {
     /// Vehicle and controller configuration (TOML). Default: the built-in paper AUV.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// Print the design as one JSON object (the keys of the interface contract).
+    /// Print the design as one JSON object (its keys: docs/interface.md).
     #[arg(long)]
     json: bool,
 }
@@ -100,7 +100,7 @@ fn design(args: DesignArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
-    let design = match holdfast::plan::design(&config) {
+    let design = match holdfast::design::for_config(&config) {
         Ok(d) => d,
         Err(e) => {
             eprintln!(

@@ -28,14 +28,14 @@ use crate::link::{OUR_SYSTEM_ID, PARAM_NAME_MAX_BYTES, STATUSTEXT_MAX_BYTES};
 /// What the daemon must do after a parameter changes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Effect {
-    /// A weight or noise level: re-run `plan::design` (off the control path) and swap the
+    /// A weight or noise level: re-run `design::for_config` (off the control path) and swap the
     /// gains and filter in.
     Redesign,
     /// Takes effect at once from the applied config (mode, PID gains, reference model,
     /// tau_max, innovation gate, failsafe timeout).
     Live,
     /// Thrust limits: rebuild the allocator (`Allocator::new(&cfg.vehicle, &dofs)`, cheap and
-    /// pure) and swap it in; no restart is needed. The brief's `Restart` class.
+    /// pure) and swap it in; no restart is needed.
     Reallocate,
     /// Never changes at run time.
     ReadOnly,
@@ -322,7 +322,7 @@ pub enum ParamError {
     Singular { name: String, matrix: &'static str },
     #[error("{name} is read-only")]
     ReadOnly { name: String },
-    /// The caller's check (e.g. `plan::design` on the applied config) failed.
+    /// The caller's check (e.g. `design::for_config` on the applied config) failed.
     #[error("{name}: {reason}")]
     Rejected { name: String, reason: String },
 }
@@ -361,7 +361,7 @@ impl ParamError {
 }
 
 /// A checked change not yet in the table: `config()` is the current config with it applied
-/// (hand it to `plan::design`), [`ParamTable::commit`] stores it.
+/// (hand it to `design::for_config`), [`ParamTable::commit`] stores it.
 #[derive(Debug, Clone)]
 pub struct Proposal {
     index: usize,
@@ -774,7 +774,7 @@ impl ParamTable {
         self.specs.len() as u16
     }
 
-    /// The config with the current values (what `plan::design` and the core use).
+    /// The config with the current values (what `design::for_config` and the core use).
     pub fn config(&self) -> &Config {
         &self.config
     }
@@ -931,7 +931,7 @@ impl ParamTable {
     }
 
     /// Like [`ParamTable::set`], but also refuses when `validate` fails on the config with
-    /// the change applied (e.g. `|c| plan::design(c).map(|_| ()).map_err(|e| e.to_string())`),
+    /// the change applied (e.g. `|c| design::for_config(c).map(|_| ()).map_err(|e| e.to_string())`),
     /// its message becoming the reason.
     pub fn try_set_with(
         &mut self,
@@ -998,7 +998,6 @@ mod tests {
     use proptest::prelude::*;
 
     use super::*;
-    use crate::plan;
 
     fn paper() -> Config {
         Config::builtin_default().expect("built-in default")
@@ -1390,24 +1389,26 @@ mod tests {
     #[test]
     fn apply_reproduces_the_design_and_r_lowers_the_gain() {
         let cfg = paper();
-        let base = plan::design(&cfg).unwrap();
+        let base = crate::design::for_config(&cfg).unwrap();
         let t = ParamTable::new(&cfg);
         let mut applied = cfg.clone();
         t.apply(&mut applied);
-        assert_eq!(plan::design(&applied).unwrap(), base);
-        assert_eq!(plan::design(t.config()).unwrap(), base);
+        assert_eq!(crate::design::for_config(&applied).unwrap(), base);
+        assert_eq!(crate::design::for_config(t.config()).unwrap(), base);
 
         let mut t = ParamTable::new(&cfg);
         let r0 = t.config().controller.r[0];
         let out = t
             .try_set_with("R_X", (r0 * 10.0) as f32, |c| {
-                plan::design(c).map(|_| ()).map_err(|e| e.to_string())
+                crate::design::for_config(c)
+                    .map(|_| ())
+                    .map_err(|e| e.to_string())
             })
             .unwrap();
         assert_eq!(out.effect, Effect::Redesign);
         let mut applied = cfg.clone();
         t.apply(&mut applied);
-        let d = plan::design(&applied).unwrap();
+        let d = crate::design::for_config(&applied).unwrap();
         let (k0, k1) = (base.discrete.k[(0, 0)], d.discrete.k[(0, 0)]);
         assert!(k0 > 0.0 && k1 > 0.0 && k1 < k0, "K(0,0): {k0} -> {k1}");
         // The other DOFs' weights are untouched.

@@ -187,7 +187,7 @@ fn gcs(core: &mut Core, now: Instant, req: GcsRequest, ack: Option<u16>) -> anyh
     let what = format!("{req:?}");
     let mut o = core.on_gcs(now, GCS, req, ack);
     if let Some(p) = o.redesign.take() {
-        let r = crate::plan::design(p.config());
+        let r = crate::design::for_config(p.config());
         let more = core.finish_redesign(p, r);
         o.out.extend(more.out);
     }

@@ -1,6 +1,6 @@
-//! The command line as a user meets it: `holdfast design` (report and JSON contract),
-//! errors that name file, key and reason with exit code 2, `--help`, and the no-argument
-//! daemon that a ground station on udp 14550 can fly with no other program.
+//! The command line as a user meets it: `holdfast design` (report and the JSON of
+//! docs/interface.md), errors that name file, key and reason with exit code 2, `--help`, and
+//! the no-argument daemon that a ground station on udp 14550 can fly with no other program.
 
 mod common;
 
@@ -25,7 +25,7 @@ fn holdfast(args: &[&str]) -> (i32, String, String) {
 }
 
 #[test]
-fn design_json_has_exactly_the_contract_keys_and_the_reference_gain() {
+fn design_json_has_exactly_the_documented_keys_and_the_reference_gain() {
     let (code, out, err) = holdfast(&["design", "--json"]);
     assert_eq!(code, 0, "stderr: {err}");
     let v: serde_json::Value = serde_json::from_str(&out).expect("one JSON object");
@@ -78,7 +78,7 @@ fn design_json_has_exactly_the_contract_keys_and_the_reference_gain() {
         }
     }
     assert_eq!(v["dt_s"].as_f64(), Some(0.02));
-    // REPORT.md sec. 6: continuous K[0][0] = 410.352, discrete K[0][0] = 407.464.
+    // docs/theory.md sec. 12: continuous K[0][0] = 410.352, discrete K[0][0] = 407.464.
     let k00 = v["continuous"]["K"][0][0].as_f64().expect("K[0][0]");
     assert!((k00 - 410.352).abs() < 1e-3, "continuous K[0][0] = {k00}");
     let kd00 = v["discrete"]["K"][0][0].as_f64().expect("discrete K[0][0]");
@@ -227,7 +227,7 @@ fn help_explains_the_commands() {
 
 #[test]
 fn no_arguments_flies_the_built_in_vehicle_from_udp_14550() {
-    // The one test on a fixed port: it is the contract (QGC's default).
+    // The one test on a fixed port: 14550 is what a ground station listens on by default.
     let mut gcs = Gcs::bind(14550);
     let dir = temp_dir("noargs");
     let mut cmd = Command::new(holdfast_bin());

@@ -149,7 +149,7 @@ fn pose_sample(k: u64, t: f64) -> (DVector<f64>, Option<DVector<f64>>) {
 #[test]
 fn filter_agrees_with_a_textbook_kalman_filter_and_keeps_p_spd() {
     let config = paper();
-    let design = holdfast::plan::design(&config).expect("design");
+    let design = holdfast::design::for_config(&config).expect("design");
     let dofs = config.controller.dofs.clone();
     let gate_sigma = config.estimator.innovation_gate_sigma;
     let mut filter =
@@ -235,7 +235,7 @@ fn filter_agrees_with_a_textbook_kalman_filter_and_keeps_p_spd() {
 
 /// The design of `config`, its number of DOFs and the index of the heading.
 fn setup(config: &Config) -> (Design, usize, usize) {
-    let design = holdfast::plan::design(config).expect("design");
+    let design = holdfast::design::for_config(config).expect("design");
     let dofs = &config.controller.dofs;
     let heading = dofs.iter().position(|d| *d == Dof::Yaw).expect("yaw");
     (design, dofs.len(), heading)
@@ -529,7 +529,7 @@ impl LinearAuv {
 #[test]
 fn core_holds_station_against_a_constant_current_with_zero_steady_error() {
     let config = paper();
-    let design = holdfast::plan::design(&config).expect("design");
+    let design = holdfast::design::for_config(&config).expect("design");
     let dt_s = design.dt_s;
     let dofs = config.controller.dofs.clone();
     let (ad, bd) = design.discrete_plant();

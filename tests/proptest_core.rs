@@ -520,7 +520,7 @@ fn param_set_storm_on_redesign_parameters_is_bounded() {
             designs <= 4,
             "the queue did not drain in one design per parameter"
         );
-        let result = holdfast::plan::design(p.config());
+        let result = holdfast::design::for_config(p.config());
         let o = h.core.finish_redesign(p, result);
         assert!(o.out.len() <= 16, "{} outputs after the storm", o.out.len());
         pending = o.redesign;

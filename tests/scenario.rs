@@ -25,7 +25,7 @@ fn same_seed_same_bytes_and_tables() {
     let other = scenario::csv(&scenario::run(&c, &s).expect("run"));
     assert!(other != a);
     // The evidence tables (Monte Carlo over threads) are deterministic as well.
-    let design = holdfast::plan::design(&c).expect("design");
+    let design = holdfast::design::for_config(&c).expect("design");
     let table = |jobs| {
         let (cells, _, _) = holdfast::evidence::monte_carlo(&c, 1, jobs).expect("monte carlo");
         holdfast::evidence::accuracy_table(&cells, &design)
@@ -74,7 +74,7 @@ fn integral_lqg_holds_in_the_sec42_current_plain_lqg_does_not() {
 #[test]
 fn noise_only_rms_matches_the_design_prediction() {
     let c = config();
-    let design = holdfast::plan::design(&c).expect("design");
+    let design = holdfast::design::for_config(&c).expect("design");
     let predicted = design.predicted.rms_position_m.expect("predicted");
     let ms: Vec<f64> = (1..=6)
         .map(|seed| {

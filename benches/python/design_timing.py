@@ -9,8 +9,7 @@ the bench), times the same problems holdfast times, and prints one JSON object o
 Regulator: augmented plant, n = 9 states, m = 3 inputs (CARE / DARE). Filter: plant, n = 6 states,
 p = 3 outputs (dual CARE / DARE). Median (and 10/90 percentiles) of CALLS calls after a warm-up,
 one process, wall clock (time.perf_counter), per call: Python call overhead included, as a user of
-these libraries pays it. Based on shared/design/reference/solver_timing.py (same calls, same
-method), reading holdfast's matrices instead of recomputing them.
+these libraries pays it.
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ fn builtin_default_is_the_paper_auv_and_gives_the_reference_3dof_m_and_d() {
     assert_eq!(c.controller.dofs, vec![Dof::X, Dof::Y, Dof::Yaw]);
     let m = c.vehicle.mass_matrix_of(&c.controller.dofs);
     let d = c.vehicle.damping_of(&c.controller.dofs);
-    // REPORT.md sec. 2: M = diag(1297.707, 2588.058, 628.098), D = diag(64.885, 129.403, 125.620)
+    // docs/theory.md sec. 2: M = diag(1297.707, 2588.058, 628.098), D = diag(64.885, 129.403, 125.620)
     let want_m = [1297.7065280261193, 2588.057634326864, 628.098272355417];
     let want_d = [64.88532640130596, 129.4028817163432, 125.6196544710834];
     for i in 0..3 {
@@ -38,7 +38,7 @@ fn builtin_default_is_the_paper_auv_and_gives_the_reference_3dof_m_and_d() {
         );
     }
     assert_eq!(m[(0, 1)], 0.0);
-    // 6-DOF M off-diagonal m z_g terms (REPORT.md sec. 3): M[0,4] = +40, M[1,3] = -40.
+    // 6-DOF M off-diagonal m z_g terms (docs/theory.md sec. 3): M[0,4] = +40, M[1,3] = -40.
     let m6 = c.vehicle.mass_matrix();
     assert!((m6[(0, 4)] - 40.0).abs() < 1e-9 && (m6[(1, 3)] + 40.0).abs() < 1e-9);
     assert!((m6[(3, 3)] - 174.93714285714287).abs() < 1e-9);
@@ -48,7 +48,7 @@ fn builtin_default_is_the_paper_auv_and_gives_the_reference_3dof_m_and_d() {
 fn thrust_configuration_matches_the_reference_tcm() {
     let c = Config::builtin_default().unwrap();
     let t = c.vehicle.thrust_configuration();
-    // REPORT.md sec. 3 rows [X; Y; N]
+    // docs/theory.md sec. 3 rows [X; Y; N]
     let want = [
         [
             0.7071067811865475,
@@ -240,33 +240,4 @@ fn an_optional_origin_anchors_global_mission_items() {
     let bad = format!("{DEFAULT_TOML}\n[origin]\nlat_deg = 91.0\nlon_deg = 0.0\n");
     let e = Config::from_toml_str(&bad, "o.toml").unwrap_err();
     assert_eq!(e.key, "origin.lat_deg", "{e}");
-}
-
-#[test]
-fn the_rehearsal_lead_defaults_to_1_ms_and_is_range_checked() {
-    let c = Config::builtin_default().expect("default parses");
-    assert_eq!(c.link.rehearsal_lead_s, 0.001);
-    let off = with("rehearsal_lead_ms = 1.0", "rehearsal_lead_ms = 0.0").expect("0 disables");
-    assert_eq!(off.link.rehearsal_lead_s, 0.0);
-    // The section may be left out (files written before it existed): the default.
-    let without =
-        DEFAULT_TOML
-            .replacen("[link]\n", "", 1)
-            .replacen("rehearsal_lead_ms = 1.0\n", "", 1);
-    let c = Config::from_toml_str(&without, "old.toml").expect("parses without [link]");
-    assert_eq!(c.link, holdfast_config::domain::Link::default());
-    for bad in ["-0.5", "10.5", "nan", "0.1"] {
-        let e = with(
-            "rehearsal_lead_ms = 1.0",
-            &format!("rehearsal_lead_ms = {bad}"),
-        )
-        .unwrap_err();
-        assert_eq!(e.key, "link.rehearsal_lead_ms", "{e}");
-    }
-    let e = with(
-        "rehearsal_lead_ms = 1.0",
-        "rehearsal_lead_ms = 1.0\nlead = 2",
-    )
-    .unwrap_err();
-    assert!(e.to_string().contains("lead"), "{e}");
 }

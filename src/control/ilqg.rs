@@ -1,4 +1,4 @@
-//! Integral LQG law (paper eq. 12-14, interface contract u = -K [x - x_ref; e]) and the plain
+//! Integral LQG law (paper eq. 12-14, docs/interface.md: u = -K [x - x_ref; e]) and the plain
 //! LQG baseline u = -K0 (x - x_ref) (paper eq. 11 with the setpoint subtracted).
 //!
 //! Both laws are pure: they map the body-aligned error and (for integral LQG) the body-aligned

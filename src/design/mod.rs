@@ -14,6 +14,7 @@
 //! LU, Cholesky, Schur and matrix exponential under the structured doubling of `riccati` and
 //! the Smith iteration of `lyapunov`).
 
+mod from_config;
 mod full;
 mod gains;
 pub mod json;
@@ -27,6 +28,7 @@ mod tests;
 
 use thiserror::Error;
 
+pub use from_config::{for_config, spec_for_config};
 pub use full::{
     ContinuousDesign, Design, DesignExtra, DesignSpec, DiscreteDesign, Plant, Predicted,
     RmsPrediction, Weights, design_full,

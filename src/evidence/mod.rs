@@ -576,7 +576,7 @@ pub fn munk(config: &Config, seeds: u64, jobs: usize) -> anyhow::Result<Vec<Munk
     let dirs = [0.0, 180.0];
     let mut out = Vec::new();
     for (label, c) in variants {
-        let kp = crate::plan::design(&c)?.discrete.k[(iyaw, iyaw)];
+        let kp = crate::design::for_config(&c)?.discrete.k[(iyaw, iyaw)];
         let am = c.vehicle.added_mass * c.sitl.truth.added_mass_scale;
         let mut list = Vec::new();
         for &v in &HEAD_SPEEDS {
@@ -650,7 +650,7 @@ pub fn design_table(design: &Design) -> String {
     let f = &design.extra.floor_apriori;
     let p = &design.extra.predicted_plain_lqg;
     format!(
-        "| `holdfast::plan::design` | position RMS, m | heading RMS, rad |\n|---|---:|---:|\n\
+        "| `holdfast::design::for_config` | position RMS, m | heading RMS, rad |\n|---|---:|---:|\n\
          | integral LQG (`design.predicted`) | {} | {} |\n\
          | plain LQG (`design.extra.predicted_plain_lqg`) | {} | {} |\n\
          | filter floor (`design.extra.floor_apriori`) | {} | {} |\n",
@@ -733,7 +733,7 @@ pub fn tables(
     sweep_seeds: u64,
     jobs: usize,
 ) -> anyhow::Result<(Vec<NamedTable>, f64, f64)> {
-    let design = crate::plan::design(config)?;
+    let design = crate::design::for_config(config)?;
     let (cells, sim_s, wall_s) = monte_carlo(config, seeds, jobs)?;
     let mis_noise = mismatch(config, Kind::Sec41, sweep_seeds, jobs)?;
     let mis = mismatch(config, Kind::Sec42, sweep_seeds, jobs)?;

@@ -49,12 +49,8 @@ impl EndpointState {
     /// Records a received datagram: its sender becomes a live peer (any sender, even one
     /// whose bytes later fail to decode; the table bound limits what that costs).
     fn received(&self, bytes: &[u8], from: SocketAddr) {
-        self.heard(from);
-        self.log(bytes);
-    }
-
-    fn heard(&self, from: SocketAddr) {
         self.peer_table().touch(from, Instant::now());
+        self.log(bytes);
     }
 
     /// Writes a datagram in or out to the telemetry log, if there is one.
@@ -249,15 +245,12 @@ impl BlockingEndpoint {
         self.read_timeout
     }
 
-    /// Waits up to the read timeout for one datagram (`Ok(None)` if none came). The telemetry
-    /// log records it here, before any answer; its sender becomes a live peer only when the
-    /// caller says so with [`BlockingEndpoint::heard`], which the vehicle link does after
-    /// its answer has gone out (the peer table's lock and clock read, ~4 us on a cold cache,
-    /// are not on the odometry-to-command path).
+    /// Waits up to the read timeout for one datagram (`Ok(None)` if none came), records it
+    /// in the tap and its sender as a live peer.
     pub fn recv(&self, buf: &mut [u8]) -> io::Result<Option<(usize, SocketAddr)>> {
         match self.socket.recv_from(buf) {
             Ok((n, from)) => {
-                self.state.log(&buf[..n]);
+                self.state.received(&buf[..n], from);
                 Ok(Some((n, from)))
             }
             Err(e)
@@ -270,51 +263,6 @@ impl BlockingEndpoint {
             }
             Err(e) => Err(e),
         }
-    }
-
-    /// Waits until a datagram is ready or `timeout` has passed; true if one is ready. A timer
-    /// of the kernel's high-resolution clock (`ppoll`): the socket's own receive timeout
-    /// counts in scheduler ticks (4 ms at HZ=250), too coarse to wake shortly before a
-    /// sample is due.
-    /// Elsewhere than Linux it returns true at once (the caller then blocks as without it).
-    #[cfg(any(target_os = "linux", target_os = "android"))]
-    pub fn wait_readable(&self, timeout: Duration) -> io::Result<bool> {
-        use std::os::fd::AsRawFd;
-        let mut fd = libc::pollfd {
-            fd: self.socket.as_raw_fd(),
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        let ts = libc::timespec {
-            tv_sec: timeout.as_secs().min(i32::MAX as u64) as _,
-            tv_nsec: timeout.subsec_nanos() as _,
-        };
-        // SAFETY: one valid pollfd that outlives the call, a valid timespec, no signal mask.
-        let r = unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
-        match r {
-            0 => Ok(false),
-            // Readable, or an error condition (POLLERR, POLLNVAL) the receive then reports.
-            r if r > 0 => Ok(true),
-            _ => {
-                let e = io::Error::last_os_error();
-                // A signal: report it as "not ready yet"; the caller's loop asks again.
-                if e.kind() == io::ErrorKind::Interrupted {
-                    Ok(false)
-                } else {
-                    Err(e)
-                }
-            }
-        }
-    }
-
-    #[cfg(not(any(target_os = "linux", target_os = "android")))]
-    pub fn wait_readable(&self, _timeout: Duration) -> io::Result<bool> {
-        Ok(true)
-    }
-
-    /// Records `from` (a sender [`BlockingEndpoint::recv`] returned) as a live peer.
-    pub fn heard(&self, from: SocketAddr) {
-        self.state.heard(from);
     }
 
     /// Sends to the fixed target (udpout) and every live peer; returns how many succeeded.
@@ -383,23 +331,20 @@ mod tests {
                 .expect("timeout");
             s.send_to(b"odometry", local).expect("send");
         }
-        let mut senders = Vec::new();
         for _ in 0..2 {
             let deadline = Instant::now() + Duration::from_secs(5);
             loop {
                 assert!(Instant::now() < deadline, "datagram not received in time");
                 if let Some((n, from)) = ep.recv(&mut buf).expect("recv") {
+                    assert!(
+                        from == a.local_addr().expect("a") || from == b.local_addr().expect("b")
+                    );
                     assert_eq!(&buf[..n], b"odometry");
-                    senders.push(from);
                     break;
                 }
             }
         }
-        assert_eq!(ep.send_all(b"none"), 0, "a sender is a peer once heard");
-        for from in senders {
-            ep.heard(from);
-        }
-        assert_eq!(ep.send_all(b"heartbeat"), 2, "both peers are live");
+        assert_eq!(ep.send_all(b"heartbeat"), 2, "both senders are live peers");
         for s in [&a, &b] {
             let (n, from) = s.recv_from(&mut buf).expect("heartbeat");
             assert_eq!((&buf[..n], from), (&b"heartbeat"[..], local));

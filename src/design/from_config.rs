@@ -3,11 +3,11 @@
 
 use nalgebra::DVector;
 
+use super::{Design, DesignError, DesignSpec, design_full};
 use crate::config::Config;
-use crate::design::{Design, DesignError, DesignSpec, design_full};
 
 /// The design inputs a configuration describes.
-pub fn design_spec(config: &Config) -> DesignSpec {
+pub fn spec_for_config(config: &Config) -> DesignSpec {
     let c = &config.controller;
     DesignSpec {
         dofs: c.dofs.clone(),
@@ -23,6 +23,6 @@ pub fn design_spec(config: &Config) -> DesignSpec {
 }
 
 /// Runs the full design (CARE, DARE, both Kalman filters, Lyapunov) for a configuration.
-pub fn design(config: &Config) -> Result<Design, DesignError> {
-    design_full(&design_spec(config))
+pub fn for_config(config: &Config) -> Result<Design, DesignError> {
+    design_full(&spec_for_config(config))
 }
