@@ -15,6 +15,10 @@
 //! socket the bench binds and drains, so the whole estimator -> integral LQG -> allocation
 //! path runs, and it must still be armed in POSHOLD at the end.
 //!
+//! Both pacings run twice: once quiet, once while the daemon re-designs without pause (a
+//! PARAM_SET of a weight, the next as soon as the last is answered; each is a whole design on
+//! the daemon's blocking pool, as a re-design at a new operating point is).
+//!
 //! Printed: p50 and p99 of both, their ratios, and whether the targets hold
 //! (p50 <= 2x the echo, p99 <= 3x). Every wait has a deadline; the children are killed when
 //! the bench ends or panics.
@@ -42,6 +46,8 @@ const ECHO_IDLE_EXIT: Duration = Duration::from_secs(30);
 /// The targets: daemon / echo at p50 and at p99.
 const P50_TARGET: f64 = 2.0;
 const P99_TARGET: f64 = 3.0;
+/// A weight parameter: each PARAM_SET of it runs a whole design off the control thread.
+const REDESIGN_PARAM: &str = "Q_POS_X";
 
 fn main() {
     if let Ok(port) = std::env::var(ECHO_PORT_ENV) {
@@ -164,6 +170,8 @@ struct Gcs {
     acks: mpsc::Receiver<(MavCmd, MavResult)>,
     /// The daemon's last HEARTBEAT: custom_mode << 8 | armed (u64::MAX before the first).
     heartbeat: Arc<AtomicU64>,
+    /// PARAM_VALUE answers for [`REDESIGN_PARAM`]: one per accepted re-design.
+    redesigns: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
@@ -178,7 +186,8 @@ impl Gcs {
         let (atx, acks) = mpsc::channel();
         let stop = Arc::new(AtomicBool::new(false));
         let heartbeat = Arc::new(AtomicU64::new(u64::MAX));
-        let (stopping, last) = (stop.clone(), heartbeat.clone());
+        let redesigns = Arc::new(AtomicU64::new(0));
+        let (stopping, last, designed) = (stop.clone(), heartbeat.clone(), redesigns.clone());
         let thread = std::thread::spawn(move || {
             let mut buf = [0u8; 65536];
             let mut told = false;
@@ -205,6 +214,9 @@ impl Gcs {
                         MavMessage::COMMAND_ACK(a) => {
                             let _ = atx.send((a.command, a.result));
                         }
+                        MavMessage::PARAM_VALUE(p) if p.param_id.to_str() == Ok(REDESIGN_PARAM) => {
+                            designed.fetch_add(1, Ordering::Relaxed);
+                        }
                         _ => {}
                     }
                 }
@@ -215,6 +227,7 @@ impl Gcs {
             daemon,
             acks,
             heartbeat,
+            redesigns,
             stop,
             thread: Some(thread),
         }
@@ -256,6 +269,74 @@ impl Gcs {
                 Err(_) => panic!("no COMMAND_ACK for {command:?} within 5 s"),
             }
         }
+    }
+}
+
+/// Keeps the daemon re-designing: a PARAM_SET of [`REDESIGN_PARAM`] (alternating between two
+/// weights), the next one as soon as the daemon has answered the last with its PARAM_VALUE,
+/// until dropped. Every design runs on the daemon's blocking pool, beside the vehicle thread.
+struct Redesigner {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<u64>>,
+}
+
+impl Redesigner {
+    fn start(gcs: &Gcs, to: SocketAddr) -> Redesigner {
+        let sock = gcs.sock.try_clone().expect("clone gcs socket");
+        let answered = gcs.redesigns.clone();
+        let stop = Arc::new(AtomicBool::new(false));
+        let stopping = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let mut sent = 0u64;
+            let mut buf = Vec::new();
+            while !stopping.load(Ordering::Relaxed) {
+                let before = answered.load(Ordering::Relaxed);
+                let msg = MavMessage::PARAM_SET(PARAM_SET_DATA {
+                    param_value: if sent.is_multiple_of(2) { 1.5 } else { 1.0 },
+                    target_system: 1,
+                    target_component: 1,
+                    param_id: REDESIGN_PARAM.into(),
+                    param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+                });
+                let header = MavHeader {
+                    system_id: 255,
+                    component_id: 190,
+                    sequence: sent as u8,
+                };
+                buf.clear();
+                mavlink::write_versioned_msg(&mut buf, MavlinkVersion::V2, header, &msg)
+                    .expect("encode");
+                sock.send_to(&buf, to).expect("gcs send");
+                sent += 1;
+                let deadline = Instant::now() + Duration::from_secs(2);
+                while answered.load(Ordering::Relaxed) == before {
+                    assert!(
+                        Instant::now() < deadline,
+                        "no PARAM_VALUE for {REDESIGN_PARAM}"
+                    );
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+            }
+            sent
+        });
+        Redesigner {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops and returns how many designs were asked for (each one answered).
+    fn finish(mut self) -> u64 {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread
+            .take()
+            .map_or(0, |t| t.join().expect("the re-design driver failed"))
+    }
+}
+
+impl Drop for Redesigner {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
     }
 }
 
@@ -560,6 +641,15 @@ fn run(opts: &Options) {
     let paced = v.measure(opts.paced, opts.block, &mut daemon);
     v.next_send = None;
     let back_to_back = v.measure(opts.back_to_back, opts.block, &mut daemon);
+    // The same samples while the daemon re-designs without pause (echo blocks included, so
+    // both sides share the machine with the design).
+    let redesigner = Redesigner::start(&gcs, daemon_gcs);
+    v.next_send = Some(Instant::now());
+    let paced_redesign = v.measure(opts.paced, opts.block, &mut daemon);
+    v.next_send = None;
+    let b2b_redesign = v.measure(opts.back_to_back, opts.block, &mut daemon);
+    let designs = redesigner.finish();
+    assert!(designs > 0, "no re-design ran during the re-design phase");
 
     // A mode change during the run (a failsafe) would have timed another path.
     std::thread::sleep(Duration::from_millis(1100)); // one more HEARTBEAT
@@ -574,13 +664,20 @@ fn run(opts: &Options) {
     println!();
     let ok_paced = report("at 50 Hz (one sample every 20 ms)", paced);
     let ok_b2b = report("back to back", back_to_back);
+    println!("while re-designing ({designs} designs, one after the other):");
+    let ok_paced_rd = report("at 50 Hz, re-designing", paced_redesign);
+    let ok_b2b_rd = report("back to back, re-designing", b2b_redesign);
     println!(
         "unanswered within {REPLY_DEADLINE:?}: {}; machine after the run: {}",
         v.lost,
         machine()
     );
     println!(
-        "targets (p50 <= {P50_TARGET}x, p99 <= {P99_TARGET}x the echo, both pacings): {}",
-        if ok_paced && ok_b2b { "met" } else { "MISSED" }
+        "targets (p50 <= {P50_TARGET}x, p99 <= {P99_TARGET}x the echo, all four cases): {}",
+        if ok_paced && ok_b2b && ok_paced_rd && ok_b2b_rd {
+            "met"
+        } else {
+            "MISSED"
+        }
     );
 }
