@@ -82,22 +82,14 @@ fn benches(c: &mut Criterion) {
     });
 
     // --- the pieces, wired as Core::new does ----------------------------------------------
-    let (kx, ke) = design.discrete_gains();
     let mut filter = KalmanFilter::new(
         KalmanMatrices::from_design(&design),
         &dofs,
         config.estimator.innovation_gate_sigma,
     )
     .expect("filter");
-    let mut controller = Controller::new(
-        &config.controller,
-        ControlGains {
-            kx,
-            ke,
-            k0: design.extra.k_plain_discrete.clone(),
-        },
-    )
-    .expect("controller");
+    let mut controller = Controller::new(&config.controller, ControlGains::from_design(&design))
+        .expect("controller");
     let mut reference = ReferenceModel::new(&config.controller.reference, &dofs).expect("ref");
     let allocator = Allocator::new(&config.vehicle, &dofs).expect("allocator");
     let n = dofs.len();

@@ -76,6 +76,48 @@ struct DesignArgs {
     /// Print the design as one JSON object (its keys: docs/interface.md).
     #[arg(long)]
     json: bool,
+    /// Design at an operating point in a current of this speed, m/s (>= 0), instead of in
+    /// still water (docs/theory.md, "Design at the operating point").
+    #[arg(long, value_name = "SPEED", allow_negative_numbers = true)]
+    current: Option<f64>,
+    /// The direction that current flows toward, deg clockwise from north.
+    #[arg(
+        long,
+        value_name = "DEG",
+        requires = "current",
+        allow_negative_numbers = true
+    )]
+    current_dir: Option<f64>,
+    /// The heading held at the operating point, deg clockwise from north.
+    #[arg(
+        long,
+        value_name = "DEG",
+        requires = "current",
+        allow_negative_numbers = true
+    )]
+    heading: Option<f64>,
+}
+
+/// The operating point of `holdfast design --current ..`, or None for the still-water
+/// design; a bad value is a message for the user.
+fn operating_point(args: &DesignArgs) -> Result<Option<holdfast::design::OperatingPoint>, String> {
+    let Some(speed) = args.current else {
+        return Ok(None);
+    };
+    if !(speed.is_finite() && speed >= 0.0) {
+        return Err(format!(
+            "--current must be a finite speed >= 0 m/s, got {speed}"
+        ));
+    }
+    let deg = |name: &str, v: Option<f64>| match v.unwrap_or(0.0) {
+        d if d.is_finite() => Ok(d.to_radians()),
+        d => Err(format!("{name} must be a finite angle in degrees, got {d}")),
+    };
+    Ok(Some(holdfast::design::OperatingPoint {
+        current_speed_mps: speed,
+        current_toward_rad: deg("--current-dir", args.current_dir)?,
+        heading_rad: deg("--heading", args.heading)?,
+    }))
 }
 
 fn main() -> ExitCode {
@@ -100,7 +142,18 @@ fn design(args: DesignArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
-    let design = match holdfast::design::for_config(&config) {
+    let op = match operating_point(&args) {
+        Ok(op) => op,
+        Err(e) => {
+            eprintln!("holdfast design: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let designed = match &op {
+        Some(op) => holdfast::design::for_operating_point(&config, op),
+        None => holdfast::design::for_config(&config),
+    };
+    let design = match designed {
         Ok(d) => d,
         Err(e) => {
             eprintln!(

@@ -3,7 +3,11 @@
 //! nalgebra's matrix exponential.
 //!
 //! State x = [eta; nu] (n positions/angles, then n velocities), input u = tau (n forces and
-//! moments), output y = eta. The number of DOFs n is not fixed.
+//! moments), output y = eta. The number of DOFs n is not fixed. In still water (paper eq. 3)
+//! M nu_dot = tau - D nu; about an operating point in a current
+//! ([`crate::design::OperatingPoint`]) the model is in deviations from it and gains a
+//! stiffness, M nu_dot = tau - D nu - K eta, with a general (non-symmetric, possibly
+//! indefinite) D and K (docs/theory.md, "Design at the operating point").
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn, SymmetricEigen};
 use thiserror::Error;
@@ -200,9 +204,12 @@ pub struct LinearModel {
     pub n: usize,
     /// Rigid-body plus added-mass inertia M (n x n).
     pub m: DMatrix<f64>,
-    /// Linear damping D (n x n).
+    /// Linear damping D (n x n): symmetric PSD in still water, general at an operating point.
     pub d: DMatrix<f64>,
-    /// A = [[0, I], [0, -M^-1 D]] (2n x 2n).
+    /// Stiffness K (n x n): zero in still water; at an operating point the force of the
+    /// current changing with the heading (a column at the yaw DOF).
+    pub k: DMatrix<f64>,
+    /// A = [[0, I], [-M^-1 K, -M^-1 D]] (2n x 2n).
     pub a: DMatrix<f64>,
     /// B = [[0], [M^-1]] (2n x n).
     pub b: DMatrix<f64>,
@@ -215,15 +222,31 @@ pub struct LinearModel {
 
 impl LinearModel {
     /// Builds eq. 3-4 from M (symmetric positive definite), D (symmetric positive
-    /// semidefinite) and the per-DOF disturbance standard deviation (N or N m).
+    /// semidefinite) and the per-DOF disturbance standard deviation (N or N m); K = 0.
     pub fn new(
         m: &DMatrix<f64>,
         d: &DMatrix<f64>,
         disturbance_std: &DVector<f64>,
     ) -> Result<Self, ModelError> {
         let n = m.nrows();
-        let chol = check_spd("M", m, n)?;
+        check_spd("M", m, n)?;
         check_psd("D", d, n)?;
+        Self::with_stiffness(m, d, &DMatrix::zeros(n, n), disturbance_std)
+    }
+
+    /// The model about an operating point: M symmetric positive definite, D and K any finite
+    /// n x n matrices (the linearization of the current's force need not be symmetric nor
+    /// dissipative; whether a design exists is for the Riccati solvers to say).
+    pub fn with_stiffness(
+        m: &DMatrix<f64>,
+        d: &DMatrix<f64>,
+        k: &DMatrix<f64>,
+        disturbance_std: &DVector<f64>,
+    ) -> Result<Self, ModelError> {
+        let n = m.nrows();
+        let chol = check_spd("M", m, n)?;
+        check_square("D", d, n)?;
+        check_square("K", k, n)?;
         if disturbance_std.len() != n {
             return Err(ModelError::Length {
                 name: "disturbance_std",
@@ -242,6 +265,7 @@ impl LinearModel {
         }
         let m_inv = chol.inverse();
         let m_inv_d = chol.solve(d);
+        let m_inv_k = chol.solve(k);
         let mut a = DMatrix::zeros(2 * n, 2 * n);
         let mut b = DMatrix::zeros(2 * n, n);
         let mut c = DMatrix::zeros(n, 2 * n);
@@ -249,6 +273,7 @@ impl LinearModel {
             a[(i, n + i)] = 1.0;
             c[(i, i)] = 1.0;
         }
+        a.view_mut((n, 0), (n, n)).copy_from(&(-m_inv_k));
         a.view_mut((n, n), (n, n)).copy_from(&(-m_inv_d));
         b.view_mut((n, 0), (n, n)).copy_from(&m_inv);
         let mut bw = b.clone();
@@ -259,6 +284,7 @@ impl LinearModel {
             n,
             m: m.clone(),
             d: d.clone(),
+            k: k.clone(),
             a,
             b,
             c,
@@ -505,6 +531,42 @@ mod tests {
         close(lm.c[(1, 1)], 1.0);
         close(lm.bw[(2, 0)], 5.0);
         close(lm.bw[(3, 1)], 0.75);
+    }
+
+    #[test]
+    fn stiffness_enters_the_velocity_rows_of_the_eta_columns() {
+        let m = DMatrix::from_diagonal(&DVector::from_vec(vec![2.0, 4.0]));
+        // A non-symmetric, indefinite D is accepted at an operating point.
+        let d = DMatrix::from_row_slice(2, 2, &[1.0, 3.0, -2.0, -0.5]);
+        let k = DMatrix::from_row_slice(2, 2, &[0.0, 6.0, 0.0, -8.0]);
+        let sd = DVector::from_vec(vec![1.0, 1.0]);
+        let lm = LinearModel::with_stiffness(&m, &d, &k, &sd).unwrap();
+        let want_a = DMatrix::from_row_slice(
+            4,
+            4,
+            &[
+                0.0, 0.0, 1.0, 0.0, //
+                0.0, 0.0, 0.0, 1.0, //
+                0.0, -3.0, -0.5, -1.5, //
+                0.0, 2.0, 0.5, 0.125,
+            ],
+        );
+        assert!(max_abs_diff(&lm.a, &want_a) < 1e-15, "A = {}", lm.a);
+        // Still water through `new` is the same as a zero stiffness.
+        let d_sym = DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 0.5]));
+        let still = LinearModel::new(&m, &d_sym, &sd).unwrap();
+        let zero_k = LinearModel::with_stiffness(&m, &d_sym, &DMatrix::zeros(2, 2), &sd).unwrap();
+        assert_eq!(still, zero_k);
+        let mut k_nan = k.clone();
+        k_nan[(1, 1)] = f64::INFINITY;
+        assert!(matches!(
+            LinearModel::with_stiffness(&m, &d, &k_nan, &sd),
+            Err(ModelError::Matrix(MatrixError::NonFinite { name: "K", .. }))
+        ));
+        assert!(matches!(
+            LinearModel::with_stiffness(&m, &d, &DMatrix::zeros(3, 2), &sd),
+            Err(ModelError::Matrix(MatrixError::Shape { name: "K", .. }))
+        ));
     }
 
     #[test]

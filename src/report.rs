@@ -51,6 +51,46 @@ fn poles_block(out: &mut String, title: &str, poles: &[[f64; 2]], discrete_dt: O
 }
 
 /// The human-readable design report.
+/// The plant section of a design at an operating point: where, D and K in full (coupled),
+/// and the steady force.
+fn operating_point_plant(
+    out: &mut String,
+    dofs: &[crate::config::Dof],
+    design: &Design,
+    op: &crate::design::OperatingPoint,
+) {
+    let _ = writeln!(
+        out,
+        "Operating point: current {:.3} m/s toward {:.1} deg (NED), heading {:.1} deg",
+        op.current_speed_mps,
+        op.current_toward_rad.to_degrees(),
+        op.heading_rad.to_degrees()
+    );
+    let _ = writeln!(
+        out,
+        "Plant linearized there (docs/theory.md, Design at the operating point): \
+         M nu_dot = (tau - tau_op) - D nu - K (eta - eta_op)"
+    );
+    for (i, d) in dofs.iter().enumerate() {
+        let row = |m: &nalgebra::DMatrix<f64>| {
+            m.row(i)
+                .iter()
+                .map(|v| format!("{v:>10.3}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        let _ = writeln!(
+            out,
+            "  {:<4} M {:>10.3}   D [{}]   K [{}]   tau_op {:>9.3}",
+            d.name(),
+            design.plant.m[(i, i)],
+            row(&design.plant.d),
+            row(&design.plant.k),
+            design.plant.tau_op[i]
+        );
+    }
+}
+
 pub fn text(config: &Config, design: &Design) -> String {
     let dofs = &config.controller.dofs;
     let n = dofs.len();
@@ -67,18 +107,23 @@ pub fn text(config: &Config, design: &Design) -> String {
         names, design.dt_s, config.controller.rate_hz
     );
     let _ = writeln!(out);
-    let _ = writeln!(
-        out,
-        "Plant (paper eq. 3-4): M = rigid body + added mass, D = linear damping"
-    );
-    for (i, d) in dofs.iter().enumerate() {
-        let _ = writeln!(
-            out,
-            "  {:<4} M {:>12.4}   D {:>10.4}",
-            d.name(),
-            design.plant.m[(i, i)],
-            design.plant.d[(i, i)]
-        );
+    match &design.operating_point {
+        None => {
+            let _ = writeln!(
+                out,
+                "Plant (paper eq. 3-4): M = rigid body + added mass, D = linear damping"
+            );
+            for (i, d) in dofs.iter().enumerate() {
+                let _ = writeln!(
+                    out,
+                    "  {:<4} M {:>12.4}   D {:>10.4}",
+                    d.name(),
+                    design.plant.m[(i, i)],
+                    design.plant.d[(i, i)]
+                );
+            }
+        }
+        Some(op) => operating_point_plant(&mut out, dofs, design, op),
     }
     let _ = writeln!(out);
     let _ = writeln!(

@@ -17,6 +17,7 @@ use nalgebra::DVector;
 
 use crate::config::{Config, ControlMode};
 use crate::daemon::core::{Core, Sender};
+use crate::design::OperatingPoint;
 use crate::link::LinkStats;
 use crate::types::{CommandResult, GcsOut, GcsRequest, Mode, Setpoint};
 
@@ -59,6 +60,7 @@ impl Kind {
                 mass_scale: 1.0,
                 damping_scale: 1.0,
                 calm: false,
+                operating_point: None,
             },
             Kind::Sec42 => Scenario {
                 kind: self,
@@ -71,6 +73,7 @@ impl Kind {
                 mass_scale: 1.0,
                 damping_scale: 1.0,
                 calm: false,
+                operating_point: None,
             },
         }
     }
@@ -124,12 +127,24 @@ pub struct Scenario {
     pub damping_scale: f64,
     /// No disturbance and no sensor noise.
     pub calm: bool,
+    /// Design the controller once at this operating point
+    /// ([`crate::design::for_operating_point`]) instead of in still water.
+    pub operating_point: Option<OperatingPoint>,
 }
 
 impl Scenario {
     /// `sec42-ilqg` style tag.
     pub fn tag(&self) -> String {
         format!("{}-{}", self.kind.name(), mode_name(self.mode))
+    }
+
+    /// The scenario's own operating point: its current and the setpoint heading.
+    pub fn true_operating_point(&self) -> OperatingPoint {
+        OperatingPoint {
+            current_speed_mps: self.current.0,
+            current_toward_rad: self.current.1.to_radians(),
+            heading_rad: self.setpoint[2],
+        }
     }
 }
 
@@ -210,7 +225,8 @@ fn gcs(core: &mut Core, now: Instant, req: GcsRequest, ack: Option<u16>) -> anyh
 pub fn run(base: &Config, s: &Scenario) -> anyhow::Result<Trace> {
     let wall = Instant::now();
     let config = scenario_config(base, s);
-    let mut core = Core::new(config.clone(), &BTreeMap::new())?;
+    let mut core =
+        Core::with_operating_point(config.clone(), &BTreeMap::new(), s.operating_point.as_ref())?;
     let mut sim = holdfast_sitl::Simulator::new(
         &config,
         holdfast_sitl::SimOptions {

@@ -243,13 +243,7 @@ fn setup(config: &Config) -> (Design, usize, usize) {
 
 /// A controller of `config` with `design`'s discrete gains.
 fn controller(config: &Config, design: &Design) -> Controller {
-    let (kx, ke) = design.discrete_gains();
-    let gains = ControlGains {
-        kx,
-        ke,
-        k0: design.extra.k_plain_discrete.clone(),
-    };
-    Controller::new(&config.controller, gains).expect("controller")
+    Controller::new(&config.controller, ControlGains::from_design(design)).expect("controller")
 }
 
 /// The laws as written in the module docs: err_b = T_s^T (x_hat - x_ref) (heading wrapped),

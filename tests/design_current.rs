@@ -12,6 +12,7 @@ fn paper_design() -> Design {
         dofs: vec![Dof::X, Dof::Y, Dof::Yaw],
         m: diag(&[1297.7065280261193, 2588.057634326864, 628.098272355417]),
         d: diag(&[64.88532640130596, 129.4028817163432, 125.6196544710834]),
+        k: DMatrix::zeros(3, 3),
         q: DMatrix::identity(6, 6),
         qe: DMatrix::identity(3, 3) * 0.01,
         r: diag(&[1e-5, 1e-5, 2.777777777777778e-05]),

@@ -54,6 +54,7 @@ fn spec_for(
         dofs: vec![Dof::X, Dof::Y, Dof::Yaw],
         m: mat(get(root, m_path)),
         d: mat(get(root, d_path)),
+        k: nalgebra::DMatrix::zeros(3, 3),
         q: mat(get(des, "weights.Q")),
         qe: mat(get(des, "weights.Qe")),
         r: mat(get(des, "weights.R")),

@@ -17,6 +17,18 @@
 //!    steady state has y = ref exactly; heading wrapped), with the anti-windup rule below;
 //! 4. the caller applies u_k and uses the tau actually applied in the filter's time update.
 //!
+//! # At an operating point
+//! A design at an operating point ([`crate::design::for_operating_point`]) linearizes the
+//! vehicle in a current about the held heading and the steady force tau_op that cancels the
+//! current there; its gains act on deviations from that point. Integral and plain LQG then
+//! output tau = tau_op - Kx err_b - Ke e_b (resp. - K0 err_b): tau_op is a feed-forward in
+//! body axes, so that the loop is exactly the one the design and its predicted RMS are
+//! about (the stiffness of the current acts on psi - psi0 = the heading error, and the
+//! integrator only takes up what the model misses). Without the feed-forward the
+//! integrator would carry tau_op; stored in NED it would turn against the body as the
+//! heading moves, a stiffness the design does not have. PID has no model and no
+//! feed-forward. In still water tau_op = 0.
+//!
 //! # Anti-windup
 //! A DOF counts as saturated when this step's clip hit `tau_max` on it, or the last
 //! allocation reported it saturated. On a saturated DOF the integrator may only shrink: an
@@ -26,7 +38,7 @@
 //! # Bumpless switching
 //! [`Controller::set_mode`] takes effect at the next step, which initialises the new law's
 //! integrator so that its first (clipped) output equals the last output:
-//! integral LQG solves -Ke e = u_prev + Kx err_b; PID sets Ki e = u_prev - P - D per DOF.
+//! integral LQG solves -Ke e = u_prev - tau_op + Kx err_b; PID sets Ki e = u_prev - P - D per DOF.
 //! Plain LQG has no state: its first output jumps by u_lqg - u_prev, at most the distance
 //! between two points of the tau_max box (2 tau_max per DOF). A PID DOF with Ki = 0 (or a
 //! singular Ke) can also jump. Setpoint changes are made bumpless by the reference model
@@ -77,6 +89,22 @@ pub struct ControlGains {
     pub ke: DMatrix<f64>,
     /// Plain LQG gain, n x 2n.
     pub k0: DMatrix<f64>,
+    /// Feed-forward of the model-based laws, body axes (n): the steady force tau_op of a
+    /// design at an operating point, zeros in still water (module docs).
+    pub tau_op: DVector<f64>,
+}
+
+impl ControlGains {
+    /// The discrete integral-LQG and plain-LQG gains of a design and its tau_op.
+    pub fn from_design(design: &crate::design::Design) -> ControlGains {
+        let (kx, ke) = design.discrete_gains();
+        ControlGains {
+            kx,
+            ke,
+            k0: design.extra.k_plain_discrete.clone(),
+            tau_op: design.plant.tau_op.clone(),
+        }
+    }
 }
 
 /// Inputs of one control step. All NED, in the order of `dofs`.
@@ -187,6 +215,8 @@ pub struct Controller {
     lqg: LqgLaw,
     pid: PidLaw,
     tau_max: DVector<f64>,
+    /// Feed-forward of integral and plain LQG, body axes (n).
+    tau_op: DVector<f64>,
     e_ilqg: Integrator,
     e_pid: Integrator,
     last_tau: DVector<f64>,
@@ -199,14 +229,38 @@ pub struct Controller {
 impl Controller {
     /// From the validated config (`dofs`, `mode`, `tau_max`, `pid`) and the design's gains.
     pub fn new(cfg: &config::Controller, gains: ControlGains) -> Result<Controller, ControlError> {
-        Controller::with_parts(
+        let mut c = Controller::with_parts(
             &cfg.dofs,
             cfg.mode,
             &cfg.tau_max,
             IlqgLaw::new(gains.kx, gains.ke)?,
             LqgLaw::new(gains.k0)?,
             PidLaw::new(&cfg.pid.kp, &cfg.pid.ki, &cfg.pid.kd)?,
-        )
+        )?;
+        c.set_feedforward(&gains.tau_op)?;
+        Ok(c)
+    }
+
+    /// Sets the feed-forward tau_op of integral and plain LQG (body axes, n finite values).
+    pub fn set_feedforward(&mut self, tau_op: &DVector<f64>) -> Result<(), ControlError> {
+        let n = self.layout.n();
+        if tau_op.len() != n {
+            return Err(ControlError::Shape {
+                what: "tau_op",
+                expected: (n, 1),
+                got: (tau_op.len(), 1),
+            });
+        }
+        if tau_op.iter().any(|v| !v.is_finite()) {
+            return Err(ControlError::NonFinite("tau_op"));
+        }
+        self.tau_op.copy_from(tau_op);
+        Ok(())
+    }
+
+    /// The feed-forward of integral and plain LQG, body axes.
+    pub fn feedforward(&self) -> &DVector<f64> {
+        &self.tau_op
     }
 
     /// From explicit parts; every law must have n = `dofs.len()`, `tau_max` > 0.
@@ -244,6 +298,7 @@ impl Controller {
             lqg,
             pid,
             tau_max: DVector::from_column_slice(tau_max),
+            tau_op: DVector::zeros(n),
             e_ilqg: Integrator::zeros(n),
             e_pid: Integrator::zeros(n),
             last_tau: DVector::zeros(n),
@@ -353,6 +408,9 @@ impl Controller {
             ControlMode::Lqg => self.lqg.output(&w.err_body, demand),
             ControlMode::Pid => self.pid.output(&w.err_body, &w.e_body, demand),
         }
+        if self.mode != ControlMode::Pid {
+            *demand += &self.tau_op;
+        }
         out.tau_body.copy_from(demand);
         for ((t, clipped), &lim) in out
             .tau_body
@@ -390,7 +448,7 @@ impl Controller {
         let e_body = match self.mode {
             ControlMode::Ilqg => self
                 .ilqg
-                .integral_for_output(&self.last_tau, &w.err_body)
+                .integral_for_output(&(&self.last_tau - &self.tau_op), &w.err_body)
                 .unwrap_or_else(|| DVector::zeros(self.layout.n())),
             ControlMode::Pid => self.pid.integral_for_output(&self.last_tau, &w.err_body),
             ControlMode::Lqg => return,
@@ -482,6 +540,8 @@ mod tests {
             vd: paper::vd(),
             p0: paper::p0(),
             dt_s: paper::DT_S,
+            heading_op_rad: None,
+            tau_op: DVector::zeros(3),
         };
         KalmanFilter::new(m, &DOFS, 6.0).unwrap()
     }

@@ -1,7 +1,7 @@
 //! Config -> the controller design: picks the controlled DOFs' rows of M and D (paper eq. 3)
 //! and the weights of eq. 13 out of the validated configuration, and runs the design core.
 
-use nalgebra::DVector;
+use nalgebra::{DMatrix, DVector};
 
 use super::{Design, DesignError, DesignSpec, design_full};
 use crate::config::Config;
@@ -13,6 +13,7 @@ pub fn spec_for_config(config: &Config) -> DesignSpec {
         dofs: c.dofs.clone(),
         m: config.vehicle.mass_matrix_of(&c.dofs),
         d: config.vehicle.damping_of(&c.dofs),
+        k: DMatrix::zeros(c.dofs.len(), c.dofs.len()),
         q: c.q_matrix(),
         qe: c.qe_matrix(),
         r: c.r_matrix(),

@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use super::DesignError;
 use super::gains::{Dlqe, Dlqr, Lqe, Lqr, dlqe, dlqr, lqe, lqr};
-use super::json::mat;
+use super::json::{mat, vector};
 use super::linalg::symmetrize;
 use super::lyapunov::{LyapunovError, dlyap};
 use crate::config::Dof;
@@ -21,8 +21,11 @@ pub struct DesignSpec {
     pub dofs: Vec<Dof>,
     /// Rigid-body plus added-mass inertia M (n x n, SPD).
     pub m: DMatrix<f64>,
-    /// Linear damping D (n x n, symmetric PSD).
+    /// Linear damping D (n x n): symmetric PSD in still water, any finite matrix at an
+    /// operating point.
     pub d: DMatrix<f64>,
+    /// Stiffness K (n x n, M nu_dot = tau - D nu - K eta): zero in still water.
+    pub k: DMatrix<f64>,
     /// State weight Q on x = [eta; nu] (2n x 2n, PSD).
     pub q: DMatrix<f64>,
     /// Integral weight Qe on e (n x n, PSD).
@@ -44,6 +47,13 @@ pub struct Plant {
     pub m: DMatrix<f64>,
     #[serde(rename = "D", serialize_with = "mat")]
     pub d: DMatrix<f64>,
+    /// Stiffness (zero in still water).
+    #[serde(rename = "K", serialize_with = "mat")]
+    pub k: DMatrix<f64>,
+    /// The steady force the current needs at the operating point, body axes (N, N m; zero in
+    /// still water): u of the model is tau - tau_op.
+    #[serde(serialize_with = "vector")]
+    pub tau_op: DVector<f64>,
     #[serde(rename = "A", serialize_with = "mat")]
     pub a: DMatrix<f64>,
     #[serde(rename = "B", serialize_with = "mat")]
@@ -186,6 +196,8 @@ pub struct Design {
     pub discrete: DiscreteDesign,
     pub predicted: Predicted,
     pub extra: DesignExtra,
+    /// Where the model was linearized; None for the still-water design of eq. 3.
+    pub operating_point: Option<super::OperatingPoint>,
 }
 
 impl Design {
@@ -342,7 +354,7 @@ impl Inputs {
         if !(dt.is_finite() && dt > 0.0) {
             return Err(ModelError::NonPositiveStep { dt_s: dt }.into());
         }
-        let model = LinearModel::new(&spec.m, &spec.d, &spec.disturbance_std)?;
+        let model = LinearModel::with_stiffness(&spec.m, &spec.d, &spec.k, &spec.disturbance_std)?;
         check_std("measurement_std", &spec.measurement_std, n, true)?;
         check_psd("Q", &spec.q, 2 * n).map_err(ModelError::from)?;
         check_psd("Qe", &spec.qe, n).map_err(ModelError::from)?;
@@ -466,6 +478,8 @@ fn assemble(spec: &DesignSpec, inp: Inputs, s: Solved) -> Design {
         plant: Plant {
             m: model.m,
             d: model.d,
+            k: model.k,
+            tau_op: DVector::zeros(n),
             a: model.a,
             b: model.b,
             c: model.c,
@@ -519,5 +533,6 @@ fn assemble(spec: &DesignSpec, inp: Inputs, s: Solved) -> Design {
             predicted_detail: detail,
             sigma_x: s.sx,
         },
+        operating_point: None,
     }
 }

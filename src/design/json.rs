@@ -13,3 +13,8 @@ pub fn mat<S: Serializer>(m: &DMatrix<f64>, s: S) -> Result<S::Ok, S::Error> {
     }
     seq.end()
 }
+
+/// Serializes a vector as an array.
+pub fn vector<S: Serializer>(v: &nalgebra::DVector<f64>, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_seq(v.iter())
+}

@@ -8,6 +8,7 @@
 //! | [`lqr`], [`dlqr`], [`lqe`], [`dlqe`] | regulator and Kalman gains (filters by duality) |
 //! | [`lyap`], [`dlyap`] | Lyapunov equations of stable matrices |
 //! | [`design_full`] | [`DesignSpec`] -> [`Design`] (serializes to the `--json` object) |
+//! | [`for_config`], [`for_operating_point`] | the still-water design, and the one at an [`OperatingPoint`] (a current and a heading) |
 //! | [`step_response`] | setpoint step metrics of the discrete law |
 //!
 //! One path for every vehicle: the solvers take any coupling between DOFs (nalgebra's
@@ -19,7 +20,9 @@ mod full;
 mod gains;
 pub mod json;
 mod linalg;
+pub mod linearize;
 mod lyapunov;
+mod operating_point;
 mod riccati;
 mod step;
 
@@ -36,6 +39,7 @@ pub use full::{
 pub use gains::{Dlqe, Dlqr, Lqe, Lqr, dlqe, dlqr, lqe, lqr};
 pub use linalg::poles_list;
 pub use lyapunov::{LYAPUNOV_RESIDUAL_TOL, LyapunovError, dlyap, lyap};
+pub use operating_point::{OperatingPoint, for_operating_point};
 pub use riccati::{RICCATI_RESIDUAL_TOL, RiccatiError, RiccatiSolution, care, dare};
 pub use step::{StepMetrics, step_response};
 
@@ -67,6 +71,9 @@ pub enum DesignError {
         #[source]
         source: LyapunovError,
     },
+    /// An operating point with a bad value.
+    #[error("operating point: bad {what}: {value}")]
+    OperatingPoint { what: &'static str, value: f64 },
     /// A bad argument to `step_response`.
     #[error("step response: bad {what} = {value}")]
     StepInput { what: &'static str, value: f64 },

@@ -35,7 +35,9 @@ struct Work {
     /// T_s(psi) = blockdiag(T, T) (2n x 2n) and T(psi) (n x n).
     ts: DMatrix<f64>,
     tn: DMatrix<f64>,
-    /// Bd tau, the state in body-aligned coordinates before and after Ad (2n).
+    /// tau - tau_op (n), Bd (tau - tau_op), the state in body-aligned coordinates before and
+    /// after Ad (2n).
+    du: DVector<f64>,
     bu: DVector<f64>,
     xb: DVector<f64>,
     xb_next: DVector<f64>,
@@ -63,6 +65,7 @@ impl Work {
         Work {
             ts: DMatrix::zeros(m, m),
             tn: DMatrix::zeros(n, n),
+            du: DVector::zeros(n),
             bu: DVector::zeros(m),
             xb: DVector::zeros(m),
             xb_next: DVector::zeros(m),
@@ -117,6 +120,19 @@ impl KalmanFilter {
         }
         if !(m.dt_s.is_finite() && m.dt_s > 0.0) {
             return Err(EstimatorError::Invalid("dt_s"));
+        }
+        if m.tau_op.len() != n {
+            return Err(EstimatorError::Shape {
+                what: "tau_op",
+                expected: (n, 1),
+                got: (m.tau_op.len(), 1),
+            });
+        }
+        if m.tau_op.iter().any(|v| !v.is_finite()) {
+            return Err(EstimatorError::Invalid("tau_op"));
+        }
+        if m.heading_op_rad.is_some_and(|h| !h.is_finite()) {
+            return Err(EstimatorError::Invalid("heading_op_rad"));
         }
         if !(gate_sigma.is_finite() && gate_sigma > 0.0) {
             return Err(EstimatorError::Invalid("innovation_gate_sigma"));
@@ -249,7 +265,10 @@ impl KalmanFilter {
         if !(self.is_initialized() && usable) {
             return;
         }
-        self.work.bu.gemv(1.0, &self.m.bd, tau_body, 0.0);
+        let w = &mut self.work;
+        w.du.copy_from(tau_body);
+        w.du -= &self.m.tau_op;
+        w.bu.gemv(1.0, &self.m.bd, &w.du, 0.0);
         for _ in 0..steps {
             self.time_update();
         }
@@ -263,9 +282,22 @@ impl KalmanFilter {
         // body-aligned: x_b = T_s^T x, P_b = T_s^T P T_s
         w.xb.gemv_tr(1.0, &w.ts, &self.x, 0.0);
         w.pb.quadform_with_workspace(&mut w.col, 1.0, &self.p, &w.ts, 0.0);
-        // x_b+ = Ad x_b + Bd tau, P_b+ = Ad P_b Ad^T + Wd
+        // at an operating point Ad acts on the heading deviation (module docs)
+        let heading_shift = match (m.heading_op_rad, self.layout.yaw_index()) {
+            (Some(psi0), Some(iy)) => {
+                let dev = crate::control::wrap_pi(w.xb[iy] - psi0);
+                let shift = w.xb[iy] - dev;
+                w.xb[iy] = dev;
+                Some((iy, shift))
+            }
+            _ => None,
+        };
+        // x_b+ = Ad x_b + Bd (tau - tau_op), P_b+ = Ad P_b Ad^T + Wd
         w.xb_next.copy_from(&w.bu);
         w.xb_next.gemv(1.0, &m.ad, &w.xb, 1.0);
+        if let Some((iy, shift)) = heading_shift {
+            w.xb_next[iy] += shift;
+        }
         w.p_next.copy_from(&m.wd);
         w.p_next
             .quadform_tr_with_workspace(&mut w.col, 1.0, &m.ad, &w.pb, 1.0);

@@ -19,6 +19,15 @@
 //!    Cholesky), x^+ = x^- + K nu, and the Joseph form
 //!    P^+ = (I - K C) P^- (I - K C)^T + K V K^T, which stays symmetric positive definite.
 //!
+//! # At an operating point
+//! A design at an operating point ([`crate::design::for_operating_point`]) is a model in
+//! deviations from it: its Ad has a stiffness column at the heading and its input is
+//! tau - tau_op. The time update then applies Ad to the heading deviation
+//! wrap(psi - psi0) (added back after, so the heading stays continuous) and Bd to
+//! tau - tau_op: a filter that fed the absolute heading to that column would predict a
+//! moment the current does not produce. The positions need no offset (no force depends on
+//! them). For the still-water design tau_op = 0 and no heading offset is applied.
+//!
 //! The controller then computes u_k from x^+, and the tau actually applied (after
 //! saturation) is passed to the next `step`. [`predict`](KalmanFilter::predict) and
 //! [`update`](KalmanFilter::update) are the two halves, without time bookkeeping.
@@ -59,11 +68,17 @@ pub struct KalmanMatrices {
     pub p0: DMatrix<f64>,
     /// Design sample time, s.
     pub dt_s: f64,
+    /// The heading psi0 the model was linearized at (rad), for a design at an operating
+    /// point: Ad then acts on wrap(psi - psi0). None for the still-water model.
+    pub heading_op_rad: Option<f64>,
+    /// The steady force at the operating point, body axes (n; zeros in still water): the
+    /// model's input is tau - tau_op.
+    pub tau_op: DVector<f64>,
 }
 
 impl KalmanMatrices {
-    /// The plant part of a design's discrete model, its noise covariances, and its
-    /// a-priori steady-state covariance as P0.
+    /// The plant part of a design's discrete model, its noise covariances, its
+    /// a-priori steady-state covariance as P0, and its operating point's heading and force.
     pub fn from_design(design: &crate::design::Design) -> KalmanMatrices {
         let (ad, bd) = design.discrete_plant();
         KalmanMatrices {
@@ -74,6 +89,8 @@ impl KalmanMatrices {
             vd: design.discrete.vd.clone(),
             p0: design.extra.s_pred.clone(),
             dt_s: design.dt_s,
+            heading_op_rad: design.operating_point.map(|op| op.heading_rad),
+            tau_op: design.plant.tau_op.clone(),
         }
     }
 }
@@ -213,6 +230,8 @@ mod tests {
             vd: paper::vd(),
             p0,
             dt_s: paper::DT_S,
+            heading_op_rad: None,
+            tau_op: DVector::zeros(3),
         }
     }
 

@@ -53,6 +53,10 @@ pub struct RunArgs {
     /// No disturbance, no sensor noise.
     #[arg(long)]
     pub calm: bool,
+    /// Design the controller once at the scenario's operating point (its current and the
+    /// setpoint heading) instead of in still water.
+    #[arg(long)]
+    pub design_at_current: bool,
     /// Write the trace here as CSV.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
@@ -95,6 +99,9 @@ fn run(a: RunArgs) -> anyhow::Result<()> {
     s.mass_scale = a.mass_scale;
     s.damping_scale = a.damping_scale;
     s.calm = a.calm;
+    if a.design_at_current {
+        s.operating_point = Some(s.true_operating_point());
+    }
     let trace = scenario::run(&config, &s)?;
     if let Some(p) = &a.csv {
         std::fs::write(p, scenario::csv(&trace))

@@ -32,7 +32,7 @@ use crate::config::{Config, ControlMode, Dof};
 use crate::control::{
     ControlError, ControlGains, ControlOutput, Controller, RefState, ReferenceModel,
 };
-use crate::design::Design;
+use crate::design::OperatingPoint;
 use crate::estimator::{EstimatorError, KalmanFilter, KalmanMatrices, Measurement};
 use crate::mission::{Mission, MissionConfig, MissionOutput};
 use crate::params::{ParamTable, Proposal};
@@ -198,21 +198,21 @@ fn healthy_allocator(
     Ok((a, insufficient))
 }
 
-/// The control gains of a design: discrete integral LQG and plain LQG.
-fn control_gains(design: &Design) -> ControlGains {
-    let (kx, ke) = design.discrete_gains();
-    ControlGains {
-        kx,
-        ke,
-        k0: design.extra.k_plain_discrete.clone(),
-    }
-}
-
 impl Core {
     /// Builds the core from a validated config and the parameter values saved earlier (they
     /// override the file's; a saved value that is unknown or invalid is an error naming it),
     /// and runs the controller design for the result.
     pub fn new(config: Config, saved: &BTreeMap<String, f64>) -> Result<Core, CoreError> {
+        Core::with_operating_point(config, saved, None)
+    }
+
+    /// [`Core::new`] with the design made at `op` (a current and a heading,
+    /// [`crate::design::for_operating_point`]) instead of in still water when `op` is given.
+    pub fn with_operating_point(
+        config: Config,
+        saved: &BTreeMap<String, f64>,
+        op: Option<&OperatingPoint>,
+    ) -> Result<Core, CoreError> {
         let mut params = ParamTable::new(&config);
         params
             .load_overrides(saved)
@@ -221,7 +221,10 @@ impl Core {
                 reason: e.to_string(),
             })?;
         let config = params.config().clone();
-        let design = crate::design::for_config(&config)?;
+        let design = match op {
+            Some(op) => crate::design::for_operating_point(&config, op)?,
+            None => crate::design::for_config(&config)?,
+        };
         let dofs = config.controller.dofs.clone();
         let n = dofs.len();
         let filter = KalmanFilter::new(
@@ -229,7 +232,7 @@ impl Core {
             &dofs,
             config.estimator.innovation_gate_sigma,
         )?;
-        let gains = control_gains(&design);
+        let gains = ControlGains::from_design(&design);
         let controller = Controller::new(&config.controller, gains.clone())?;
         let reference = ReferenceModel::new(&config.controller.reference, &dofs)?;
         let (allocator, thrusters_insufficient) = healthy_allocator(&config, &dofs)?;

@@ -3,8 +3,8 @@
 
 use std::collections::BTreeMap;
 
-use super::{Core, Outputs, Route, control_gains, healthy_allocator};
-use crate::control::{Controller, ReferenceModel};
+use super::{Core, Outputs, Route, healthy_allocator};
+use crate::control::{ControlGains, Controller, ReferenceModel};
 use crate::design::{Design, DesignError};
 use crate::estimator::KalmanMatrices;
 use crate::params::{Effect, ParamTable, Proposal};
@@ -142,7 +142,7 @@ impl Core {
         match result {
             Ok(design) => {
                 let old_rms = self.predicted_rms.0;
-                let gains = control_gains(&design);
+                let gains = ControlGains::from_design(&design);
                 let swap = (|| -> Result<(), String> {
                     self.filter
                         .replace_matrices(KalmanMatrices::from_design(&design))
