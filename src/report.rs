@@ -103,8 +103,15 @@ pub fn text(config: &Config, design: &Design) -> String {
     );
     let _ = writeln!(
         out,
-        "  controlled DOFs {:?}, dt {} s ({} Hz), law u = -K [x - x_ref; e], e = int(setpoint - y)",
-        names, design.dt_s, config.controller.rate_hz
+        "  controlled DOFs {:?}, dt {} s ({} Hz), law u = {}-K [x - x_ref; e], e = int(setpoint - y)",
+        names,
+        design.dt_s,
+        config.controller.rate_hz,
+        if design.operating_point.is_some() {
+            "tau_op "
+        } else {
+            ""
+        }
     );
     let _ = writeln!(out);
     match &design.operating_point {

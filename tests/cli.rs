@@ -37,11 +37,18 @@ fn design_json_has_exactly_the_documented_keys_and_the_reference_gain() {
         "continuous",
         "discrete",
         "predicted",
+        "extra",
+        "operating_point",
     ] {
         assert!(obj.contains_key(key), "missing top-level key {key}");
     }
+    assert_eq!(obj.len(), 8, "top-level keys: {:?}", obj.keys());
+    assert!(
+        v["operating_point"].is_null(),
+        "still water has no operating point"
+    );
     for (section, keys) in [
-        ("plant", &["M", "D", "A", "B", "C", "Bw"][..]),
+        ("plant", &["M", "D", "K", "tau_op", "A", "B", "C", "Bw"][..]),
         ("weights", &["Q", "Qe", "R", "W", "V"][..]),
         (
             "continuous",
@@ -91,6 +98,51 @@ fn design_json_has_exactly_the_documented_keys_and_the_reference_gain() {
     // Matrices are arrays of rows: K is 3 x 9.
     assert_eq!(v["continuous"]["K"].as_array().map(|r| r.len()), Some(3));
     assert_eq!(v["continuous"]["K"][0].as_array().map(|r| r.len()), Some(9));
+}
+
+#[test]
+fn design_at_an_operating_point_reports_it_and_refuses_bad_values() {
+    let (code, out, err) = holdfast(&[
+        "design",
+        "--json",
+        "--current",
+        "0.5",
+        "--current-dir",
+        "180",
+        "--heading",
+        "0",
+    ]);
+    assert_eq!(code, 0, "stderr: {err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("json");
+    let op = &v["operating_point"];
+    assert_eq!(op["current_speed_mps"].as_f64(), Some(0.5));
+    let toward = op["current_toward_rad"].as_f64().expect("direction");
+    assert!((toward - std::f64::consts::PI).abs() < 1e-12, "{toward}");
+    assert_eq!(op["heading_rad"].as_f64(), Some(0.0));
+    // A head current: the Munk spring (Y_vdot - X_udot) U^2 = -322.6 N m/rad in K's yaw
+    // column, and tau_op pushes forward against the drag.
+    let k_yaw = v["plant"]["K"][2][2].as_f64().expect("K");
+    assert!((k_yaw + 322.6).abs() < 0.1, "K yaw = {k_yaw}");
+    assert!(v["plant"]["tau_op"][0].as_f64().expect("tau_op") > 50.0);
+    let rms = v["predicted"]["rms_heading_rad"].as_f64().expect("rms");
+    assert!(rms > 0.0 && rms < 0.1, "predicted heading RMS {rms}");
+    let (code, out, _) = holdfast(&["design", "--current", "0.5", "--current-dir", "16"]);
+    assert_eq!(code, 0);
+    assert!(
+        out.contains("Operating point: current 0.500 m/s toward 16.0 deg"),
+        "{out}"
+    );
+    for bad in ["-0.5", "nan", "inf"] {
+        let (code, _, err) = holdfast(&["design", "--current", bad]);
+        assert_eq!(code, 2, "--current {bad}");
+        assert!(
+            err.contains("--current must be a finite speed"),
+            "{bad}: {err}"
+        );
+    }
+    let (code, _, err) = holdfast(&["design", "--current", "0.5", "--heading", "nan"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("--heading"), "{err}");
 }
 
 #[test]

@@ -329,10 +329,15 @@ fn design_serializes_to_the_interface_keys() {
             "continuous",
             "discrete",
             "predicted",
-            "extra"
+            "extra",
+            "operating_point"
         ])
     );
-    assert_eq!(keys(&v["plant"]), sorted(&["M", "D", "A", "B", "C", "Bw"]));
+    assert!(v["operating_point"].is_null());
+    assert_eq!(
+        keys(&v["plant"]),
+        sorted(&["M", "D", "K", "tau_op", "A", "B", "C", "Bw"])
+    );
     assert_eq!(keys(&v["weights"]), sorted(&["Q", "Qe", "R", "W", "V"]));
     assert_eq!(
         keys(&v["continuous"]),

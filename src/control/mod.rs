@@ -844,6 +844,63 @@ mod tests {
         );
     }
 
+    /// Designs at two operating points (a 0.5 m/s current toward 180 and toward 16 deg).
+    fn op_gains(toward_deg: f64) -> (config::Config, ControlGains) {
+        let cfg = config::Config::builtin_default().unwrap();
+        let op = crate::design::OperatingPoint {
+            current_speed_mps: 0.5,
+            current_toward_rad: toward_deg.to_radians(),
+            heading_rad: 0.0,
+        };
+        let d = crate::design::for_operating_point(&cfg, &op).unwrap();
+        (cfg, ControlGains::from_design(&d))
+    }
+
+    #[test]
+    fn feedforward_is_the_output_at_the_operating_point_and_switching_stays_bumpless() {
+        let (cfg, a) = op_gains(180.0);
+        let (_, b) = op_gains(16.0);
+        assert!(
+            (&a.tau_op - &b.tau_op).amax() > 10.0,
+            "the points must differ"
+        );
+        let r = RefState::hold(DVector::zeros(3));
+        let input = |x| ControlInput {
+            x_hat_ned: x,
+            y_ned: None,
+            reference: &r,
+            heading_rad: 0.0,
+            saturated: &[],
+            dt_s: 0.02,
+        };
+        // At the operating point with e = 0 both model-based laws output tau_op.
+        let at_rest = DVector::zeros(6);
+        for mode in [ControlMode::Ilqg, ControlMode::Lqg] {
+            let mut c = Controller::new(&cfg.controller, a.clone()).unwrap();
+            c.set_mode(mode);
+            c.reset();
+            let u = c.step(&input(&at_rest)).unwrap().tau_body;
+            assert!(
+                (&u - &a.tau_op).amax() < 1e-9,
+                "{mode:?}: {u} vs {}",
+                a.tau_op
+            );
+        }
+        // Off the point, a re-design at another point continues from the last output.
+        let mut c = Controller::new(&cfg.controller, a).unwrap();
+        c.reset();
+        let x = v(&[0.2, -0.1, 0.05, 0.01, 0.0, -0.002]);
+        for _ in 0..20 {
+            c.step(&input(&x)).unwrap();
+        }
+        let last = c.last_tau_body().clone();
+        let mut next = Controller::new(&cfg.controller, b.clone()).unwrap();
+        next.adopt(&c);
+        let u = next.step(&input(&x)).unwrap().tau_body;
+        assert!((&u - &last).amax() < 1e-6, "jump: {u} vs {last}");
+        assert_eq!(next.feedforward(), &b.tau_op);
+    }
+
     #[test]
     fn integrator_only_shrinks_on_a_saturated_dof() {
         let layout = DofLayout::new(&DOFS).unwrap();

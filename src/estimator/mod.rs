@@ -443,4 +443,44 @@ mod tests {
         let k = kf.gain(Some(&big)).unwrap();
         assert!(k[(0, 0)] < 0.1 * paper::L_POS[0]);
     }
+
+    /// At an operating point the filter predicts with psi - psi0 and tau - tau_op: a vehicle
+    /// at rest there at any multiple of 2 pi stays at rest, while the same model fed the
+    /// absolute heading would turn it.
+    #[test]
+    fn operating_point_prediction_sees_the_heading_deviation_and_the_force_deviation() {
+        let cfg = crate::config::Config::builtin_default().unwrap();
+        let psi0 = 2.5;
+        let op = crate::design::OperatingPoint {
+            current_speed_mps: 0.5,
+            current_toward_rad: psi0 + std::f64::consts::PI,
+            heading_rad: psi0,
+        };
+        let design = crate::design::for_operating_point(&cfg, &op).unwrap();
+        let m = KalmanMatrices::from_design(&design);
+        assert_eq!(m.heading_op_rad, Some(psi0));
+        let tau_op = m.tau_op.clone();
+        let mut absolute = m.clone();
+        absolute.heading_op_rad = None;
+        absolute.tau_op = DVector::zeros(3);
+        for turns in [0.0, 1.0, -2.0] {
+            let psi = psi0 + turns * std::f64::consts::TAU;
+            let mut f = KalmanFilter::new(m.clone(), &DOFS, 6.0).unwrap();
+            f.initialize(0, &DVector::from_vec(vec![1.0, -2.0, psi]));
+            f.predict(&tau_op, 50);
+            let x = f.state_ned();
+            assert!(x.rows(3, 3).amax() < 1e-12, "{turns} turns: velocity {x}");
+            assert!((crate::control::wrap_pi(x[2] - psi0)).abs() < 1e-12);
+            let mut g = KalmanFilter::new(absolute.clone(), &DOFS, 6.0).unwrap();
+            g.initialize(0, &DVector::from_vec(vec![1.0, -2.0, psi]));
+            g.predict(&tau_op, 50);
+            assert!(
+                g.state_ned()[5].abs() > 1e-3,
+                "the absolute heading must show"
+            );
+        }
+        let mut bad = m;
+        bad.tau_op = DVector::zeros(2);
+        assert!(KalmanFilter::new(bad, &DOFS, 6.0).is_err());
+    }
 }
