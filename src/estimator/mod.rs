@@ -19,6 +19,15 @@
 //!    Cholesky), x^+ = x^- + K nu, and the Joseph form
 //!    P^+ = (I - K C) P^- (I - K C)^T + K V K^T, which stays symmetric positive definite.
 //!
+//! # At an operating point
+//! A design at an operating point ([`crate::design::for_operating_point`]) is a model in
+//! deviations from it: its Ad has a stiffness column at the heading and its input is
+//! tau - tau_op. The time update then applies Ad to the heading deviation
+//! wrap(psi - psi0) (added back after, so the heading stays continuous) and Bd to
+//! tau - tau_op: a filter that fed the absolute heading to that column would predict a
+//! moment the current does not produce. The positions need no offset (no force depends on
+//! them). For the still-water design tau_op = 0 and no heading offset is applied.
+//!
 //! The controller then computes u_k from x^+, and the tau actually applied (after
 //! saturation) is passed to the next `step`. [`predict`](KalmanFilter::predict) and
 //! [`update`](KalmanFilter::update) are the two halves, without time bookkeeping.
@@ -59,11 +68,17 @@ pub struct KalmanMatrices {
     pub p0: DMatrix<f64>,
     /// Design sample time, s.
     pub dt_s: f64,
+    /// The heading psi0 the model was linearized at (rad), for a design at an operating
+    /// point: Ad then acts on wrap(psi - psi0). None for the still-water model.
+    pub heading_op_rad: Option<f64>,
+    /// The steady force at the operating point, body axes (n; zeros in still water): the
+    /// model's input is tau - tau_op.
+    pub tau_op: DVector<f64>,
 }
 
 impl KalmanMatrices {
-    /// The plant part of a design's discrete model, its noise covariances, and its
-    /// a-priori steady-state covariance as P0.
+    /// The plant part of a design's discrete model, its noise covariances, its
+    /// a-priori steady-state covariance as P0, and its operating point's heading and force.
     pub fn from_design(design: &crate::design::Design) -> KalmanMatrices {
         let (ad, bd) = design.discrete_plant();
         KalmanMatrices {
@@ -74,6 +89,8 @@ impl KalmanMatrices {
             vd: design.discrete.vd.clone(),
             p0: design.extra.s_pred.clone(),
             dt_s: design.dt_s,
+            heading_op_rad: design.operating_point.map(|op| op.heading_rad),
+            tau_op: design.plant.tau_op.clone(),
         }
     }
 }
@@ -213,6 +230,8 @@ mod tests {
             vd: paper::vd(),
             p0,
             dt_s: paper::DT_S,
+            heading_op_rad: None,
+            tau_op: DVector::zeros(3),
         }
     }
 
@@ -423,5 +442,45 @@ mod tests {
         let big = DVector::from_vec(vec![1.0, 1.0, 1.0]);
         let k = kf.gain(Some(&big)).unwrap();
         assert!(k[(0, 0)] < 0.1 * paper::L_POS[0]);
+    }
+
+    /// At an operating point the filter predicts with psi - psi0 and tau - tau_op: a vehicle
+    /// at rest there at any multiple of 2 pi stays at rest, while the same model fed the
+    /// absolute heading would turn it.
+    #[test]
+    fn operating_point_prediction_sees_the_heading_deviation_and_the_force_deviation() {
+        let cfg = crate::config::Config::builtin_default().unwrap();
+        let psi0 = 2.5;
+        let op = crate::design::OperatingPoint {
+            current_speed_mps: 0.5,
+            current_toward_rad: psi0 + std::f64::consts::PI,
+            heading_rad: psi0,
+        };
+        let design = crate::design::for_operating_point(&cfg, &op).unwrap();
+        let m = KalmanMatrices::from_design(&design);
+        assert_eq!(m.heading_op_rad, Some(psi0));
+        let tau_op = m.tau_op.clone();
+        let mut absolute = m.clone();
+        absolute.heading_op_rad = None;
+        absolute.tau_op = DVector::zeros(3);
+        for turns in [0.0, 1.0, -2.0] {
+            let psi = psi0 + turns * std::f64::consts::TAU;
+            let mut f = KalmanFilter::new(m.clone(), &DOFS, 6.0).unwrap();
+            f.initialize(0, &DVector::from_vec(vec![1.0, -2.0, psi]));
+            f.predict(&tau_op, 50);
+            let x = f.state_ned();
+            assert!(x.rows(3, 3).amax() < 1e-12, "{turns} turns: velocity {x}");
+            assert!((crate::control::wrap_pi(x[2] - psi0)).abs() < 1e-12);
+            let mut g = KalmanFilter::new(absolute.clone(), &DOFS, 6.0).unwrap();
+            g.initialize(0, &DVector::from_vec(vec![1.0, -2.0, psi]));
+            g.predict(&tau_op, 50);
+            assert!(
+                g.state_ned()[5].abs() > 1e-3,
+                "the absolute heading must show"
+            );
+        }
+        let mut bad = m;
+        bad.tau_op = DVector::zeros(2);
+        assert!(KalmanFilter::new(bad, &DOFS, 6.0).is_err());
     }
 }
