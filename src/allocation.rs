@@ -15,12 +15,15 @@
 //! # Saturation
 //! The DOFs split into independent groups: DOFs that share no healthy thruster (the BlueROV2
 //! Heavy's {z} on the vertical thrusters and {x, y, yaw} on the horizontal ones). Within a
-//! group, if any thruster would exceed its (asymmetric) limit, the group's whole force vector
-//! is scaled down by the largest ratio, so the group's achieved τ is `scale · τ`: the same
-//! direction, shorter. Every DOF of that group with a non-zero demand is flagged saturated
-//! (ArduPilot AC_PID limit flags, PX4 unallocated torque). A surge demand beyond capacity
-//! therefore does not cost depth hold. With one group (the paper AUV) this is plain
-//! direction-preserving scaling of the whole demand.
+//! group, if any thruster would exceed its (asymmetric) limit, the heading comes first: the
+//! yaw moment is met in full and the force of the group's other DOFs is scaled down (the same
+//! direction, shorter) until every thruster is within its limit; if the yaw moment alone is
+//! beyond them it is shortened to their limit and the others get nothing. A group without yaw
+//! has its whole force vector scaled down by the largest ratio. Every DOF left short is
+//! flagged saturated (ArduPilot AC_PID limit flags, PX4 unallocated torque). A surge demand
+//! beyond capacity therefore costs neither depth hold nor heading: a vehicle swung off its
+//! heading in a current meets a larger Munk moment and a broader side, and with a dead
+//! thruster that load took the remaining three past their limits for good.
 //!
 //! Not done: using the null space to reach a larger scale before shrinking (an LP), thruster
 //! deadband compensation, and the moments the horizontal thrusters put into uncontrolled
@@ -78,7 +81,7 @@ pub struct Allocation {
     pub commands: Vec<f64>,
     /// Per controlled DOF (in `dofs` order): the demand was not met in full.
     pub saturated_dofs: Vec<bool>,
-    /// Smallest scale applied to any group, in [0, 1]; 1 = demand met in full.
+    /// Smallest scale applied to any DOF's demand, in [0, 1]; 1 = demand met in full.
     pub scale: f64,
     /// τ the forces produce on the controlled DOFs, N or N m (T f).
     pub achieved_tau: DVector<f64>,
@@ -93,6 +96,9 @@ struct Group {
     thrusters: Vec<usize>,
     /// Weighted pseudo-inverse of this block, thrusters.len() x dofs.len().
     pinv: DMatrix<f64>,
+    /// Index in `dofs` of yaw when the group holds it with other DOFs: met first when the
+    /// group saturates ([`Allocator::heading_first`]).
+    heading: Option<usize>,
 }
 
 /// Weighted pseudo-inverse allocator over the healthy thrusters.
@@ -251,22 +257,25 @@ impl Allocator {
                 forces[th] = f;
                 ratio_unit = ratio_unit.max(self.load_ratio(th, f));
             }
-            // The largest thruster load decides: shrink the whole group's force vector so
-            // that it sits on its limit (same direction, shorter). ratio_unit > 0 because
-            // T f_unit = tau / k != 0.
-            let (factor, scale) = if k * ratio_unit > 1.0 && ratio_unit > 0.0 {
-                (1.0 / ratio_unit, 1.0 / (k * ratio_unit))
+            let scale = if k * ratio_unit <= 1.0 || ratio_unit <= 0.0 {
+                for &th in &g.thrusters {
+                    forces[th] *= k;
+                }
+                1.0
+            } else if let Some(p) = g.heading.filter(|&p| unit[p] != 0.0) {
+                self.heading_first(g, p, &unit, k, forces, saturated, tau)
             } else {
-                (k, 1.0)
-            };
-            for &th in &g.thrusters {
-                forces[th] *= factor;
-            }
-            if scale < 1.0 {
+                // The largest thruster load decides: shrink the whole group's force vector
+                // so that it sits on its limit (same direction, shorter). ratio_unit > 0
+                // because T f_unit = tau / k != 0.
+                for &th in &g.thrusters {
+                    forces[th] /= ratio_unit;
+                }
                 for &d in &g.dofs {
                     saturated[d] = tau[d] != 0.0;
                 }
-            }
+                1.0 / (k * ratio_unit)
+            };
             scale_min = scale_min.min(scale);
         }
         // Commands clamped to [-1, 1] (only round-off is clipped), forces from the commands.
@@ -278,6 +287,74 @@ impl Allocator {
         let forces = DVectorView::from_slice(&out.forces_n, m);
         out.achieved_tau.gemv(1.0, &self.t, &forces, 0.0);
         out.scale = scale_min;
+    }
+
+    /// Saturation of a group that holds the heading: the yaw moment is met first and the
+    /// other DOFs' force (same direction) is shortened to what the thrusters have left. A
+    /// vehicle that cannot keep its heading in a current turns off it, and the Munk moment and
+    /// the broader side then ask more of thrusters that are already at their limit: with a
+    /// dead thruster the three left saturate, a whole-vector scale cut the yaw moment with
+    /// the rest and the vehicle was swept off station. If the yaw demand alone is beyond the
+    /// thrusters, it is shortened to their limit and the other DOFs get nothing. `f_unit`
+    /// (in `forces`) is the group's answer to `unit` = tau / k; returns the smallest scale.
+    #[allow(clippy::too_many_arguments)]
+    fn heading_first(
+        &self,
+        g: &Group,
+        p: usize,
+        unit: &DVectorView<f64>,
+        k: f64,
+        forces: &mut [f64],
+        saturated: &mut [bool],
+        tau: &[f64],
+    ) -> f64 {
+        let heading_force = |a: usize| g.pinv[(a, p)] * unit[p];
+        let ratio_h = g.thrusters.iter().enumerate().fold(0.0f64, |m, (a, &th)| {
+            m.max(self.load_ratio(th, heading_force(a)))
+        });
+        for (b, &d) in g.dofs.iter().enumerate() {
+            saturated[d] = b != p && tau[d] != 0.0;
+        }
+        if k * ratio_h >= 1.0 {
+            saturated[g.dofs[p]] = true;
+            for (a, &th) in g.thrusters.iter().enumerate() {
+                forces[th] = heading_force(a) / ratio_h;
+            }
+            return 0.0;
+        }
+        // The largest s in [0, 1] with f_h + s f_r within every limit (in units of k: a huge
+        // demand cannot overflow); s = 0 is within them because k ratio_h < 1.
+        let mut s: f64 = 1.0;
+        for (a, &th) in g.thrusters.iter().enumerate() {
+            let fh = heading_force(a);
+            let fr = forces[th] - fh;
+            let room = if fr > 0.0 {
+                self.max_forward_n[th] / k - fh
+            } else {
+                -self.max_reverse_n[th] / k - fh
+            };
+            if fr != 0.0 {
+                s = s.min((room / fr).max(0.0));
+            }
+        }
+        for (a, &th) in g.thrusters.iter().enumerate() {
+            let fh = heading_force(a);
+            forces[th] = k * (fh + s * (forces[th] - fh));
+        }
+        s
+    }
+
+    /// The most loaded healthy thruster's share of its limit when τ is answered in full
+    /// (> 1: τ is beyond the thrusters), from the weighted pseudo-inverse before saturation.
+    pub fn peak_load(&self, tau: &DVector<f64>) -> f64 {
+        let p = self.pseudo_inverse();
+        if tau.len() != p.ncols() {
+            return f64::NAN;
+        }
+        let f = p * tau;
+        f.iter()
+            .enumerate()
+            .fold(0.0f64, |m, (i, &fi)| m.max(self.load_ratio(i, fi)))
     }
 
     /// The limit that applies to a force of this sign, N.
@@ -331,10 +408,14 @@ impl Allocator {
                 .filter(|&th| healthy[th] && dofs.iter().any(|&d| acts(d, th)))
                 .collect();
             let pinv = self.group_pinv(&dofs, &thrusters, healthy)?;
+            let heading = (dofs.len() > 1)
+                .then(|| dofs.iter().position(|&d| self.dofs[d] == Dof::Yaw))
+                .flatten();
             groups.push(Group {
                 dofs,
                 thrusters,
                 pinv,
+                heading,
             });
         }
         Ok(groups)
@@ -493,9 +574,66 @@ mod tests {
         let tau = v(&[400.0, -300.0, 500.0]);
         let out = a.allocate(&tau);
         assert!(out.scale < 1.0);
-        assert_eq!(out.saturated_dofs, vec![true, true, true]);
-        assert!(parallel_residual(&out.achieved_tau, &tau) < 1e-9);
+        assert_eq!(out.saturated_dofs, vec![true, true, false]);
+        assert!(
+            (out.achieved_tau[2] - 500.0).abs() < 1e-9,
+            "{}",
+            out.achieved_tau
+        );
+        let xy = |t: &DVector<f64>| v(&[t[0], t[1]]);
+        assert!(parallel_residual(&xy(&out.achieved_tau), &xy(&tau)) < 1e-9);
         assert!(out.commands.iter().any(|u| (u.abs() - 1.0).abs() < 1e-12));
+        // The yaw moment alone beyond the 687 N m the four thrusters have: at their limit,
+        // nothing left for surge and sway.
+        let out = a.allocate(&v(&[100.0, 100.0, 1000.0]));
+        assert_eq!(out.saturated_dofs, vec![true, true, true]);
+        assert_eq!(out.scale, 0.0);
+        assert!(out.achieved_tau[0].abs() < 1e-9 && out.achieved_tau[1].abs() < 1e-9);
+        assert!(
+            (out.achieved_tau[2] - 687.3).abs() < 0.1,
+            "{}",
+            out.achieved_tau
+        );
+    }
+
+    /// Three thrusters left (front-port dead) and the hold of a 0.5 m/s current at 45 deg
+    /// with the position error of a transient on top: over their limits. The yaw moment is
+    /// met in full, surge and sway are shortened along their own direction, and one thruster
+    /// sits on its limit.
+    #[test]
+    fn a_saturated_demand_keeps_the_yaw_moment_first() {
+        let mut a = allocator(&paper());
+        a.set_healthy(&[true, false, true, true])
+            .expect("three span x, y, yaw");
+        let tau = v(&[-115.0, -300.0, 100.0]);
+        assert!(a.peak_load(&tau) > 1.0);
+        let out = a.allocate(&tau);
+        assert!(out.scale > 0.0 && out.scale < 1.0, "scale {}", out.scale);
+        assert_eq!(out.saturated_dofs, vec![true, true, false]);
+        assert!(
+            (out.achieved_tau[2] - 100.0).abs() < 1e-9,
+            "{}",
+            out.achieved_tau
+        );
+        assert_close(
+            &v(&[out.achieved_tau[0], out.achieved_tau[1]]),
+            &(v(&[-115.0, -300.0]) * out.scale),
+            1e-9,
+        );
+        assert_eq!(out.commands[1], 0.0);
+        let peak = out.commands.iter().fold(0.0f64, |m, u| m.max(u.abs()));
+        assert!((peak - 1.0).abs() < 1e-12, "{:?}", out.commands);
+    }
+
+    /// `peak_load` is the most loaded thruster's share of its limit before saturation: 1 at
+    /// the single-axis capacity, proportional to the demand.
+    #[test]
+    fn peak_load_is_the_unsaturated_load_of_the_most_loaded_thruster() {
+        let a = allocator(&paper());
+        let cap_x = 4.0 * 180.0 * std::f64::consts::FRAC_1_SQRT_2;
+        assert!((a.peak_load(&v(&[cap_x, 0.0, 0.0])) - 1.0).abs() < 1e-12);
+        assert!((a.peak_load(&v(&[0.0, -2.0 * cap_x, 0.0])) - 2.0).abs() < 1e-12);
+        assert!(a.peak_load(&v(&[1.0, 2.0])).is_nan());
     }
 
     #[test]
@@ -724,17 +862,26 @@ mod tests {
             assert_close(&out.achieved_tau, tau, scale_tol);
             assert!(out.saturated_dofs.iter().all(|s| !s));
         } else {
-            assert!(out.scale > 0.0 && out.scale < 1.0);
+            assert!(out.scale >= 0.0 && out.scale < 1.0);
             assert!(out.commands.iter().any(|u| (u.abs() - 1.0).abs() < 1e-9));
-            if one_group {
-                assert_close(&out.achieved_tau, &(tau * out.scale), scale_tol);
-                assert!(parallel_residual(&out.achieved_tau, tau) <= scale_tol);
+            let yaw = a.dofs().iter().position(|d| *d == Dof::Yaw);
+            if one_group && let Some(p) = yaw {
+                // Heading first: surge and sway are scaled by `scale` along their own
+                // direction; yaw is met unless it alone is beyond the thrusters.
+                for i in (0..tau.len()).filter(|&i| i != p) {
+                    let want = tau[i] * out.scale;
+                    assert!((out.achieved_tau[i] - want).abs() <= scale_tol, "DOF {i}");
+                }
+                if out.saturated_dofs[p] {
+                    assert_eq!(out.scale, 0.0, "yaw short only when it alone is beyond");
+                }
             }
             for (i, s) in out.saturated_dofs.iter().enumerate() {
                 if *s {
                     assert!(tau[i] != 0.0);
                     assert!(out.achieved_tau[i].abs() < tau[i].abs());
-                    assert!(out.achieved_tau[i] * tau[i] > 0.0, "same sign");
+                    let along = out.achieved_tau[i] * tau[i].signum();
+                    assert!(along >= -scale_tol, "same sign or none: {along}");
                 } else {
                     assert!((out.achieved_tau[i] - tau[i]).abs() <= scale_tol);
                 }

@@ -385,40 +385,101 @@ fn gcs_link_loss_in_manual_keeps_station_by_default() {
     assert!(s.text("GCS lost"), "{:?}", s.gcs.statustexts);
 }
 
+/// Station-keeping figures of one run with thruster 2 dying at 10 s in `current` (m/s,
+/// deg toward), told (PARAM_SET THR2_HEALTHY 0) at simulated time `tell_at_s` (0: right
+/// after arming) or never, over [`from_s`, `d`]: (RMS radial m, max radial m, RMS heading rad).
+fn fly_dead_thruster(
+    tag: &str,
+    tell_at_s: Option<f64>,
+    current: (f64, f64),
+    from_s: f64,
+    d: f64,
+) -> (f64, f64, f64) {
+    // The station only listens after the setpoint: no GCS link-loss action in a long run.
+    let edits = [
+        ("dead_thruster = 0", "dead_thruster = 2"),
+        ("dead_at_s = 0.0", "dead_at_s = 10.0"),
+        ("gcs_timeout_s = 5.0", "gcs_timeout_s = 0.0"),
+    ];
+    let tag = format!(
+        "{tag}{}",
+        if tell_at_s.is_some() {
+            "told"
+        } else {
+            "untold"
+        }
+    );
+    let mut s = start(&tag, &edits, d, Some(current));
+    s.hold_origin();
+    if let Some(at_s) = tell_at_s {
+        let deadline = Instant::now() + Duration::from_secs_f64(at_s / SPEED + 10.0);
+        while f64::from(s.gcs.last_time_boot_ms) < at_s * 1000.0 {
+            assert!(
+                Instant::now() < deadline,
+                "vehicle time did not reach {at_s} s"
+            );
+            s.pump(Duration::from_millis(10));
+        }
+        assert_eq!(s.gcs.param_set("THR2_HEALTHY", 0.0), 0.0);
+        s.wait_text("allocating over 3", Duration::from_secs(3));
+    }
+    s.finish(d);
+    assert!(s.modes.iter().all(|&m| m != SURFACE), "no failsafe");
+    let rows = s.rows();
+    let (_, rms, max) = offset_stats(&rows, 0.0, 0.0, from_s, d);
+    let steady: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.t_s >= from_s && r.t_s <= d)
+        .map(|r| r.yaw_rad.sin().atan2(r.yaw_rad.cos()))
+        .collect();
+    let heading = (steady.iter().map(|y| y * y).sum::<f64>() / steady.len() as f64).sqrt();
+    (rms, max, heading)
+}
+
 /// Thruster 2 dies at 10 s in a 0.2 m/s current. Told (PARAM_SET THR2_HEALTHY 0), the
 /// allocator redistributes over the other three and the station is kept; untold, the
 /// daemon keeps commanding the dead one and holds worse.
 #[test]
 fn a_dead_thruster_told_to_the_daemon_is_allocated_around() {
     let d = 60.0;
-    let edits = [
-        ("dead_thruster = 0", "dead_thruster = 2"),
-        ("dead_at_s = 0.0", "dead_at_s = 10.0"),
-    ];
-    let fly = |tell: bool| {
-        let mut s = start(
-            if tell { "deadtold" } else { "deaduntold" },
-            &edits,
-            d,
-            Some((0.2, 45.0)),
-        );
-        s.hold_origin();
-        if tell {
-            assert_eq!(s.gcs.param_set("THR2_HEALTHY", 0.0), 0.0);
-            s.wait_text("allocating over 3", Duration::from_secs(3));
-        }
-        s.finish(d);
-        assert!(s.modes.iter().all(|&m| m != SURFACE), "no failsafe");
-        let rows = s.rows();
-        offset_stats(&rows, 0.0, 0.0, 15.0, d)
-    };
-    let (_, told, told_max) = fly(true);
-    let (_, untold, untold_max) = fly(false);
+    let (told, told_max, _) = fly_dead_thruster("dead02", Some(0.0), (0.2, 45.0), 15.0, d);
+    let (untold, untold_max, _) = fly_dead_thruster("dead02", None, (0.2, 45.0), 15.0, d);
     eprintln!(
         "dead thruster: told rms {told:.4} m (max {told_max:.3}), untold rms {untold:.4} m (max {untold_max:.3})"
     );
     assert!(told < 0.10, "told rms {told}");
     assert!(told < untold, "told {told} vs untold {untold}");
+}
+
+/// Thruster 2 dies at 10 s in the paper's sec. 4.2 current (0.5 m/s toward 45 deg, 45 deg
+/// off the bow) and is reported dead as it dies. The three left hold this current at 84 % of
+/// their limit and the transient takes them past it: the allocation meets the yaw moment
+/// first, so the heading is kept and the station regained. Over the window of the sec. 4.2
+/// evidence (150-300 s) told is not worse than untold (within 1 cm, the noise of a hold to
+/// about 5 cm).
+#[test]
+fn a_dead_thruster_told_in_a_half_metre_current_holds_no_worse_than_untold() {
+    let (d, from_s) = (300.0, 150.0);
+    let told = fly_dead_thruster("dead05", Some(10.0), (0.5, 45.0), from_s, d);
+    let untold = fly_dead_thruster("dead05", None, (0.5, 45.0), from_s, d);
+    eprintln!(
+        "dead thruster, 0.5 m/s: told rms {:.4} m (max {:.3}, heading rms {:.3} rad), \
+         untold rms {:.4} m (max {:.3}, heading rms {:.3} rad)",
+        told.0, told.1, told.2, untold.0, untold.1, untold.2
+    );
+    assert!(
+        told.0 < 0.15 && told.1 < 0.5,
+        "told rms {} max {}",
+        told.0,
+        told.1
+    );
+    assert!(told.2 < 0.1, "told heading rms {}", told.2);
+    assert!(
+        told.0 <= untold.0 + 0.01,
+        "told {} vs untold {}",
+        told.0,
+        untold.0
+    );
 }
 
 /// In process: two of the paper AUV's four thrusters marked dead leave x, y, yaw

@@ -229,12 +229,7 @@ pub fn hold_demand(base: &Config, s: &Scenario) -> anyhow::Result<f64> {
         + hydro::damping_times(&model.damping_linear, &model.damping_quadratic, &nu_r);
     let dofs = &c.controller.dofs;
     let tau = DVector::from_iterator(dofs.len(), dofs.iter().map(|d| load[d.index()]));
-    let a = crate::allocation::Allocator::new(&c.vehicle, dofs)?.allocate(&tau);
-    Ok(if a.scale < 1.0 {
-        1.0 / a.scale.max(1e-12)
-    } else {
-        a.commands.iter().fold(0.0, |m, x| m.max(x.abs()))
-    })
+    Ok(crate::allocation::Allocator::new(&c.vehicle, dofs)?.peak_load(&tau))
 }
 
 /// The design's predicted stationary RMS (position m, heading rad) for a law; None for PID
