@@ -20,6 +20,7 @@ mod gains;
 pub mod json;
 mod linalg;
 mod lyapunov;
+mod operating_point;
 mod riccati;
 mod step;
 
@@ -36,6 +37,7 @@ pub use full::{
 pub use gains::{Dlqe, Dlqr, Lqe, Lqr, dlqe, dlqr, lqe, lqr};
 pub use linalg::poles_list;
 pub use lyapunov::{LYAPUNOV_RESIDUAL_TOL, LyapunovError, dlyap, lyap};
+pub use operating_point::{OperatingPoint, for_operating_point};
 pub use riccati::{RICCATI_RESIDUAL_TOL, RiccatiError, RiccatiSolution, care, dare};
 pub use step::{StepMetrics, step_response};
 
