@@ -18,6 +18,8 @@ pub struct Config {
     pub failsafe: Failsafe,
     pub sitl: Sitl,
     pub signing: Signing,
+    /// The design scheduled on the estimated current (`[schedule]`).
+    pub schedule: Schedule,
     /// Geodetic anchor of the local NED frame for global-frame mission items (`[origin]`;
     /// SET_GPS_GLOBAL_ORIGIN replaces it at run time).
     pub origin: Option<Origin>,
@@ -292,6 +294,42 @@ impl Default for Failsafe {
     }
 }
 
+/// Gain scheduling on the estimated current: when the current seen in body axes at the
+/// held heading moves from the one the running design was made for, the daemon designs at
+/// the new operating point off the control path and swaps it in bumplessly.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Schedule {
+    pub enabled: bool,
+    /// Re-design when the relative flow vector (current in body axes at the held heading)
+    /// differs from the designed one by more than this, m/s.
+    pub flow_threshold_mps: f64,
+    /// ... or the held heading by more than this (with a current), rad.
+    pub heading_threshold_rad: f64,
+    /// Time constant of the first-order low-pass on the current estimate, s.
+    pub filter_time_constant_s: f64,
+    /// Current estimates are bounded to this speed, m/s.
+    pub max_speed_mps: f64,
+    /// Shortest time between two operating-point design requests, s.
+    pub min_interval_s: f64,
+    /// A filtered current slower than this counts as still water, m/s.
+    pub still_water_below_mps: f64,
+}
+
+impl Default for Schedule {
+    /// The documented defaults (`config/default.toml`).
+    fn default() -> Self {
+        Schedule {
+            enabled: true,
+            flow_threshold_mps: 0.1,
+            heading_threshold_rad: 20f64.to_radians(),
+            filter_time_constant_s: 20.0,
+            max_speed_mps: 2.0,
+            min_interval_s: 10.0,
+            still_water_below_mps: 0.05,
+        }
+    }
+}
+
 /// What the GCS link-loss failsafe does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum GcsAction {
@@ -542,6 +580,7 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
     };
     let sitl = validate_sitl(ctx, raw.sitl, vehicle.thrusters.len())?;
     let signing = validate_signing(ctx, raw.signing)?;
+    let schedule = validate_schedule(ctx, &raw.schedule)?;
     let origin = match raw.origin {
         Some(o) => Some(Origin {
             lat_deg: ctx.range("origin.lat_deg", o.lat_deg, -85.0, 85.0)?,
@@ -558,7 +597,44 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
         failsafe,
         sitl,
         signing,
+        schedule,
         origin,
+    })
+}
+
+fn validate_schedule(ctx: &Ctx, s: &schema::ScheduleToml) -> Result<Schedule, ConfigError> {
+    let max_speed_mps = ctx.range("schedule.max_speed_mps", s.max_speed_mps, 0.01, 10.0)?;
+    let still_water_below_mps = ctx.range(
+        "schedule.still_water_below_mps",
+        s.still_water_below_mps,
+        0.0,
+        max_speed_mps,
+    )?;
+    Ok(Schedule {
+        enabled: s.enabled,
+        flow_threshold_mps: ctx.range(
+            "schedule.flow_threshold_mps",
+            s.flow_threshold_mps,
+            0.001,
+            10.0,
+        )?,
+        heading_threshold_rad: ctx
+            .range(
+                "schedule.heading_threshold_deg",
+                s.heading_threshold_deg,
+                0.1,
+                180.0,
+            )?
+            .to_radians(),
+        filter_time_constant_s: ctx.range(
+            "schedule.filter_time_constant_s",
+            s.filter_time_constant_s,
+            0.1,
+            3600.0,
+        )?,
+        max_speed_mps,
+        min_interval_s: ctx.range("schedule.min_interval_s", s.min_interval_s, 0.0, 3600.0)?,
+        still_water_below_mps,
     })
 }
 

@@ -18,6 +18,8 @@ pub struct FileToml {
     pub sitl: SitlToml,
     #[serde(default)]
     pub signing: SigningToml,
+    #[serde(default)]
+    pub schedule: ScheduleToml,
     pub origin: Option<OriginToml>,
 }
 
@@ -202,6 +204,33 @@ impl Default for SigningToml {
         SigningToml {
             vehicle_link: false,
             allow_unsigned: vec!["RADIO_STATUS".to_string()],
+        }
+    }
+}
+
+/// `[schedule]`: the design scheduled on the estimated current.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScheduleToml {
+    pub enabled: bool,
+    pub flow_threshold_mps: f64,
+    pub heading_threshold_deg: f64,
+    pub filter_time_constant_s: f64,
+    pub max_speed_mps: f64,
+    pub min_interval_s: f64,
+    pub still_water_below_mps: f64,
+}
+
+impl Default for ScheduleToml {
+    fn default() -> Self {
+        ScheduleToml {
+            enabled: true,
+            flow_threshold_mps: 0.1,
+            heading_threshold_deg: 20.0,
+            filter_time_constant_s: 20.0,
+            max_speed_mps: 2.0,
+            min_interval_s: 10.0,
+            still_water_below_mps: 0.05,
         }
     }
 }

@@ -241,3 +241,46 @@ fn an_optional_origin_anchors_global_mission_items() {
     let e = Config::from_toml_str(&bad, "o.toml").unwrap_err();
     assert_eq!(e.key, "origin.lat_deg", "{e}");
 }
+
+#[test]
+fn the_schedule_section_has_its_defaults_and_refuses_bad_values() {
+    let c = Config::builtin_default().unwrap();
+    let s = &c.schedule;
+    assert!(s.enabled, "scheduling is on by default");
+    assert_eq!(s.flow_threshold_mps, 0.1);
+    assert!((s.heading_threshold_rad - 20f64.to_radians()).abs() < 1e-12);
+    assert_eq!(
+        (s.filter_time_constant_s, s.max_speed_mps, s.min_interval_s),
+        (20.0, 2.0, 10.0)
+    );
+    assert_eq!(
+        s,
+        &holdfast_config::Schedule::default(),
+        "file and code agree"
+    );
+    // A file without the section gets the same defaults.
+    let start = DEFAULT_TOML.find("[schedule]").expect("section");
+    let end = DEFAULT_TOML.find("[signing]").expect("next section");
+    let without = format!("{}{}", &DEFAULT_TOML[..start], &DEFAULT_TOML[end..]);
+    let c2 = Config::from_toml_str(&without, "no-schedule.toml").expect("parses");
+    assert_eq!(c2.schedule, c.schedule);
+    let e = with("max_speed_mps = 2.0", "max_speed_mps = 0.0").unwrap_err();
+    assert_eq!(
+        (e.file.as_str(), e.key.as_str()),
+        ("edited.toml", "schedule.max_speed_mps"),
+        "{e}"
+    );
+    assert!(e.reason.contains("must be in"), "{e}");
+    let e = with(
+        "still_water_below_mps = 0.05",
+        "still_water_below_mps = 3.0",
+    )
+    .unwrap_err();
+    assert_eq!(e.key, "schedule.still_water_below_mps", "{e}");
+    let e = with("min_interval_s = 10.0", "min_interval_s = nan").unwrap_err();
+    assert_eq!(e.key, "schedule.min_interval_s", "{e}");
+    let e = with("flow_threshold_mps = 0.1", "flow_threshold_mps = -1.0").unwrap_err();
+    assert_eq!(e.key, "schedule.flow_threshold_mps", "{e}");
+    let e = with("enabled = true\n# Re-design", "enabled = 1\n# Re-design").unwrap_err();
+    assert_eq!(e.key, "schedule.enabled", "{e}");
+}
