@@ -18,6 +18,7 @@
 //! | [`control`] | integral LQG law, plain LQG and PID baselines, anti-windup, reference model |
 //! | [`allocation`] | generalized force -> normalized thruster commands, saturation flags |
 //! | [`supervisor`] | arming, modes and failsafes: a pure state machine |
+//! | [`schedule`] | gain scheduling on the estimated current: the filtered operating point and when to re-design (pure) |
 //! | [`mission`] | mission store, mission protocol (upload/download/clear/set current) and AUTO executor: a pure state machine |
 //! | [`state`] | atomic persistence in `--state-dir` |
 //! | [`types`] | domain types shared by the link and the core (SI units, NED/body frames; no MAVLink) |
@@ -26,7 +27,7 @@
 //! | [`scenario`] | headless lockstep runs of `daemon::core::Core` against the SITL in one process (paper sec. 4.1/4.2) |
 //! | [`evidence`] | Monte Carlo, sweeps, figures and tables behind `holdfast scenario evidence` |
 //!
-//! The math core (`model`, `design`, `estimator`, `control`, `allocation`, `supervisor`, `mission`) has no
+//! The math core (`model`, `design`, `estimator`, `control`, `allocation`, `supervisor`, `mission`, `schedule`) has no
 //! tokio, no sockets and no clock: time is an input.
 
 pub use holdfast_config as config;
@@ -43,6 +44,7 @@ pub mod model;
 pub mod params;
 pub mod report;
 pub mod scenario;
+pub mod schedule;
 pub mod state;
 pub mod supervisor;
 pub mod types;
