@@ -2,7 +2,9 @@
 //! lockstep, with no sockets and no clock. Each sensor period the simulator's sample goes to
 //! `Core::on_odometry` (converted as `daemon::vehicle` does for `--vehicle sim`), the answer's
 //! thruster controls go to `Simulator::advance`, and `Core::tick` runs on a synthesized
-//! monotonic instant `start + sim_time`, so failsafes behave in simulated time. The ground
+//! monotonic instant `start + sim_time`, so failsafes and the gain schedule (`[schedule]`)
+//! behave in simulated time; a design the schedule asks for runs synchronously at the step it
+//! is asked (the daemon runs it off the control path). The ground
 //! station's part (CTRL_MODE, arm, GUIDED, the setpoint) goes through `Core::on_gcs` exactly as
 //! the link would deliver it. Deterministic for a seed: the same scenario gives the same bytes.
 //!
@@ -16,7 +18,7 @@ use std::time::{Duration, Instant};
 use nalgebra::DVector;
 
 use crate::config::{Config, ControlMode};
-use crate::daemon::core::{Core, Sender};
+use crate::daemon::core::{Core, Redesign, Route, Sender};
 use crate::link::LinkStats;
 use crate::types::{CommandResult, GcsOut, GcsRequest, Mode, Setpoint};
 
@@ -180,17 +182,28 @@ pub fn scenario_config(base: &Config, s: &Scenario) -> Config {
 
 use crate::daemon::vehicle::from_sim as odometry;
 
+/// Runs a requested re-design (a weight change, or a new operating point of the gain
+/// schedule) on the spot, and any queued one it starts: off the control path in the daemon,
+/// here synchronously at the step it is asked (simulated time stands still meanwhile).
+/// Returns what the swaps said.
+fn run_redesigns(core: &mut Core, mut next: Option<Redesign>) -> Vec<(Route, GcsOut)> {
+    let mut out = Vec::new();
+    while let Some(r) = next.take() {
+        let result = r.run();
+        let mut o = core.finish_redesign(r, result);
+        out.append(&mut o.out);
+        next = o.redesign;
+    }
+    out
+}
+
 /// Sends one GCS request and insists it is accepted (a scenario that cannot arm is an error,
-/// not a figure). A weight change is designed on the spot (off the control path in the
-/// daemon; here time stands still meanwhile).
+/// not a figure). A weight change is designed on the spot ([`run_redesigns`]).
 fn gcs(core: &mut Core, now: Instant, req: GcsRequest, ack: Option<u16>) -> anyhow::Result<()> {
     let what = format!("{req:?}");
     let mut o = core.on_gcs(now, GCS, req, ack);
-    if let Some(p) = o.redesign.take() {
-        let r = crate::design::for_config(p.config());
-        let more = core.finish_redesign(p, r);
-        o.out.extend(more.out);
-    }
+    let more = run_redesigns(core, o.redesign.take());
+    o.out.extend(more);
     for (_, out) in &o.out {
         if let GcsOut::CommandAck { result, .. } = out
             && *result != CommandResult::Accepted
@@ -285,7 +298,14 @@ pub fn run(base: &Config, s: &Scenario) -> anyhow::Result<Trace> {
         }
         // Housekeeping every period (the daemon ticks at 10 Hz; ticking faster only makes the
         // estimate and target telemetry available at every row).
-        let tick = core.tick(now, 0, &stats, 0);
+        let mut tick = core.tick(now, 0, &stats, 0);
+        // The gain schedule's design, run at this step (the daemon runs it off the control
+        // path and swaps it in a few samples later).
+        for (_, o) in run_redesigns(&mut core, tick.redesign.take()) {
+            if let GcsOut::StatusText { text, .. } = o {
+                tracing::debug!("scenario t = {:.1} s: {text}", sim.time_s());
+            }
+        }
         if let Some(c) = tick.command {
             for (dst, src) in controls.iter_mut().zip(c.controls.iter().take(c.count)) {
                 *dst = f64::from(*src);

@@ -307,9 +307,13 @@ fn apply(h: &mut Harness, time_usec: &mut u64, op: Op) {
             pipeline::check_step(&s, t.is_some());
         }
         Op::Gcs(req, ack) => h.gcs(GCS, req, ack),
-        Op::Tick => h.tick(),
+        Op::Tick => {
+            h.tick();
+        }
         Op::Advance(ms) => h.advance(ms),
-        Op::FinishRedesign => h.finish_redesigns(),
+        Op::FinishRedesign => {
+            h.finish_redesigns();
+        }
     }
 }
 
@@ -520,7 +524,7 @@ fn param_set_storm_on_redesign_parameters_is_bounded() {
             designs <= 4,
             "the queue did not drain in one design per parameter"
         );
-        let result = holdfast::design::for_config(p.config());
+        let result = p.run();
         let o = h.core.finish_redesign(p, result);
         assert!(o.out.len() <= 16, "{} outputs after the storm", o.out.len());
         pending = o.redesign;

@@ -1,6 +1,6 @@
 //! The async side of the daemon around [`Core`]: one task `select!`s over the GCS
 //! datagrams (each through [`dispatch::gcs_datagram`]), the texts the control thread raised,
-//! finished re-designs, a 10 Hz tick and the shutdown signal. The vehicle side (odometry in,
+//! finished re-designs (weight changes and the gain schedule's operating points), a 10 Hz tick and the shutdown signal. The vehicle side (odometry in,
 //! command out) runs on its own thread (`control_thread`); both reach the core through one
 //! lock held for a single synchronous call. Each GCS endpoint has a reader task that only
 //! moves datagrams into a bounded channel; a full channel drops and counts, it never blocks.
@@ -16,7 +16,7 @@ use tokio::sync::mpsc;
 
 use super::Options;
 use super::control_thread::{self, LockedCore};
-use super::core::{Core, CoreError, Outputs, Route, STREAMED};
+use super::core::{Core, CoreError, Outputs, Redesign, Route, STREAMED};
 use super::dispatch::{self, Admission, Handled};
 use super::signing::{self, SigningReport, SigningSetup};
 use super::vehicle::{self, VehicleTx};
@@ -234,12 +234,10 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
     }
     drop(tx);
 
-    // Re-designs after a weight change run on a blocking thread, off the control path; the
-    // result comes back here and is swapped in by the core.
-    let (redesign_tx, mut redesign_rx) = mpsc::channel::<(
-        crate::params::Proposal,
-        Result<crate::design::Design, crate::design::DesignError>,
-    )>(8);
+    // Re-designs (a weight change, a new operating point of the gain schedule) run on a
+    // blocking thread, off the control path; the result comes back here and is swapped in by
+    // the core.
+    let (redesign_tx, mut redesign_rx) = mpsc::channel::<Designed>(8);
 
     let mut tick = tokio::time::interval(TICK);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -285,8 +283,8 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 }
                 persist(&core, &writer);
             }
-            Some((proposal, result)) = redesign_rx.recv() => {
-                let outputs = on_core(&core, &vehicle, |c| c.finish_redesign(proposal, result));
+            Some((redesign, result)) = redesign_rx.recv() => {
+                let outputs = on_core(&core, &vehicle, |c| c.finish_redesign(redesign, result));
                 deliver(outputs, &mut gcs, None, &links, &redesign_tx).await;
                 persist(&core, &writer);
             }
@@ -312,6 +310,9 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 }
                 if let Some(status) = tick_out.heartbeat {
                     vehicle.send_heartbeat(&status);
+                }
+                if let Some(r) = tick_out.redesign.take() {
+                    spawn_redesign(r, &redesign_tx);
                 }
                 broadcast(&mut gcs, &tick_out.out).await;
                 for m in &tick_out.mission {
@@ -377,10 +378,7 @@ async fn deliver(
     gcs: &mut [Gcs],
     asker: Option<(usize, SocketAddr)>,
     links: &Links,
-    redesign_tx: &mpsc::Sender<(
-        crate::params::Proposal,
-        Result<crate::design::Design, crate::design::DesignError>,
-    )>,
+    redesign_tx: &mpsc::Sender<Designed>,
 ) {
     for (route, out) in outputs.out {
         match (route, asker) {
@@ -391,13 +389,25 @@ async fn deliver(
     for m in &outputs.mission {
         send_mission(gcs, links, m).await;
     }
-    if let Some(proposal) = outputs.redesign {
-        let tx = redesign_tx.clone();
-        tokio::task::spawn_blocking(move || {
-            let result = crate::design::for_config(proposal.config());
-            let _ = tx.blocking_send((proposal, result));
-        });
+    if let Some(r) = outputs.redesign {
+        spawn_redesign(r, redesign_tx);
     }
+}
+
+/// A finished re-design on its way back to the core.
+type Designed = (
+    Redesign,
+    Result<crate::design::Design, crate::design::DesignError>,
+);
+
+/// Runs a design on a blocking thread; the result goes to `tx`. The core holds one in flight
+/// at a time, so the channel never fills.
+fn spawn_redesign(r: Redesign, tx: &mpsc::Sender<Designed>) {
+    let tx = tx.clone();
+    tokio::task::spawn_blocking(move || {
+        let result = r.run();
+        let _ = tx.blocking_send((r, result));
+    });
 }
 
 /// Hands what changed to the state writer (a failed write is logged, never fatal).

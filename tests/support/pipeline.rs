@@ -11,7 +11,7 @@
 
 use std::time::{Duration, Instant};
 
-use holdfast::daemon::core::{Core, Outputs, Sender, Step, TickOut};
+use holdfast::daemon::core::{Core, Outputs, Redesign, Sender, Step, TickOut};
 use holdfast::daemon::dispatch::{self, Admission, Handled};
 use holdfast::link::LinkStats;
 use holdfast::link::codec::Decoder;
@@ -155,13 +155,16 @@ pub struct Harness {
     pub gcs_decoder: Decoder,
     pub vehicle_decoder: Decoder,
     pub assembler: OdometryAssembler,
-    /// Weight changes waiting for their design (finished by [`Harness::finish_redesigns`]).
-    pub redesigns: Vec<holdfast::params::Proposal>,
+    /// Designs asked for (weight changes, the gain schedule), waiting to be run by
+    /// [`Harness::finish_redesigns`].
+    pub redesigns: Vec<Redesign>,
     pub base: Instant,
     pub now_ms: u64,
     /// Counters for the caller: requests handled, commands produced.
     pub handled: u64,
     pub commands: u64,
+    /// The last thruster command a vehicle datagram produced.
+    pub last_command: Option<ThrusterCommand>,
 }
 
 impl Harness {
@@ -176,6 +179,7 @@ impl Harness {
             now_ms: 0,
             handled: 0,
             commands: 0,
+            last_command: None,
         }
     }
 
@@ -215,32 +219,44 @@ impl Harness {
 
     fn absorb(&mut self, o: Outputs) {
         self.handled += 1;
-        if let Some(p) = o.redesign {
+        self.asked(o.redesign);
+    }
+
+    fn asked(&mut self, r: Option<Redesign>) {
+        if let Some(r) = r {
             assert!(
                 self.redesigns.is_empty(),
                 "a second re-design while one is in flight"
             );
-            self.redesigns.push(p);
+            self.redesigns.push(r);
         }
     }
 
-    /// Runs the pending re-design (the server does it on a blocking thread).
-    pub fn finish_redesigns(&mut self) {
-        while let Some(p) = self.redesigns.pop() {
-            let result = holdfast::design::for_config(p.config());
-            let o = self.core.finish_redesign(p, result);
+    /// Runs the pending re-design (the server does it on a blocking thread) and any it
+    /// starts; what the swaps said.
+    pub fn finish_redesigns(&mut self) -> Vec<GcsOut> {
+        let mut said = Vec::new();
+        while let Some(r) = self.redesigns.pop() {
+            let result = r.run();
+            let o = self.core.finish_redesign(r, result);
             assert!(o.out.len() <= max_outputs(&self.core));
             for (_, m) in &o.out {
                 check_gcs_out(m);
             }
+            said.extend(o.out.iter().map(|(_, m)| m.clone()));
             self.absorb(o);
         }
+        said
     }
 
-    pub fn tick(&mut self) {
+    /// The 10 Hz tick; a design the gain schedule asks for waits in
+    /// [`Harness::redesigns`].
+    pub fn tick(&mut self) -> TickOut {
         let now = self.now();
-        let t = self.core.tick(now, 0, &LinkStats::default(), 0);
+        let mut t = self.core.tick(now, 0, &LinkStats::default(), 0);
         check_tick(&t);
+        self.asked(t.redesign.take());
+        t
     }
 
     /// A datagram on the GCS link, through the daemon's own dispatch (no signing).
@@ -293,6 +309,9 @@ impl Harness {
             };
             check_step(&step, must_answer);
             self.commands += u64::from(step.command.is_some());
+            if step.command.is_some() {
+                self.last_command = step.command;
+            }
         }
     }
 }

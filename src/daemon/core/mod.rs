@@ -7,17 +7,20 @@
 //! This file holds the core's state and the odometry step; each other concern is its own
 //! file: [`law`] (hold targets, the control law, allocation), [`faults`] (frozen stream,
 //! position jumps, GCS loss, thrusters), [`commands`] (arming, modes, COMMAND_*, the other
-//! GCS requests), [`params`] (PARAM_* and the live re-design), [`mission`] (the mission
-//! protocol and AUTO), [`telemetry`] (the 10 Hz tick).
+//! GCS requests), [`params`] (PARAM_*), [`redesign`] (re-designs off the control path:
+//! weight changes and the gain schedule), [`mission`] (the mission protocol and AUTO),
+//! [`telemetry`] (the 10 Hz tick).
 
 mod commands;
 mod faults;
 mod law;
 mod mission;
 mod params;
+mod redesign;
 mod telemetry;
 
 pub use commands::STREAMED;
+pub use redesign::Redesign;
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -35,7 +38,8 @@ use crate::control::{
 use crate::design::Design;
 use crate::estimator::{EstimatorError, KalmanFilter, KalmanMatrices, Measurement};
 use crate::mission::{Mission, MissionConfig, MissionOutput};
-use crate::params::{ParamTable, Proposal};
+use crate::params::ParamTable;
+use crate::schedule::Scheduler;
 use crate::supervisor::Supervisor;
 use crate::types::{GcsOut, Odometry, Setpoint, ThrusterCommand, VehicleStatus};
 
@@ -79,9 +83,9 @@ pub struct Outputs {
     pub out: Vec<(Route, GcsOut)>,
     /// Message-rate requests for the sender: (message id, interval µs; -1 = off, 0 = default).
     pub intervals: Vec<(u32, i64)>,
-    /// A weight change to design off the control path: run `design::for_config(p.config())` and
-    /// hand the result to [`Core::finish_redesign`].
-    pub redesign: Option<Proposal>,
+    /// A design to run off the control path ([`Redesign::run`]); hand the result to
+    /// [`Core::finish_redesign`].
+    pub redesign: Option<Redesign>,
     /// Mission-protocol replies addressed to one peer (`Peer::link` says which).
     pub mission: Vec<MissionOutput>,
 }
@@ -94,6 +98,9 @@ pub struct TickOut {
     pub out: Vec<GcsOut>,
     /// Mission-protocol retries addressed to one peer.
     pub mission: Vec<MissionOutput>,
+    /// The gain schedule asks for a design at a new operating point: run it off the control
+    /// path as [`Outputs::redesign`].
+    pub redesign: Option<Redesign>,
 }
 
 /// One step's result for the vehicle and telemetry.
@@ -163,8 +170,11 @@ pub struct Core {
     gains: ControlGains,
     /// The runtime parameters; `params.config()` is the configuration in force.
     params: ParamTable,
-    /// A re-design is running off the control path; later weight changes wait in the queue.
+    /// A re-design is running off the control path; later weight changes wait in the queue
+    /// and the schedule asks again after it.
     redesign_in_flight: bool,
+    /// The gain schedule: the filtered current and the operating point of the running design.
+    schedule: Scheduler,
     redesign_queue: std::collections::VecDeque<(String, f32)>,
     /// Mission store, protocol and executor.
     mission: Mission,
@@ -241,6 +251,11 @@ impl Core {
         });
         let supervisor = Supervisor::new(&config.failsafe, depth_controlled);
         let thruster_count = config.vehicle.thrusters.len();
+        // The configuration's design is the still-water one (at any heading).
+        let schedule = Scheduler::new(
+            &config.schedule,
+            crate::design::OperatingPoint::still_water(0.0),
+        );
         Ok(Core {
             dt_s: design.dt_s,
             predicted_rms: (
@@ -289,6 +304,7 @@ impl Core {
                 ..FaultWatch::default()
             },
             redesign_in_flight: false,
+            schedule,
             redesign_queue: std::collections::VecDeque::new(),
             mission: {
                 let mut m = Mission::new(MissionConfig {

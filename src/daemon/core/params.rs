@@ -1,12 +1,13 @@
 //! The parameter table over MAVLink: PARAM_SET applied live (bumpless), or re-designed off
-//! the control path when it changes the weights or noises, then swapped in.
+//! the control path when it changes the weights or noises ([`super::redesign`]), then
+//! swapped in.
 
 use std::collections::BTreeMap;
 
-use super::{Core, Outputs, Route, control_gains, healthy_allocator};
+use super::redesign::{Redesign, op_text};
+use super::{Core, Outputs, Route, healthy_allocator};
 use crate::control::{Controller, ReferenceModel};
-use crate::design::{Design, DesignError};
-use crate::estimator::KalmanMatrices;
+use crate::design::{Design, DesignError, OperatingPoint};
 use crate::params::{Effect, ParamTable, Proposal};
 use crate::types::{GcsOut, Severity};
 
@@ -55,7 +56,8 @@ impl Core {
                     }
                 } else {
                     self.redesign_in_flight = true;
-                    o.redesign = Some(proposal);
+                    let op = self.schedule.design_point(self.held_heading_rad());
+                    o.redesign = Some(Redesign::Params { proposal, op });
                 }
             }
             _ => {
@@ -132,31 +134,23 @@ impl Core {
 
     /// The end of a re-design started by a weight change: swaps the new gains and filter in
     /// bumplessly and reports the new predicted RMS, or refuses the change (the old value
-    /// stays and a STATUSTEXT says why). Starts the next queued change, if any.
-    pub fn finish_redesign(&mut self, p: Proposal, result: Result<Design, DesignError>) -> Outputs {
+    /// stays and a STATUSTEXT says why).
+    pub(super) fn finish_param_redesign(
+        &mut self,
+        p: Proposal,
+        op: OperatingPoint,
+        result: Result<Design, DesignError>,
+    ) -> Outputs {
         let mut o = Outputs::default();
-        self.redesign_in_flight = false;
         let before = self.params.clone();
         let outcome = self.params.commit(p);
         let name = outcome.name.clone();
         match result {
             Ok(design) => {
                 let old_rms = self.predicted_rms.0;
-                let gains = control_gains(&design);
-                let swap = (|| -> Result<(), String> {
-                    self.filter
-                        .replace_matrices(KalmanMatrices::from_design(&design))
-                        .map_err(|e| e.to_string())?;
-                    self.gains = gains.clone();
-                    self.apply_live()
-                })();
-                match swap {
+                match self.swap_design(&design) {
                     Ok(()) => {
-                        self.ke = gains.ke;
-                        self.predicted_rms = (
-                            design.predicted.rms_position_m,
-                            design.predicted.rms_heading_rad,
-                        );
+                        self.schedule.adopted(op);
                         self.params_dirty |= outcome.changed();
                         let fmt = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4}"));
                         let text = format!(
@@ -164,7 +158,7 @@ impl Core {
                             fmt(old_rms),
                             fmt(self.predicted_rms.0)
                         );
-                        tracing::info!("{text}");
+                        tracing::info!("{text} ({})", op_text(&op));
                         Self::text(&mut o, Severity::Info, text);
                     }
                     Err(reason) => {
@@ -188,15 +182,6 @@ impl Core {
         }
         if let Some(index) = self.params.index_of(&name) {
             self.push_param(&mut o, index);
-        }
-        while let Some((next, value)) = self.redesign_queue.pop_front() {
-            let mut more = Outputs::default();
-            self.param_set(&mut more, &next, value);
-            o.out.append(&mut more.out);
-            if more.redesign.is_some() {
-                o.redesign = more.redesign;
-                break;
-            }
         }
         o
     }

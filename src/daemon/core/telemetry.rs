@@ -29,7 +29,10 @@ impl Core {
         dropped_datagrams: u64,
     ) -> TickOut {
         let t = self.t(now);
-        let mut tick = TickOut::default();
+        let mut tick = TickOut {
+            redesign: self.schedule_tick(t.as_secs_f64()),
+            ..TickOut::default()
+        };
         let mission_outs = self.mission.handle(t, MissionInput::Tick);
         let mut routed = Vec::new();
         self.mission_outputs(mission_outs, &mut tick.mission, &mut routed);
@@ -109,8 +112,9 @@ impl Core {
 
     /// Operator telemetry (NAMED_VALUE_FLOAT, 1 Hz): the disturbance the integrator cancels
     /// (DIST_N, DIST_E in N; DIST_YAW in N m), its equivalent current (CUR_SPD m/s, CUR_DIR
-    /// deg toward), and the designed vs measured RMS error (RMS_PRED, RMS_MEAS in m;
-    /// HDG_PRED, HDG_MEAS in rad), so one sees whether the vehicle performs as designed.
+    /// deg toward), the operating point the running design was made for (OP_SPD m/s, OP_DIR
+    /// deg toward, OP_HDG deg), and the designed vs measured RMS error (RMS_PRED, RMS_MEAS
+    /// in m; HDG_PRED, HDG_MEAS in rad), so one sees whether the vehicle performs as designed.
     pub(super) fn performance_telemetry(&self, time_boot_ms: u32, out: &mut Vec<GcsOut>) {
         let mut push = |name: &'static str, v: f64| {
             if v.is_finite() {
@@ -129,10 +133,17 @@ impl Core {
             if let Some(m) = get(Dof::Yaw) {
                 push("DIST_YAW", m);
             }
-            let (speed, dir) = self.equivalent_current(fn_, fe);
-            push("CUR_SPD", speed);
-            push("CUR_DIR", dir);
+            let [vn, ve] = self.equivalent_current_ned(fn_, fe);
+            push("CUR_SPD", vn.hypot(ve));
+            push("CUR_DIR", ve.atan2(vn).to_degrees().rem_euclid(360.0));
         }
+        let op = self.schedule.designed();
+        push("OP_SPD", op.current_speed_mps);
+        push(
+            "OP_DIR",
+            op.current_toward_rad.to_degrees().rem_euclid(360.0),
+        );
+        push("OP_HDG", op.heading_rad.to_degrees().rem_euclid(360.0));
         if let Some(p) = self.predicted_rms.0 {
             push("RMS_PRED", p);
         }
@@ -169,8 +180,8 @@ impl Core {
 
     /// The horizontal current that would push with `force` (NED, N) on a vehicle at rest:
     /// per body axis F = d_l v + d_q |v| v solved for v (paper eq. 1 damping, Fossen 2021
-    /// sec. 6.4), back in NED. Returns (speed m/s, direction it flows toward, deg from north).
-    pub(super) fn equivalent_current(&self, force_n: f64, force_e: f64) -> (f64, f64) {
+    /// sec. 6.4), back in NED: the current's velocity [north, east], m/s.
+    pub(super) fn equivalent_current_ned(&self, force_n: f64, force_e: f64) -> [f64; 2] {
         let psi = self.filter.heading_rad();
         let (c, s) = (psi.cos(), psi.sin());
         let f_body = [c * force_n + s * force_e, -s * force_n + c * force_e];
@@ -188,10 +199,7 @@ impl Core {
             };
             v_body[k] = v.copysign(*f);
         }
-        let vn = c * v_body[0] - s * v_body[1];
-        let ve = s * v_body[0] + c * v_body[1];
-        let dir = ve.atan2(vn).to_degrees().rem_euclid(360.0);
-        (vn.hypot(ve), dir)
+        [c * v_body[0] - s * v_body[1], s * v_body[0] + c * v_body[1]]
     }
 
     /// Updates the measured error statistics with one fused sample (reference vs measurement).
