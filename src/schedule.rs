@@ -2,8 +2,9 @@
 //! be made for, and when to ask for a new design. Pure (no I/O, no clock: time comes in as
 //! seconds on any monotonic scale).
 //!
-//! The input is the current the integrator's disturbance estimate implies (NED, m/s, the
-//! velocity it flows with; `daemon::core` derives it as for the CUR_SPD/CUR_DIR telemetry).
+//! The input is a current estimate (NED, m/s, the velocity it flows with; `daemon::core`
+//! reads it from the force the thrusters apply while holding station, inverted through the
+//! damping as for the CUR_SPD/CUR_DIR telemetry).
 //! Each estimate is bounded to `max_speed_mps` (a non-finite one is ignored), then low-pass
 //! filtered (first order, time constant `filter_time_constant_s`, exact for any step length).
 //! The operating point is the filtered current (still water below `still_water_below_mps`)
