@@ -113,8 +113,10 @@ impl Core {
     }
 
     /// The schedule's part of the tick: takes the current estimate and, when no design is in
-    /// flight and the operating point moved, asks for one.
-    pub(super) fn schedule_tick(&mut self, t_s: f64) -> Option<Redesign> {
+    /// flight and the operating point moved, asks for one. Its clock is the vehicle's (the
+    /// latest sample's `time_usec`), so a lockstep run schedules the same at any speed.
+    pub(super) fn schedule_tick(&mut self) -> Option<Redesign> {
+        let t_s = self.last_time_usec as f64 * 1e-6;
         match self.holding_current_ned_mps() {
             Some(v) => {
                 self.schedule.observe(t_s, v);
@@ -309,10 +311,13 @@ mod tests {
             self.core.schedule.pause();
         }
 
-        /// Lets the minimum interval between requests pass.
+        /// Lets the minimum interval between requests pass (in samples: the schedule runs on
+        /// the vehicle's clock).
         fn wait_interval(&mut self) {
             let s = self.core.config.schedule.min_interval_s;
-            self.k += (s * 50.0).ceil() as u64 + 1;
+            for _ in 0..=(s * 50.0).ceil() as u64 {
+                self.sample(0.0);
+            }
         }
     }
 

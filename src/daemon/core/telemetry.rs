@@ -30,7 +30,7 @@ impl Core {
     ) -> TickOut {
         let t = self.t(now);
         let mut tick = TickOut {
-            redesign: self.schedule_tick(t.as_secs_f64()),
+            redesign: self.schedule_tick(),
             ..TickOut::default()
         };
         let mission_outs = self.mission.handle(t, MissionInput::Tick);
