@@ -1,18 +1,21 @@
 //! The design at the operating point holds the heading where the still-water design loses it
 //! (docs/results.md, "Heading in a head or tail current: the Munk moment"): paper sec. 4.2's
 //! 0.5 m/s current, the daemon core and the simulator in one process (src/scenario.rs), one
-//! design made at the true operating point and kept for the whole run.
+//! design made at the true operating point and kept for the whole run, and the daemon's gain
+//! schedule, which starts in still water and finds the operating point from its own estimate.
 
 use holdfast::config::{Config, ControlMode};
 use holdfast::design::{Design, for_operating_point};
-use holdfast::scenario::{Kind, Metrics, Scenario, metrics, run};
+use holdfast::scenario::{Gains, Kind, Metrics, Scenario, metrics, run};
 
 fn sec42(current_toward_deg: f64, designed_there: bool) -> Scenario {
     let mut s = Kind::Sec42.scenario(ControlMode::Ilqg, 1);
     s.current.1 = current_toward_deg;
-    if designed_there {
-        s.operating_point = Some(s.true_operating_point());
-    }
+    s.gains = if designed_there {
+        Gains::At(s.true_operating_point())
+    } else {
+        Gains::StillWater
+    };
     s
 }
 
@@ -77,4 +80,31 @@ fn the_still_water_design_loses_the_heading_in_a_tail_current() {
         "the still-water design held the heading ({:.4} rad): the check above proves nothing",
         m.rms_heading_rad
     );
+}
+
+#[test]
+fn the_gain_schedule_finds_the_operating_point_and_holds_the_heading() {
+    let config = Config::builtin_default().expect("the built-in configuration");
+    for toward_deg in [0.0, 180.0] {
+        let mut s = sec42(toward_deg, false);
+        s.gains = Gains::Scheduled;
+        let m = measure(&config, &s);
+        println!(
+            "current toward {toward_deg:>5.1} deg, scheduled: heading RMS {:.4} rad, radial RMS \
+             {:.4} m, offset {:.4} m",
+            m.rms_heading_rad,
+            m.rms_radial_m,
+            m.offset_m()
+        );
+        assert!(
+            m.rms_heading_rad < 0.1,
+            "toward {toward_deg} deg, scheduled: heading RMS {:.4} rad",
+            m.rms_heading_rad
+        );
+        assert!(
+            m.offset_m() < 0.01,
+            "toward {toward_deg} deg, scheduled: steady offset {:.4} m",
+            m.offset_m()
+        );
+    }
 }

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Subcommand};
 
-use crate::scenario::{self, Kind};
+use crate::scenario::{self, Gains, Kind};
 
 #[derive(Args, Debug)]
 pub struct ScenarioArgs {
@@ -53,10 +53,11 @@ pub struct RunArgs {
     /// No disturbance, no sensor noise.
     #[arg(long)]
     pub calm: bool,
-    /// Design the controller once at the scenario's operating point (its current and the
-    /// setpoint heading) instead of in still water.
-    #[arg(long)]
-    pub design_at_current: bool,
+    /// The gains: `scheduled` (as the daemon: still water, then re-designed on the estimated
+    /// current by `[schedule]`), `still-water` (the schedule off), or `at-current` (designed
+    /// once at the scenario's true current and the setpoint heading, the schedule off).
+    #[arg(long, default_value = "scheduled", value_parser = ["scheduled", "still-water", "at-current"])]
+    pub gains: String,
     /// Write the trace here as CSV.
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
@@ -99,9 +100,11 @@ fn run(a: RunArgs) -> anyhow::Result<()> {
     s.mass_scale = a.mass_scale;
     s.damping_scale = a.damping_scale;
     s.calm = a.calm;
-    if a.design_at_current {
-        s.operating_point = Some(s.true_operating_point());
-    }
+    s.gains = match a.gains.as_str() {
+        "still-water" => Gains::StillWater,
+        "at-current" => Gains::At(s.true_operating_point()),
+        _ => Gains::Scheduled,
+    };
     let trace = scenario::run(&config, &s)?;
     if let Some(p) = &a.csv {
         std::fs::write(p, scenario::csv(&trace))
