@@ -14,8 +14,11 @@
 //! running design was made for (the threshold is against the designed point, not the last
 //! estimate): the current seen in body axes at the held heading, the relative flow that sets
 //! the Munk moment (Fossen 2021 sec. 6.4), differs by more than `flow_threshold_mps`, or,
-//! with a current, the held heading by more than `heading_threshold_rad`. Requests are at
-//! least `min_interval_s` apart, and the caller asks only while no design is in flight.
+//! with a current, the held heading by more than `heading_threshold_rad`. A move of less than
+//! [`LARGE_MOVE`] thresholds waits until the estimate has settled (it moved less than half a
+//! flow threshold over the last `min_interval_s`), so a rising estimate is designed for where
+//! it ends. Requests are at least `min_interval_s` apart, and the caller asks only while no
+//! design is in flight.
 
 use std::f64::consts::TAU;
 
@@ -32,18 +35,31 @@ pub fn relative_flow_body_mps(op: &OperatingPoint) -> [f64; 2] {
     [c * vn + s * ve, -s * vn + c * ve]
 }
 
-/// Whether `candidate` is far enough from `designed` to design again.
-pub fn moved(cfg: &Schedule, designed: &OperatingPoint, candidate: &OperatingPoint) -> bool {
+/// How far `candidate` is from `designed`, in thresholds: the larger of the relative-flow
+/// change over `flow_threshold_mps` and, with a current, the heading change over
+/// `heading_threshold_rad` (in still water the design does not depend on the heading).
+pub fn distance(cfg: &Schedule, designed: &OperatingPoint, candidate: &OperatingPoint) -> f64 {
     let a = relative_flow_body_mps(designed);
     let b = relative_flow_body_mps(candidate);
-    if (a[0] - b[0]).hypot(a[1] - b[1]) > cfg.flow_threshold_mps {
-        return true;
-    }
-    // In still water the design does not depend on the heading.
+    let flow = (a[0] - b[0]).hypot(a[1] - b[1]) / cfg.flow_threshold_mps;
     let with_current = designed.current_speed_mps > 0.0 || candidate.current_speed_mps > 0.0;
-    with_current
-        && wrap_pi(candidate.heading_rad - designed.heading_rad).abs() > cfg.heading_threshold_rad
+    let heading = if with_current {
+        wrap_pi(candidate.heading_rad - designed.heading_rad).abs() / cfg.heading_threshold_rad
+    } else {
+        0.0
+    };
+    flow.max(heading)
 }
+
+/// Whether `candidate` is far enough from `designed` to design again.
+pub fn moved(cfg: &Schedule, designed: &OperatingPoint, candidate: &OperatingPoint) -> bool {
+    distance(cfg, designed, candidate) > 1.0
+}
+
+/// A move of this many thresholds is designed for at once; a smaller one (past one threshold)
+/// waits until the estimate has settled, so the last design of a rise is made at where the
+/// estimate ends, not at whenever the filter's tail happens to cross the threshold.
+pub const LARGE_MOVE: f64 = 2.0;
 
 /// The scheduler's state: the filtered current, the designed operating point, the last
 /// request and whether designs are failing.
@@ -59,6 +75,11 @@ pub struct Scheduler {
     last_request_s: Option<f64>,
     /// An operating-point design failed and none has succeeded since.
     failing: bool,
+    /// The filtered current and the time at the start of the settling window.
+    window_start: Option<([f64; 2], f64)>,
+    /// The filtered current moved less than half a flow threshold over the last whole
+    /// window of `min_interval_s` (at least 1 s).
+    settled: bool,
 }
 
 impl Scheduler {
@@ -71,6 +92,8 @@ impl Scheduler {
             designed,
             last_request_s: None,
             failing: false,
+            window_start: None,
+            settled: false,
         }
     }
 
@@ -103,13 +126,35 @@ impl Scheduler {
             *x += a * (u * scale - *x);
         }
         self.last_observed_s = Some(t_s);
+        self.update_settled(t_s);
         true
+    }
+
+    /// Closes the settling window when it is `min_interval_s` (at least 1 s) long.
+    fn update_settled(&mut self, t_s: f64) {
+        let now = self.current_ned_mps;
+        match self.window_start {
+            None => self.window_start = Some((now, t_s)),
+            Some((then, t0)) if t_s - t0 >= self.cfg.min_interval_s.max(1.0) => {
+                let change = (now[0] - then[0]).hypot(now[1] - then[1]);
+                self.settled = change < 0.5 * self.cfg.flow_threshold_mps;
+                self.window_start = Some((now, t_s));
+            }
+            Some(_) => {}
+        }
+    }
+
+    /// Whether the filtered current has settled (see [`LARGE_MOVE`]).
+    pub fn settled(&self) -> bool {
+        self.settled
     }
 
     /// No estimate for a while (the integrator is not running): the filter keeps its value
     /// and the next estimate restarts the clock instead of spanning the gap.
     pub fn pause(&mut self) {
         self.last_observed_s = None;
+        self.window_start = None;
+        self.settled = false;
     }
 
     /// The filtered current, NED m/s.
@@ -159,8 +204,12 @@ impl Scheduler {
             return None;
         }
         let candidate = self.estimate(heading_rad);
-        if !moved(&self.cfg, &self.designed, &candidate) {
+        let d = distance(&self.cfg, &self.designed, &candidate);
+        if d <= 1.0 {
             self.failing = false;
+            return None;
+        }
+        if d < LARGE_MOVE && !self.settled {
             return None;
         }
         self.last_request_s = Some(t_s);
@@ -340,14 +389,32 @@ mod tests {
     fn crossing_the_threshold_asks_once_and_requests_keep_the_minimum_interval() {
         let c = cfg();
         let mut s = Scheduler::new(&c, OperatingPoint::still_water(0.0));
-        // A 0.5 m/s current appears: the filter crosses the 0.1 m/s threshold once.
+        // A 0.5 m/s current appears: the rising estimate is asked for only past twice the
+        // threshold (a small move waits for the estimate to settle).
         let reqs = run(&mut s, 0.0, 200.0, 0.0, |_| toward(0.5, 0.0));
         assert!(!reqs.is_empty());
         let (_, op1) = reqs[0];
         assert!(
-            op1.current_speed_mps > c.flow_threshold_mps
-                && op1.current_speed_mps < c.flow_threshold_mps + 0.01,
+            op1.current_speed_mps > LARGE_MOVE * c.flow_threshold_mps
+                && op1.current_speed_mps < LARGE_MOVE * c.flow_threshold_mps + 0.01,
             "asked at {op1:?}"
+        );
+        // A current that settles just past one threshold is asked for once it has settled.
+        let mut slow = Scheduler::new(&c, OperatingPoint::still_water(0.0));
+        let reqs = run(&mut slow, 0.0, 300.0, 0.0, |_| toward(0.15, 0.0));
+        let (t1, op) = *reqs
+            .first()
+            .expect("a settled 0.15 m/s current is designed for");
+        assert!(
+            op.current_speed_mps > c.flow_threshold_mps
+                && (op.current_speed_mps - 0.15).abs() < c.flow_threshold_mps,
+            "asked at {op:?}"
+        );
+        // Not on the first crossing: only once a whole settling window moved less than half
+        // a threshold.
+        assert!(
+            t1 >= 2.0 * c.min_interval_s,
+            "asked at {t1} s, before it settled"
         );
         // Never adopted (no answer): requests repeat no faster than the minimum interval.
         for w in reqs.windows(2) {
@@ -372,12 +439,16 @@ mod tests {
             }
         }
         assert!(
-            (2..=5).contains(&designed.len()),
+            (2..=4).contains(&designed.len()),
             "{} designs on one ramp: {designed:?}",
             designed.len()
         );
-        let last = designed.last().expect("at least one").1;
+        let (t_last, last) = *designed.last().expect("at least one");
         assert!((last.current_speed_mps - 0.5).abs() <= c.flow_threshold_mps);
+        assert!(
+            t_last < 5.0 * c.filter_time_constant_s,
+            "the last design came late, at {t_last} s: {designed:?}"
+        );
         for w in designed.windows(2) {
             assert!(w[1].0 - w[0].0 >= c.min_interval_s - 1e-9);
         }
