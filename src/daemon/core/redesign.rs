@@ -85,7 +85,13 @@ impl Core {
     /// the filter's model lacks the disturbance, so part of the balance sits in the state
     /// feedback and the integrator's share over-reads the current (0.75 m/s for the SITL's
     /// 0.5 m/s of paper sec. 4.2, against 0.5 from the applied force).
+    /// Only under integral LQG: the feed-forward of a design at the operating point cancels
+    /// the current, which in plain LQG would act as a slow integrator, and plain LQG is kept
+    /// as the law without integral action (paper sec. 4.2's baseline).
     fn holding_current_ned_mps(&self) -> Option<[f64; 2]> {
+        if self.control_mode() != crate::config::ControlMode::Ilqg {
+            return None;
+        }
         let holding = matches!(
             self.supervisor.hold_request().target,
             Target::HoldCurrentPose | Target::Setpoint
