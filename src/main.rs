@@ -125,7 +125,13 @@ fn main() -> ExitCode {
     match cli.command {
         Some(Command::Design(args)) => design(args),
         Some(Command::Run(args)) => run(args),
-        Some(Command::Scenario(args)) => holdfast::evidence::cli::main(args),
+        Some(Command::Scenario(args)) => {
+            // Quiet by default (the tables are the output); RUST_LOG shows the core's log.
+            if std::env::var_os("RUST_LOG").is_some() {
+                init_tracing();
+            }
+            holdfast::evidence::cli::main(args)
+        }
         None => run(cli.run),
     }
 }

@@ -4,7 +4,8 @@
 //!
 //! Paper sec. 4.1 (a step with white noise, no current) and sec. 4.2 (0.5 m/s current, 45 deg
 //! off broadside: plain LQG stops off target, integral LQG does not), heading across +-180
-//! deg, odometry loss -> SURFACE, and model mismatch.
+//! deg, odometry loss -> SURFACE, model mismatch, and a current near the bow or stern (the
+//! gain schedule designs at the estimated operating point).
 
 mod common;
 
@@ -191,6 +192,59 @@ fn paper_sec42_current_plain_lqg_off_target_integral_lqg_holds() {
         mean_l > 10.0 * mean_i,
         "plain {mean_l:.4} m vs integral {mean_i:.4} m"
     );
+}
+
+/// RMS of the wrapped heading error against `target_rad` over `[from_s, to_s]`, rad.
+fn heading_rms(rows: &[TruthRow], target_rad: f64, from_s: f64, to_s: f64) -> f64 {
+    use std::f64::consts::PI;
+    let errs: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.t_s >= from_s && r.t_s <= to_s)
+        .map(|r| (r.yaw_rad - target_rad + PI).rem_euclid(2.0 * PI) - PI)
+        .collect();
+    assert!(errs.len() > 10, "too few truth rows in [{from_s}, {to_s}]");
+    (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt()
+}
+
+/// A 0.5 m/s current along the hull (from 0, 16 and 180 deg relative to the held heading):
+/// the still-water design loses the heading there (the Munk moment is a negative yaw
+/// spring); the daemon's gain schedule estimates the current, designs at that operating
+/// point and holds station and heading. Setpoint and heading as a GCS user would send them.
+#[test]
+fn a_current_along_the_hull_holds_station_and_heading() {
+    let (x, y, yaw) = (4.0f32, -3.0f32, 0.5f32);
+    let heading_deg = f64::from(yaw).to_degrees();
+    let duration_s = 300.0;
+    for (rel_deg, seed) in [(0.0, 60), (16.0, 61), (180.0, 62)] {
+        let o = run(&Scenario {
+            tag: "along-hull",
+            config_edits: &[],
+            ctrl_mode: None,
+            current: Some((0.5, heading_deg + rel_deg)),
+            setpoint: (x, y, yaw),
+            duration_s,
+            seed,
+        });
+        let (from, to) = (duration_s - 100.0, duration_s);
+        let (mean, rms, _) = offset_stats(&o.rows, f64::from(x), f64::from(y), from, to);
+        let heading = heading_rms(&o.rows, f64::from(yaw), from, to);
+        println!(
+            "current {rel_deg} deg off the heading: offset {mean:.4} m, RMS radial {rms:.4} m, \
+             heading RMS {heading:.4} rad"
+        );
+        assert!(
+            mean < 0.05,
+            "current {rel_deg} deg off the heading: steady offset {mean:.4} m, want < 5 cm"
+        );
+        assert!(
+            heading < 0.1,
+            "current {rel_deg} deg off the heading: heading RMS {heading:.4} rad, want < 0.1"
+        );
+        assert!(
+            rms < 0.12,
+            "current {rel_deg} deg off the heading: RMS radial {rms:.4} m, want < 0.12"
+        );
+    }
 }
 
 #[test]

@@ -3,7 +3,7 @@
 //! `holdfast scenario evidence`).
 
 use holdfast::config::{Config, ControlMode};
-use holdfast::scenario::{self, Kind};
+use holdfast::scenario::{self, Gains, Kind};
 
 fn config() -> Config {
     Config::builtin_default().expect("built-in config")
@@ -25,10 +25,10 @@ fn same_seed_same_bytes_and_tables() {
     let other = scenario::csv(&scenario::run(&c, &s).expect("run"));
     assert!(other != a);
     // The evidence tables (Monte Carlo over threads) are deterministic as well.
-    let design = holdfast::design::for_config(&c).expect("design");
+    let designs = holdfast::evidence::designs(&c).expect("designs");
     let table = |jobs| {
         let (cells, _, _) = holdfast::evidence::monte_carlo(&c, 1, jobs).expect("monte carlo");
-        holdfast::evidence::accuracy_table(&cells, &design)
+        holdfast::evidence::accuracy_table(&cells, &designs)
             + &holdfast::evidence::effort_table(&cells)
     };
     assert_eq!(
@@ -156,18 +156,23 @@ fn hold_demand_tells_thrust_limited_from_unstable() {
 
 #[test]
 fn head_current_heading_loss_is_the_munk_moment() {
-    // 0.5 m/s along the body x axis: integral LQG loses the heading with the thrusters far
-    // from their limit; without added mass in the truth (no Munk moment) it holds, and so it
-    // does with a yaw gain well above the Munk stiffness (Y_v' - X_u') U^2 = 323 N m/rad.
-    let heading_rms = |c: &Config| {
+    // 0.5 m/s along the body x axis: integral LQG with the still-water design loses the
+    // heading with the thrusters far from their limit; without added mass in the truth (no
+    // Munk moment) it holds, and so it does with a yaw gain well above the Munk stiffness
+    // (Y_v' - X_u') U^2 = 323 N m/rad, and with the gain schedule (the Munk spring in the
+    // model, tests/operating_point.rs).
+    let heading_rms_with = |c: &Config, gains: Gains| {
         let mut s = Kind::Sec42.scenario(ControlMode::Ilqg, 1);
         s.current = (0.5, 0.0);
+        s.gains = gains;
         let m = scenario::metrics(&scenario::run(c, &s).expect("run"));
         assert!(m.thruster_limited_fraction < 0.01, "not thrust-limited");
         m.rms_heading_rad
     };
+    let heading_rms = |c: &Config| heading_rms_with(c, Gains::StillWater);
     let nominal = config();
     assert!(heading_rms(&nominal) > 0.3);
+    assert!(heading_rms_with(&nominal, Gains::Scheduled) < 0.1);
     let mut no_munk = config();
     no_munk.sitl.truth.added_mass_scale = 0.0;
     assert!(heading_rms(&no_munk) < 0.1);

@@ -10,6 +10,7 @@
 //! bytes (`tests/scenario.rs`).
 
 pub mod cli;
+pub mod current;
 pub mod plot;
 pub mod soak;
 
@@ -281,14 +282,33 @@ pub fn monte_carlo(config: &Config, seeds: u64, jobs: usize) -> anyhow::Result<(
     Ok((cells, sim_s, wall_s))
 }
 
-pub fn accuracy_table(cells: &Cells, design: &Design) -> String {
-    let floor = &design.extra.floor_apriori;
+/// The design each scenario's prediction comes from: the one at its operating point (its
+/// current and setpoint heading; still water for sec. 4.1), which the gain schedule designs.
+pub fn designs(config: &Config) -> anyhow::Result<Vec<(Kind, Design)>> {
+    Kind::ALL
+        .into_iter()
+        .map(|k| {
+            let s = k.scenario(ControlMode::Ilqg, 1);
+            Ok((
+                k,
+                crate::design::for_operating_point(config, &s.true_operating_point())?,
+            ))
+        })
+        .collect()
+}
+
+/// Accuracy per scenario and law against the prediction of `designs` ([`designs`]).
+pub fn accuracy_table(cells: &Cells, designs: &[(Kind, Design)]) -> String {
     let mut t = String::new();
     t.push_str(
         "| scenario | law | N | bias, mm | per-run offset, mm | RMS radial, m (mean ± sd) | predicted, m | measured / predicted | RMS heading, rad | predicted, rad | measured / predicted | estimate RMS, m | filter floor, m | estimate RMS, rad | filter floor, rad |\n\
          |---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for (k, m, s) in cells {
+        let Some((_, design)) = designs.iter().find(|(dk, _)| dk == k) else {
+            continue;
+        };
+        let floor = &design.extra.floor_apriori;
         let (pp, ph) = predicted(design, *m);
         let _ = writeln!(
             t,
@@ -354,11 +374,13 @@ pub const MISMATCH_NOISE_RUN_S: (f64, f64) = (300.0, 150.0);
 pub type MismatchRow = (f64, f64, Summary, f64);
 
 /// Integral LQG with the truth model's mass and damping scaled, the controller designed on
-/// the nominal vehicle: `Kind::Sec42` in its current, or `Kind::Sec41` (noise only, no
-/// current) run for [`MISMATCH_NOISE_RUN_S`].
+/// the nominal vehicle (and scheduled on its current): `Kind::Sec42` in its current, toward
+/// `toward_deg` if given, or `Kind::Sec41` (noise only, no current) run for
+/// [`MISMATCH_NOISE_RUN_S`].
 pub fn mismatch(
     config: &Config,
     kind: Kind,
+    toward_deg: Option<f64>,
     seeds: u64,
     jobs: usize,
 ) -> anyhow::Result<Vec<MismatchRow>> {
@@ -369,6 +391,9 @@ pub fn mismatch(
                 let mut s = kind.scenario(ControlMode::Ilqg, seed);
                 if kind == Kind::Sec41 {
                     (s.duration_s, s.steady_from_s) = MISMATCH_NOISE_RUN_S;
+                }
+                if let Some(d) = toward_deg {
+                    s.current.1 = d;
                 }
                 s.mass_scale = ms;
                 s.damping_scale = ds;
@@ -440,202 +465,6 @@ pub fn mismatch_noise_table(rows: &[MismatchRow]) -> String {
             opt(s.settling_s, 1),
             s.never_settled,
             s.verdict(*demand)
-        );
-    }
-    t
-}
-
-pub const CURRENT_SPEEDS: [f64; 5] = [0.0, 0.25, 0.5, 0.75, 1.0];
-pub const CURRENT_DIRS: [f64; 8] = [0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0];
-
-/// (law, speed, per direction: the ensemble and [`hold_demand`]).
-pub type CurrentRows = Vec<(ControlMode, f64, Vec<(Summary, f64)>)>;
-
-/// Holding (0, 0, 0) in a current of each speed and direction, integral and plain LQG.
-pub fn current_sweep(config: &Config, seeds: u64, jobs: usize) -> anyhow::Result<CurrentRows> {
-    let laws = [ControlMode::Ilqg, ControlMode::Lqg];
-    let mut list = Vec::new();
-    for &m in &laws {
-        for &v in &CURRENT_SPEEDS {
-            for &d in &CURRENT_DIRS {
-                for seed in 1..=seeds {
-                    let mut s = Kind::Sec42.scenario(m, seed);
-                    s.current = (v, d);
-                    list.push(s);
-                }
-            }
-        }
-    }
-    let res = run_all(config, &list, jobs)?;
-    let per = seeds.max(1) as usize;
-    let sums: Vec<(Summary, f64)> = res
-        .chunks(per)
-        .enumerate()
-        .map(|(i, c)| {
-            let ms: Vec<Metrics> = c.iter().map(|r| r.0).collect();
-            Ok((summarize(&ms), hold_demand(config, &list[i * per])?))
-        })
-        .collect::<anyhow::Result<_>>()?;
-    let mut out = Vec::new();
-    let mut it = sums.into_iter();
-    for &m in &laws {
-        for &v in &CURRENT_SPEEDS {
-            out.push((m, v, it.by_ref().take(CURRENT_DIRS.len()).collect()));
-        }
-    }
-    Ok(out)
-}
-
-pub fn current_table(rows: &CurrentRows) -> String {
-    let mut t = String::from(
-        "| law | current, m/s | N per direction | bias, mm (worst direction) | RMS radial, m (mean / worst) | RMS heading, rad (worst) | peak X/Y, N | hold needs, % of thrust (worst) | thruster at limit, % (worst) | holds in all 8 directions |\n\
-         |---|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
-    );
-    for (m, v, dirs) in rows {
-        let worst = |f: &dyn Fn(&Summary) -> f64| dirs.iter().map(|d| f(&d.0)).fold(0.0, f64::max);
-        let mean_rms =
-            dirs.iter().map(|d| d.0.rms_radial_m.0).sum::<f64>() / dirs.len().max(1) as f64;
-        let demand = dirs.iter().map(|d| d.1).fold(0.0, f64::max);
-        let _ = writeln!(
-            t,
-            "| {} | {v:.2} | {} | {:.2} | {:.4} / {:.4} | {:.4} | {:.0} | {:.0} | {:.2} | {} |",
-            mode_title(*m),
-            dirs.first().map_or(0, |d| d.0.n),
-            1e3 * worst(&|s| s.bias_m),
-            mean_rms,
-            worst(&|s| s.rms_radial_m.0),
-            worst(&|s| s.rms_heading_rad.0),
-            worst(&|s| s.peak_force_n),
-            100.0 * demand,
-            worst(&|s| s.thruster_limited_pct),
-            if matches!(m, ControlMode::Lqg) && dirs.iter().all(|d| d.0.all_finite) {
-                "finite; off target by design".to_string()
-            } else {
-                verdicts(dirs)
-            }
-        );
-    }
-    t
-}
-
-/// "yes" if every direction holds, else the directions that do not and why.
-fn verdicts(dirs: &[(Summary, f64)]) -> String {
-    let bad: Vec<String> = dirs
-        .iter()
-        .zip(CURRENT_DIRS.iter())
-        .filter(|((s, _), _)| !s.stable())
-        .map(|((s, demand), d)| format!("{d:.0}°: {}", s.verdict(*demand)))
-        .collect();
-    if bad.is_empty() {
-        "yes".to_string()
-    } else {
-        bad.join(", ")
-    }
-}
-
-/// Head/tail current speeds of the Munk-moment sweep, m/s (current along the body x axis).
-pub const HEAD_SPEEDS: [f64; 8] = [0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6];
-/// Yaw position weights (q_position of the yaw DOF) of the Munk sweep.
-pub const YAW_WEIGHTS: [f64; 3] = [1.0, 4.0, 16.0];
-
-/// One variant of the Munk sweep: its label, the yaw proportional gain of the discrete design
-/// (N m/rad), the truth's Munk coefficient Y_v̇ − X_u̇ (kg), and per head-current speed the
-/// worse of the 0° and 180° ensembles with the [`hold_demand`] there.
-pub type MunkRow = (String, f64, f64, Vec<(Summary, f64)>);
-
-/// The heading in a current along the body x axis (0° and 180°, vehicle heading north), per
-/// speed, for the yaw weights of [`YAW_WEIGHTS`] and once with no added mass in the truth
-/// (which removes the Munk moment (Y_v̇ − X_u̇) u_r v_r and nothing else the loop sees but
-/// the inertia). Empty if the configuration does not control x, y and yaw.
-pub fn munk(config: &Config, seeds: u64, jobs: usize) -> anyhow::Result<Vec<MunkRow>> {
-    use crate::config::Dof;
-    let dofs = &config.controller.dofs;
-    let (Some(iyaw), true) = (
-        dofs.iter().position(|d| *d == Dof::Yaw),
-        dofs.contains(&Dof::X) && dofs.contains(&Dof::Y),
-    ) else {
-        return Ok(Vec::new());
-    };
-    let mut variants: Vec<(String, Config)> = Vec::new();
-    for &q in &YAW_WEIGHTS {
-        let mut c = config.clone();
-        c.controller.q_position[iyaw] *= q;
-        variants.push((format!("yaw weight × {q}"), c));
-    }
-    let mut c = config.clone();
-    c.sitl.truth.added_mass_scale = 0.0;
-    variants.push((
-        "yaw weight × 1, truth without added mass (no Munk moment)".into(),
-        c,
-    ));
-    let dirs = [0.0, 180.0];
-    let mut out = Vec::new();
-    for (label, c) in variants {
-        let kp = crate::design::for_config(&c)?.discrete.k[(iyaw, iyaw)];
-        let am = c.vehicle.added_mass * c.sitl.truth.added_mass_scale;
-        let mut list = Vec::new();
-        for &v in &HEAD_SPEEDS {
-            for &d in &dirs {
-                for seed in 1..=seeds {
-                    let mut s = Kind::Sec42.scenario(ControlMode::Ilqg, seed);
-                    s.current = (v, d);
-                    list.push(s);
-                }
-            }
-        }
-        let res = run_all(&c, &list, jobs)?;
-        let per = seeds.max(1) as usize;
-        let mut cells = Vec::new();
-        for (i, pair) in res.chunks(2 * per).enumerate() {
-            let s = &list[i * 2 * per];
-            let worse = pair
-                .chunks(per)
-                .map(|ch| summarize(&ch.iter().map(|r| r.0).collect::<Vec<_>>()))
-                .max_by(|a, b| a.rms_heading_rad.0.total_cmp(&b.rms_heading_rad.0));
-            if let Some(w) = worse {
-                cells.push((w, hold_demand(&c, s)?));
-            }
-        }
-        out.push((label, kp, am[1] - am[0], cells));
-    }
-    Ok(out)
-}
-
-pub fn munk_table(rows: &[MunkRow]) -> String {
-    let mut t = String::from("| integral LQG | yaw Kp, N m/rad |");
-    for v in HEAD_SPEEDS {
-        let _ = write!(t, " {v:.2} m/s |");
-    }
-    t.push_str(" heading lost from, m/s | Munk stiffness (Y_v̇ − X_u̇) U² there, N m/rad | stiffness / Kp | hold needs at 0.60 m/s, % of thrust |\n|---|---:|");
-    t.push_str(&"---:|".repeat(HEAD_SPEEDS.len() + 4));
-    t.push('\n');
-    for (label, kp, munk, cells) in rows {
-        let _ = write!(t, "| {label} | {kp:.1} |");
-        for (s, _) in cells {
-            let _ = write!(t, " {:.3} |", s.rms_heading_rad.0);
-        }
-        let lost = HEAD_SPEEDS
-            .iter()
-            .zip(cells)
-            .find(|(_, (s, _))| s.rms_heading_rad.0 > HEADING_LOST_RMS_RAD)
-            .map(|(v, _)| *v);
-        let _ = match lost {
-            Some(u) => write!(
-                t,
-                " {u:.2} | {:.0} | {:.2} |",
-                munk * u * u,
-                munk * u * u / kp
-            ),
-            None => write!(
-                t,
-                " not up to {:.2} | - | - |",
-                HEAD_SPEEDS[HEAD_SPEEDS.len() - 1]
-            ),
-        };
-        let _ = writeln!(
-            t,
-            " {:.0} |",
-            100.0 * cells.last().map_or(f64::NAN, |c| c.1)
         );
     }
     t
@@ -727,26 +556,52 @@ pub fn tables(
     seeds: u64,
     sweep_seeds: u64,
     jobs: usize,
-) -> anyhow::Result<(Vec<NamedTable>, f64, f64)> {
+) -> anyhow::Result<Tables> {
     let design = crate::design::for_config(config)?;
     let (cells, sim_s, wall_s) = monte_carlo(config, seeds, jobs)?;
-    let mis_noise = mismatch(config, Kind::Sec41, sweep_seeds, jobs)?;
-    let mis = mismatch(config, Kind::Sec42, sweep_seeds, jobs)?;
-    let cur = current_sweep(config, sweep_seeds, jobs)?;
-    let munk_rows = munk(config, sweep_seeds, jobs)?;
-    Ok((
-        vec![
+    let mis_noise = mismatch(config, Kind::Sec41, None, sweep_seeds, jobs)?;
+    let mis = mismatch(config, Kind::Sec42, None, sweep_seeds, jobs)?;
+    let sweep = current::sweep(config, sweep_seeds, jobs)?;
+    let worst = current::worst_direction_deg(&sweep, MISMATCH_WORST_SPEED_MPS);
+    let mis_worst = match worst {
+        Some(d) => mismatch_table(&mismatch(config, Kind::Sec42, Some(d), sweep_seeds, jobs)?),
+        None => String::new(),
+    };
+    let munk_rows = current::munk(config, sweep_seeds, jobs)?;
+    Ok(Tables {
+        tables: vec![
             ("design", design_table(&design)),
-            ("accuracy", accuracy_table(&cells, &design)),
+            ("accuracy", accuracy_table(&cells, &designs(config)?)),
             ("effort", effort_table(&cells)),
             ("mismatch-noise", mismatch_noise_table(&mis_noise)),
             ("mismatch", mismatch_table(&mis)),
-            ("current", current_table(&cur)),
-            ("munk", munk_table(&munk_rows)),
+            ("current-summary", current::summary_table(&sweep)),
+            ("current", current::table(&sweep)),
+            (
+                "mismatch-worst",
+                format!(
+                    "Current toward {:.0}° at {MISMATCH_WORST_SPEED_MPS} m/s.\n\n{mis_worst}",
+                    worst.unwrap_or(f64::NAN)
+                ),
+            ),
+            ("munk", current::munk_table(&munk_rows)),
         ],
+        sweep,
         sim_s,
         wall_s,
-    ))
+    })
+}
+
+/// The current speed of the mismatch sweep at the sweep's worst direction, m/s.
+pub const MISMATCH_WORST_SPEED_MPS: f64 = 0.5;
+
+/// What [`tables`] gives: the tables, the current sweep's cells (for its polar figure), and
+/// the Monte Carlo's simulated and wall seconds.
+pub struct Tables {
+    pub tables: Vec<NamedTable>,
+    pub sweep: Vec<current::Cell>,
+    pub sim_s: f64,
+    pub wall_s: f64,
 }
 
 pub fn evidence(a: EvidenceArgs) -> anyhow::Result<()> {
@@ -755,10 +610,16 @@ pub fn evidence(a: EvidenceArgs) -> anyhow::Result<()> {
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let started = std::time::Instant::now();
-    let (mut tables, sim_s, wall_s) = tables(&config, a.seeds, a.sweep_seeds, jobs)?;
+    let Tables {
+        mut tables,
+        sweep,
+        sim_s,
+        wall_s,
+    } = tables(&config, a.seeds, a.sweep_seeds, jobs)?;
     let mc_wall = started.elapsed().as_secs_f64();
     eprintln!("holdfast scenario evidence: tables in {mc_wall:.1} s on {jobs} threads");
     if !a.no_plots {
+        plot::current_polar(&sweep, &a.out.join("current-polar"))?;
         for k in Kind::ALL {
             for m in MODES {
                 let s = k.scenario(m, a.figure_seed);

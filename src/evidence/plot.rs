@@ -234,3 +234,143 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, trace: &Trace) -> any
     }
     Ok(())
 }
+
+/// Colours of the current sweep's speeds, slowest first.
+const SPEED_COLOURS: [RGBColor; 5] = [
+    RGBColor(120, 120, 120),
+    RGBColor(0, 90, 181),
+    RGBColor(0, 150, 60),
+    RGBColor(230, 140, 0),
+    RGBColor(220, 50, 32),
+];
+
+/// The polar panels' rim is the largest value up to this current speed, m/s.
+const RIM_SPEED_MPS: f64 = 0.5;
+
+/// Writes `<stem>.png` and `<stem>.svg`: heading RMS and radial RMS against the direction the
+/// current flows toward (north up, clockwise; the vehicle heads north), one closed line per
+/// speed, still-water design in the top row, the gain schedule in the bottom row. Values past
+/// a panel's rim (faster cells that do not hold) are drawn on the rim.
+pub fn current_polar(cells: &[super::current::Cell], stem: &Path) -> anyhow::Result<()> {
+    register_font();
+    if let Some(d) = stem.parent() {
+        std::fs::create_dir_all(d).map_err(|e| anyhow::anyhow!("{}: {e}", d.display()))?;
+    }
+    let png = stem.with_extension("png");
+    let svg = stem.with_extension("svg");
+    {
+        let root = BitMapBackend::new(&png, (1100, 1100)).into_drawing_area();
+        draw_polar(&root, cells)?;
+        root.present().map_err(err)?;
+    }
+    {
+        let root = SVGBackend::new(&svg, (1100, 1100)).into_drawing_area();
+        draw_polar(&root, cells)?;
+        root.present().map_err(err)?;
+    }
+    Ok(())
+}
+
+type Pick = fn(&super::current::Cell) -> f64;
+
+fn draw_polar<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    cells: &[super::current::Cell],
+) -> anyhow::Result<()> {
+    use super::current::SPEEDS_MPS;
+    root.fill(&WHITE).map_err(err)?;
+    let root = root
+        .titled(
+            "integral LQG in a current: RMS against the direction it flows toward (vehicle heads north)",
+            ("sans-serif", 18),
+        )
+        .map_err(err)?;
+    let panels = root.split_evenly((2, 2));
+    let picks: [(&str, Pick); 4] = [
+        ("still water: heading RMS, rad", |c| {
+            c.still_water.rms_heading_rad.0
+        }),
+        ("still water: radial RMS, m", |c| {
+            c.still_water.rms_radial_m.0
+        }),
+        ("gain schedule: heading RMS, rad", |c| {
+            c.scheduled.rms_heading_rad.0
+        }),
+        ("gain schedule: radial RMS, m", |c| {
+            c.scheduled.rms_radial_m.0
+        }),
+    ];
+    for (panel, (name, pick)) in panels.iter().zip(picks) {
+        // The rim: the largest value up to RIM_SPEED_MPS (the thrusters hold every direction
+        // there); faster cells past it are drawn on the rim.
+        let rim = cells
+            .iter()
+            .filter(|c| c.speed_mps <= RIM_SPEED_MPS + 1e-9)
+            .map(pick)
+            .filter(|v| v.is_finite())
+            .fold(0.0, f64::max)
+            .max(1e-3)
+            * 1.1;
+        let mut c = ChartBuilder::on(panel)
+            .caption(format!("{name} (rim {rim:.3})"), ("sans-serif", 15))
+            .margin(12)
+            .build_cartesian_2d(-1.15..1.15, -1.15..1.15)
+            .map_err(err)?;
+        for ring in [0.25, 0.5, 0.75, 1.0] {
+            let pts: Vec<(f64, f64)> = (0..=72)
+                .map(|k| {
+                    let a = f64::from(k) * std::f64::consts::TAU / 72.0;
+                    (ring * a.sin(), ring * a.cos())
+                })
+                .collect();
+            c.draw_series(LineSeries::new(pts, MEAS.stroke_width(1)))
+                .map_err(err)?;
+            c.draw_series([Text::new(
+                format!("{:.3}", ring * rim),
+                (0.02, ring),
+                ("sans-serif", 11),
+            )])
+            .map_err(err)?;
+        }
+        for k in 0..12 {
+            let a = (f64::from(k) * 30.0).to_radians();
+            c.draw_series(LineSeries::new(
+                [(0.0, 0.0), (a.sin(), a.cos())],
+                MEAS.stroke_width(1),
+            ))
+            .map_err(err)?;
+            c.draw_series([Text::new(
+                format!("{}°", k * 30),
+                (1.08 * a.sin() - 0.04, 1.08 * a.cos() + 0.02),
+                ("sans-serif", 11),
+            )])
+            .map_err(err)?;
+        }
+        for (v, colour) in SPEEDS_MPS.iter().zip(SPEED_COLOURS) {
+            let mut pts: Vec<(f64, f64)> = cells
+                .iter()
+                .filter(|c| (c.speed_mps - v).abs() < 1e-9)
+                .map(|cell| {
+                    let r = (pick(cell) / rim).clamp(0.0, 1.0);
+                    let a = cell.toward_deg.to_radians();
+                    (r * a.sin(), r * a.cos())
+                })
+                .collect();
+            if let Some(first) = pts.first().copied() {
+                pts.push(first);
+            }
+            c.draw_series(LineSeries::new(pts, colour.stroke_width(2)))
+                .map_err(err)?
+                .label(format!("{v:.2} m/s"))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour));
+        }
+        c.configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .label_font(("sans-serif", 11))
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(err)?;
+    }
+    Ok(())
+}
