@@ -232,7 +232,7 @@ impl<'a> FrameSlices<'a> {
     }
 
     /// The next step and the bytes it covers (>= 1 for a non-empty `rest`).
-    fn split(rest: &[u8]) -> (Result<usize, FrameError>, usize) {
+    pub(super) fn split(rest: &[u8]) -> (Result<usize, FrameError>, usize) {
         let truncated = |needed| {
             let available = rest.len();
             (Err(FrameError::Truncated { needed, available }), available)
@@ -312,7 +312,7 @@ pub(super) fn raw_frames(datagram: &[u8]) -> impl Iterator<Item = Result<RawFram
     })
 }
 
-fn is_known(message_id: u32) -> bool {
+pub(super) fn is_known(message_id: u32) -> bool {
     MavMessage::default_message_from_id(message_id).is_some()
 }
 

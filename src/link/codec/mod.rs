@@ -9,6 +9,8 @@
 //!   counts every fault in [`LinkStats`] (SYS_STATUS `errors_comm`) and never panics.
 //! - [`raw`]: COMMAND_* and MISSION_ITEM_INT read from their payload bytes, for values the
 //!   dialect cannot hold but the protocol still owes an answer.
+//! - [`stream`]: the same frames found in a byte stream (TCP, a serial line), resynchronised
+//!   after junk, with the framing faults counted in the same [`LinkStats`].
 //! - [`encode`]: one identity and sequence counter per endpoint, the crate's serializer and our
 //!   signer ([`super::signing`]).
 
@@ -16,6 +18,7 @@ pub mod decode;
 pub mod encode;
 pub mod raw;
 pub mod stats;
+pub mod stream;
 
 pub use decode::{
     Decoder, Frame, FrameError, FrameHeader, FrameSlices, Signature, Version, decode_datagram,
@@ -26,6 +29,7 @@ pub use raw::{
     raw_mission_item_seq, raw_mission_items,
 };
 pub use stats::LinkStats;
+pub use stream::StreamFramer;
 
 /// MAVLink 1 start-of-frame marker.
 pub const STX_V1: u8 = mavlink::MAV_STX;

@@ -81,6 +81,25 @@ impl LinkStats {
         u16::try_from(errors.saturating_mul(10_000) / total).unwrap_or(10_000)
     }
 
+    /// The counters of two links (or two layers of one link) added.
+    pub fn plus(&self, other: &LinkStats) -> LinkStats {
+        LinkStats {
+            bytes: self.bytes + other.bytes,
+            frames_ok: self.frames_ok + other.frames_ok,
+            bad_crc: self.bad_crc + other.bad_crc,
+            unknown_id: self.unknown_id + other.unknown_id,
+            truncated: self.truncated + other.truncated,
+            bad_magic_bytes: self.bad_magic_bytes + other.bad_magic_bytes,
+            resyncs: self.resyncs + other.resyncs,
+            unsupported_flags: self.unsupported_flags + other.unsupported_flags,
+            bad_signature: self.bad_signature + other.bad_signature,
+            replayed: self.replayed + other.replayed,
+            unsigned_refused: self.unsigned_refused + other.unsigned_refused,
+            invalid_enum: self.invalid_enum + other.invalid_enum,
+            malformed: self.malformed + other.malformed,
+        }
+    }
+
     /// Counters accumulated since an earlier snapshot of the same link.
     pub fn since(&self, earlier: &LinkStats) -> LinkStats {
         LinkStats {
