@@ -1,4 +1,5 @@
-//! The MAVLink link layer: UDP endpoints with a peer table ([`endpoint`]), framing with full error
+//! The MAVLink link layer: UDP endpoints with a peer table and TCP / serial byte streams
+//! ([`endpoint`]), framing with full error
 //! counts ([`codec`]), signing ([`signing`]), the telemetry log ([`tlog`]), and [`convert`], the
 //! only place MAVLink types meet the domain types of [`crate::types`].
 
@@ -9,7 +10,9 @@ pub mod signing;
 pub mod tlog;
 
 pub use codec::{Decoder, Encoder, Frame, FrameError, LinkStats, Outgoing, RawCommand, Version};
-pub use endpoint::{BlockingEndpoint, Endpoint, EndpointUrl, PeerTable, UdpMode, UrlError};
+pub use endpoint::{
+    BlockingEndpoint, Endpoint, EndpointUrl, LinkUrl, PeerTable, StreamEndpoint, UdpMode, UrlError,
+};
 
 /// The daemon's MAVLink system id (read-only parameter `SYSID_THISMAV`).
 pub const OUR_SYSTEM_ID: u8 = 1;

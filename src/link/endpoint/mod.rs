@@ -1,11 +1,14 @@
 //! UDP endpoints (`udpin:` / `udpout:`) on our own socket, with a bounded peer table so every
-//! ground station that talks to us is answered, not only the last one.
+//! ground station that talks to us is answered, not only the last one; byte-stream links
+//! (`tcp:`, `tcpin:`, `serial:`) in [`stream`].
 
 mod peers;
+pub mod stream;
 mod url;
 
 pub use peers::{DEFAULT_MAX_PEERS, DEFAULT_PEER_EXPIRY, PeerTable};
-pub use url::{EndpointUrl, UdpMode, UrlError};
+pub use stream::{Deliver, SERIAL_PEER, StreamEndpoint};
+pub use url::{EndpointUrl, LinkUrl, SerialUrl, TcpMode, TcpUrl, URL_FORMS, UdpMode, UrlError};
 
 use std::io;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
