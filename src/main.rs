@@ -41,14 +41,20 @@ struct RunArgs {
     /// (the same as config/default.toml).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// A ground-station endpoint, udpin:HOST:PORT (bind; answer every peer) or
-    /// udpout:HOST:PORT (send there; accept replies). Repeatable.
-    /// Default: udpout:127.0.0.1:14550.
+    /// A ground-station link. Repeatable. Default: udpout:127.0.0.1:14550. One of:
+    /// udpin:HOST:PORT (bind; answer every peer that sends),
+    /// udpout:HOST:PORT (send there; accept replies),
+    /// tcp:HOST:PORT (connect; reconnect when the peer goes away),
+    /// tcpin:HOST:PORT (listen; accept up to 16 peers, send to all),
+    /// serial:DEVICE:BAUD (e.g. serial:/dev/ttyUSB0:57600; reopened when it comes back).
     #[arg(long = "gcs", value_name = "URL")]
     gcs: Vec<String>,
-    /// The vehicle: `sim` (built-in simulator, paced in real time) or a UDP URL where
-    /// ODOMETRY arrives and SET_ACTUATOR_CONTROL_TARGET is sent (e.g. udpin:127.0.0.1:14560
-    /// for holdfast-sitl --autopilot udpout:127.0.0.1:14560).
+    /// The vehicle: `sim` (built-in simulator, paced in real time) or a link URL where
+    /// ODOMETRY arrives and SET_ACTUATOR_CONTROL_TARGET is sent, in any form --gcs takes
+    /// (e.g. udpin:127.0.0.1:14560 for holdfast-sitl --autopilot udpout:127.0.0.1:14560, or
+    /// tcpin:127.0.0.1:5760 for holdfast-sitl --autopilot tcp:127.0.0.1:5760). A tcp: peer
+    /// that refuses at start-up, an absent serial device or a bad URL stops the start with
+    /// exit code 2; a link lost later is silence until it comes back.
     #[arg(long, value_name = "URL|sim", default_value = "sim")]
     vehicle: String,
     /// Where parameter changes and the mission persist (atomic writes); one daemon per

@@ -12,7 +12,7 @@
 //! - [`faults`]: injected duplicates, reordering, frozen stream, NaN, position jump (`[sitl.faults]`).
 //! - [`sim`]: [`Simulator`], the synchronous API that owns simulated time.
 //! - [`truth_log`]: ground-truth CSV.
-//! - [`link`]: MAVLink 2 over a UDP socket (the only module naming MAVLink types).
+//! - [`link`]: MAVLink 2 over a UDP socket or a byte stream ([`stream`]: TCP, a serial line).
 //! - [`runner`]: lockstep and real-time loops, pacing, summary.
 
 pub mod dynamics;
@@ -22,6 +22,7 @@ pub mod link;
 pub mod runner;
 pub mod sensors;
 pub mod sim;
+pub mod stream;
 pub mod thrusters;
 pub mod truth_log;
 

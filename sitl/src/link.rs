@@ -1,6 +1,6 @@
-//! MAVLink 2 over one blocking `std::net::UdpSocket`: the only module that names MAVLink
-//! types. SI/NED [`SensorSample`]s become ODOMETRY here; SET_ACTUATOR_CONTROL_TARGET becomes
-//! a [`Command`].
+//! MAVLink 2 over one blocking `std::net::UdpSocket`, or over a byte stream (TCP, a serial
+//! line: [`crate::stream`]): the only module that decodes MAVLink. SI/NED [`SensorSample`]s
+//! become ODOMETRY here; SET_ACTUATOR_CONTROL_TARGET becomes a [`Command`].
 //!
 //! A blocking std socket with a read timeout, not tokio: lockstep is strictly sequential
 //! (send one sample, wait for its one answer, advance), so a blocking `recv_from` with a
@@ -17,6 +17,7 @@ use mavlink::dialects::common::{
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkReader};
 
 use crate::sensors::SensorSample;
+use crate::stream::{Stream, StreamSpec};
 
 /// The simulated vehicle's system id. The same number as the autopilot's (`holdfast`'s
 /// `link::OUR_SYSTEM_ID`, checked equal by a test there): the odometry source and the autopilot
@@ -29,7 +30,9 @@ pub const COMPONENT_ID: u8 = 197;
 /// Bad `--autopilot` URL or socket trouble.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
-    #[error("bad URL `{url}`: {reason} (expected udpout:HOST:PORT or udpin:HOST:PORT)")]
+    #[error(
+        "bad URL `{url}`: {reason} (expected udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or serial:DEVICE:BAUD)"
+    )]
     BadUrl { url: String, reason: String },
     #[error("{what}: {source}")]
     Io {
@@ -40,24 +43,38 @@ pub enum LinkError {
 }
 
 /// Where the autopilot is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Endpoint {
     /// Send to this address from an ephemeral port; accept replies from anyone.
     UdpOut(SocketAddr),
     /// Bind this address; answer whoever sent last.
     UdpIn(SocketAddr),
+    /// A byte stream: `tcp:`, `tcpin:` or `serial:`.
+    Stream(StreamSpec),
 }
 
 impl Endpoint {
-    /// Parses `udpout:HOST:PORT` or `udpin:HOST:PORT` (HOST may be a name).
+    /// Parses `udpout:HOST:PORT`, `udpin:HOST:PORT`, `tcp:HOST:PORT`, `tcpin:HOST:PORT`
+    /// (HOST may be a name) or `serial:DEVICE:BAUD`.
     pub fn parse(url: &str) -> Result<Endpoint, LinkError> {
         let bad = |reason: &str| LinkError::BadUrl {
             url: url.to_string(),
             reason: reason.to_string(),
         };
         let (scheme, rest) = url.split_once(':').ok_or_else(|| bad("no scheme"))?;
-        if rest.rsplit_once(':').is_none() {
+        let Some((head, tail)) = rest.rsplit_once(':') else {
             return Err(bad("no port"));
+        };
+        if scheme == "serial" {
+            let baud = tail.parse::<u32>().ok().filter(|b| *b > 0);
+            return match (head, baud) {
+                ("", _) => Err(bad("no serial device")),
+                (_, None) => Err(bad(&format!("bad baud rate `{tail}`"))),
+                (device, Some(baud)) => Ok(Endpoint::Stream(StreamSpec::Serial {
+                    device: device.to_string(),
+                    baud,
+                })),
+            };
         }
         let addr = rest
             .to_socket_addrs()
@@ -72,6 +89,9 @@ impl Endpoint {
                 Ok(Endpoint::UdpOut(addr))
             }
             "udpin" => Ok(Endpoint::UdpIn(addr)),
+            "tcp" if addr.port() == 0 => Err(bad("tcp needs a non-zero port")),
+            "tcp" => Ok(Endpoint::Stream(StreamSpec::Tcp(addr))),
+            "tcpin" => Ok(Endpoint::Stream(StreamSpec::TcpIn(addr))),
             other => Err(bad(&format!("unknown scheme `{other}`"))),
         }
     }
@@ -97,10 +117,17 @@ pub struct LinkStats {
     pub heartbeats_out: u64,
 }
 
-/// The UDP link to the autopilot.
+/// The transport under a [`Link`].
+#[derive(Debug)]
+enum Io {
+    Udp(UdpSocket),
+    Stream(Stream),
+}
+
+/// The link to the autopilot.
 #[derive(Debug)]
 pub struct Link {
-    socket: UdpSocket,
+    io: Io,
     peer: Option<SocketAddr>,
     fixed_peer: bool,
     sequence: u8,
@@ -118,7 +145,7 @@ fn io_err(what: impl Into<String>) -> impl FnOnce(io::Error) -> LinkError {
 impl Link {
     /// Opens the socket for `ep`.
     pub fn open(ep: Endpoint) -> Result<Link, LinkError> {
-        let (socket, peer, fixed_peer) = match ep {
+        let (io, peer, fixed_peer) = match ep {
             Endpoint::UdpOut(a) => {
                 let local: SocketAddr = if a.is_ipv4() {
                     SocketAddr::from(([0, 0, 0, 0], 0))
@@ -127,15 +154,29 @@ impl Link {
                 };
                 let s =
                     UdpSocket::bind(local).map_err(io_err("cannot bind an ephemeral UDP port"))?;
-                (s, Some(a), true)
+                (Io::Udp(s), Some(a), true)
             }
             Endpoint::UdpIn(a) => {
                 let s = UdpSocket::bind(a).map_err(io_err(format!("cannot bind {a}")))?;
-                (s, None, false)
+                (Io::Udp(s), None, false)
+            }
+            Endpoint::Stream(spec) => {
+                let what = match &spec {
+                    StreamSpec::Tcp(a) => format!("cannot connect to tcp:{a}"),
+                    StreamSpec::TcpIn(a) => format!("cannot listen on tcpin:{a}"),
+                    StreamSpec::Serial { device, baud } => {
+                        format!("cannot open serial:{device}:{baud}")
+                    }
+                };
+                (
+                    Io::Stream(Stream::open(spec).map_err(io_err(what))?),
+                    None,
+                    true,
+                )
             }
         };
         Ok(Link {
-            socket,
+            io,
             peer,
             fixed_peer,
             sequence: 0,
@@ -145,29 +186,48 @@ impl Link {
         })
     }
 
-    /// Local address of the socket.
+    /// Local address of the socket (the listener of `tcpin:`).
     pub fn local_addr(&self) -> io::Result<SocketAddr> {
-        self.socket.local_addr()
+        match &self.io {
+            Io::Udp(s) => s.local_addr(),
+            Io::Stream(s) => s
+                .local_addr()
+                .ok_or_else(|| io::Error::new(io::ErrorKind::NotFound, "no local address")),
+        }
     }
 
-    /// Whom we send to (None before an udpin peer has spoken).
+    /// Whom we send to over UDP (None before an udpin peer has spoken, and on a stream).
     pub fn peer(&self) -> Option<SocketAddr> {
         self.peer
     }
 
+    /// Whether there is an autopilot to talk to: a UDP target or peer, or a connected stream.
+    pub fn ready(&mut self) -> bool {
+        match &mut self.io {
+            Io::Udp(_) => self.peer.is_some(),
+            Io::Stream(s) => s.connected(),
+        }
+    }
+
     fn send(&mut self, msg: &MavMessage) -> io::Result<bool> {
-        let Some(peer) = self.peer else {
-            return Ok(false);
-        };
         let header = MavHeader {
             system_id: u32::from(SYSTEM_ID),
             component_id: COMPONENT_ID,
             sequence: self.sequence,
         };
-        self.sequence = self.sequence.wrapping_add(1);
         let mut raw = MAVLinkV2MessageRaw::new();
         raw.serialize_message(header, msg);
-        match self.socket.send_to(raw.raw_bytes(), peer) {
+        let (socket, peer) = match (&mut self.io, self.peer) {
+            (Io::Stream(s), _) => {
+                let sent = s.send(raw.raw_bytes());
+                self.sequence = self.sequence.wrapping_add(u8::from(sent));
+                return Ok(sent);
+            }
+            (Io::Udp(_), None) => return Ok(false),
+            (Io::Udp(socket), Some(peer)) => (socket, peer),
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        match socket.send_to(raw.raw_bytes(), peer) {
             Ok(_) => Ok(true),
             // The autopilot is not up yet (ICMP port unreachable): the datagram is lost, as on a radio.
             Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => Ok(false),
@@ -198,37 +258,57 @@ impl Link {
         Ok(sent)
     }
 
-    fn set_timeout(&mut self, t: Option<Duration>) -> io::Result<()> {
-        if self.timeout == Some(t) {
+    fn set_timeout(
+        socket: &UdpSocket,
+        cached: &mut Option<Option<Duration>>,
+        t: Option<Duration>,
+    ) -> io::Result<()> {
+        if *cached == Some(t) {
             return Ok(());
         }
         match t {
-            None => self.socket.set_nonblocking(true)?,
+            None => socket.set_nonblocking(true)?,
             Some(d) => {
-                self.socket.set_nonblocking(false)?;
-                self.socket
-                    .set_read_timeout(Some(d.max(Duration::from_micros(1))))?;
+                socket.set_nonblocking(false)?;
+                socket.set_read_timeout(Some(d.max(Duration::from_micros(1))))?;
             }
         }
-        self.timeout = Some(t);
+        *cached = Some(t);
         Ok(())
     }
 
     /// Receives one datagram (waiting at most `timeout`; None = do not wait) and appends its
     /// group-0 actuator commands to `out`. Ok(false) when nothing arrived.
     pub fn recv(&mut self, timeout: Option<Duration>, out: &mut Vec<Command>) -> io::Result<bool> {
-        self.set_timeout(timeout)?;
-        let (n, from) = match self.socket.recv_from(&mut self.buf) {
+        let socket = match &mut self.io {
+            Io::Udp(socket) => socket,
+            Io::Stream(s) => {
+                if !s.read(timeout, &mut self.buf)? {
+                    return Ok(false);
+                }
+                let mut junk = 0;
+                while let Some(frame) = s.next_frame(&mut junk) {
+                    let (ok, _) = decode(&frame, out);
+                    if ok == 0 {
+                        junk += 1;
+                        s.refuse(frame);
+                    }
+                }
+                self.stats.datagrams_in += 1;
+                self.stats.garbage += junk;
+                return Ok(true);
+            }
+        };
+        Self::set_timeout(socket, &mut self.timeout, timeout)?;
+        let (n, from) = match socket.recv_from(&mut self.buf) {
             Ok(x) => x,
+            // ICMP port unreachable from an autopilot not up yet surfaces as refused or reset.
             Err(e)
-                if matches!(
-                    e.kind(),
-                    io::ErrorKind::WouldBlock
-                        | io::ErrorKind::TimedOut
-                        | io::ErrorKind::Interrupted
-                        | io::ErrorKind::ConnectionRefused
-                        | io::ErrorKind::ConnectionReset
-                ) =>
+                if crate::stream::nothing_yet(&e)
+                    || matches!(
+                        e.kind(),
+                        io::ErrorKind::ConnectionRefused | io::ErrorKind::ConnectionReset
+                    ) =>
             {
                 return Ok(false);
             }

@@ -1,4 +1,4 @@
-//! `holdfast-sitl`: the simulated vehicle over MAVLink 2 / UDP (see interface.md).
+//! `holdfast-sitl`: the simulated vehicle over MAVLink 2 / UDP, TCP or serial (see interface.md).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -13,11 +13,14 @@ use holdfast_sitl::link::{Endpoint, Link};
 use holdfast_sitl::runner::{self, RunOptions};
 use holdfast_sitl::{SimOptions, Simulator, TruthLog};
 
-/// Nonlinear 6-DOF underwater vehicle speaking MAVLink 2 over UDP: holdfast's test oracle.
+/// Nonlinear 6-DOF underwater vehicle speaking MAVLink 2 over UDP, TCP or a serial line:
+/// holdfast's test oracle.
 #[derive(Debug, Parser)]
 #[command(name = "holdfast-sitl", version)]
 struct Cli {
-    /// The autopilot: udpout:HOST:PORT (send to it) or udpin:HOST:PORT (bind, answer the sender).
+    /// The autopilot: udpout:HOST:PORT (send to it), udpin:HOST:PORT (bind, answer the
+    /// sender), tcp:HOST:PORT (connect to it), tcpin:HOST:PORT (listen, serve the latest
+    /// autopilot that connected) or serial:DEVICE:BAUD (e.g. serial:/dev/ttyUSB0:115200).
     #[arg(long, value_name = "URL")]
     autopilot: String,
     /// Configuration file (default: the built-in paper AUV).

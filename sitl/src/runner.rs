@@ -109,9 +109,9 @@ pub fn run<W: Write>(
     let mut warned = false;
     let mut next_heartbeat_s = 0.0;
 
-    // udpin in lockstep: nobody to talk to until the autopilot speaks first.
+    // udpin (tcpin) in lockstep: nobody to talk to until the autopilot speaks (connects).
     if opts.lockstep {
-        while link.peer().is_none() && !shutdown.load(Ordering::Relaxed) {
+        while !link.ready() && !shutdown.load(Ordering::Relaxed) {
             inbox.clear();
             link.recv(Some(POLL), &mut inbox)?;
         }

@@ -13,6 +13,7 @@
 pub mod control_thread;
 pub mod core;
 pub mod dispatch;
+pub mod gcs_link;
 pub mod server;
 pub mod signing;
 pub mod vehicle;
@@ -24,9 +25,9 @@ use crate::config::Config;
 /// What `holdfast run` was asked to do.
 #[derive(Debug, Clone)]
 pub struct Options {
-    /// GCS endpoint URLs (`udpin:` / `udpout:`).
+    /// GCS link URLs (`udpin:`, `udpout:`, `tcp:`, `tcpin:`, `serial:`).
     pub gcs: Vec<String>,
-    /// Vehicle endpoint URL or `sim`.
+    /// Vehicle link URL (any form the GCS links take) or `sim`.
     pub vehicle: String,
     /// `--state-dir`; `None` = the per-user default.
     pub state_dir: Option<PathBuf>,

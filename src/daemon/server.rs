@@ -3,7 +3,8 @@
 //! finished re-designs (weight changes and the gain schedule's operating points), a 10 Hz tick and the shutdown signal. The vehicle side (odometry in,
 //! command out) runs on its own thread (`control_thread`); both reach the core through one
 //! lock held for a single synchronous call. Each GCS endpoint has a reader task that only
-//! moves datagrams into a bounded channel; a full channel drops and counts, it never blocks.
+//! moves datagrams (or a stream's whole frames, [`super::gcs_link`]) into a bounded channel; a
+//! full channel drops and counts, it never blocks.
 //! State files are written by a [`StateWriter`] thread, never on this one.
 
 use std::collections::HashMap;
@@ -18,12 +19,12 @@ use super::Options;
 use super::control_thread::{self, LockedCore};
 use super::core::{Core, CoreError, Outputs, Redesign, Route, STREAMED};
 use super::dispatch::{self, Admission, Handled};
+use super::gcs_link::{GcsLink, Incoming};
 use super::signing::{self, SigningReport, SigningSetup};
 use super::vehicle::{self, VehicleTx};
 use crate::config::Config;
 use crate::link::codec::{Decoder, Encoder};
 use crate::link::convert;
-use crate::link::{Endpoint, EndpointUrl, LinkStats};
 use crate::state::{StateDir, StateWriter};
 use crate::types::GcsOut;
 
@@ -40,7 +41,7 @@ const GCS_QUEUE: usize = 1024;
 const MAX_SCHEDULED_PEERS: usize = 64;
 
 struct Gcs {
-    endpoint: Arc<Endpoint>,
+    endpoint: GcsLink,
     decoder: Decoder,
     encoder: Encoder,
     /// Per-peer message intervals set by SET_MESSAGE_INTERVAL / REQUEST_DATA_STREAM.
@@ -141,21 +142,13 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         None => None,
     };
 
+    let dropped = Arc::new(AtomicU64::new(0));
+    let (tx, mut rx) = mpsc::channel::<Incoming>(GCS_QUEUE);
     let mut gcs = Vec::new();
     for url in &options.gcs {
-        let parsed = EndpointUrl::parse(url).map_err(|e| anyhow::anyhow!("--gcs {url}: {e}"))?;
-        let mut endpoint = Endpoint::bind(&parsed)
-            .await
-            .map_err(|e| anyhow::anyhow!("--gcs {url}: cannot bind: {e}"))?;
-        if let Some(t) = &tlog {
-            endpoint.set_tap(t.clone());
-        }
-        tracing::info!(
-            "GCS endpoint {url} (local {})",
-            endpoint
-                .local_addr()
-                .map_or_else(|_| "?".to_string(), |a| a.to_string())
-        );
+        let endpoint =
+            GcsLink::open(url, gcs.len(), tlog.clone(), tx.clone(), dropped.clone()).await?;
+        tracing::info!("GCS endpoint {url} (local {})", endpoint.local());
         let link_id = u8::try_from(gcs.len() + 1).unwrap_or(u8::MAX);
         let (decoder, encoder) = match &signer {
             Some(s) => (
@@ -165,7 +158,7 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
             None => (Decoder::new(), Encoder::autopilot()),
         };
         gcs.push(Gcs {
-            endpoint: Arc::new(endpoint),
+            endpoint,
             decoder,
             encoder,
             schedule: HashMap::new(),
@@ -216,7 +209,7 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         }
     })
     .map_err(|e| anyhow::anyhow!("cannot start the state writer: {e}"))?;
-    let dropped = Arc::new(AtomicU64::new(0));
+    drop(tx);
     let core = LockedCore::new(core);
     let (text_tx, mut text_rx) = mpsc::channel::<Vec<GcsOut>>(TEXT_QUEUE);
     let control = control_thread::spawn(
@@ -228,11 +221,6 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
     )
     .map_err(|e| anyhow::anyhow!("cannot start the control thread: {e}"))?;
     let mut failure = None;
-    let (tx, mut rx) = mpsc::channel::<(usize, SocketAddr, Vec<u8>)>(GCS_QUEUE);
-    for (i, g) in gcs.iter().enumerate() {
-        tokio::spawn(read_gcs(i, g.endpoint.clone(), tx.clone(), dropped.clone()));
-    }
-    drop(tx);
 
     // Re-designs (a weight change, a new operating point of the gain schedule) run on a
     // blocking thread, off the control path; the result comes back here and is swapped in by
@@ -292,7 +280,7 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 let now = Instant::now();
                 let mut stats = vehicle.stats();
                 for g in &gcs {
-                    stats = add(stats, *g.decoder.stats());
+                    stats = stats.plus(g.decoder.stats()).plus(&g.endpoint.framing_stats());
                 }
                 let unix_usec = std::time::SystemTime::now()
                     .duration_since(std::time::UNIX_EPOCH)
@@ -468,48 +456,6 @@ async fn send_mission(gcs: &mut [Gcs], links: &Links, m: &crate::mission::Missio
     if let (Some(g), Some(msg)) = (gcs.get_mut(i), convert::mission_to_gcs(m)) {
         let bytes = g.encoder.encode(&msg);
         let _ = g.endpoint.send_to(&bytes, addr).await;
-    }
-}
-
-fn add(a: LinkStats, b: LinkStats) -> LinkStats {
-    LinkStats {
-        bytes: a.bytes + b.bytes,
-        frames_ok: a.frames_ok + b.frames_ok,
-        bad_crc: a.bad_crc + b.bad_crc,
-        unknown_id: a.unknown_id + b.unknown_id,
-        truncated: a.truncated + b.truncated,
-        bad_magic_bytes: a.bad_magic_bytes + b.bad_magic_bytes,
-        resyncs: a.resyncs + b.resyncs,
-        unsupported_flags: a.unsupported_flags + b.unsupported_flags,
-        bad_signature: a.bad_signature + b.bad_signature,
-        replayed: a.replayed + b.replayed,
-        unsigned_refused: a.unsigned_refused + b.unsigned_refused,
-        ..a
-    }
-}
-
-async fn read_gcs(
-    index: usize,
-    endpoint: Arc<Endpoint>,
-    tx: mpsc::Sender<(usize, SocketAddr, Vec<u8>)>,
-    dropped: Arc<AtomicU64>,
-) {
-    let mut buf = vec![0u8; 65536];
-    loop {
-        match endpoint.recv(&mut buf).await {
-            Ok((n, from)) => match tx.try_send((index, from, buf[..n].to_vec())) {
-                Ok(()) => {}
-                Err(mpsc::error::TrySendError::Full(_)) => {
-                    dropped.fetch_add(1, Ordering::Relaxed);
-                }
-                Err(mpsc::error::TrySendError::Closed(_)) => return,
-            },
-            Err(e) => {
-                // e.g. ICMP port unreachable from a GCS that went away; not fatal.
-                tracing::debug!("GCS endpoint {}: receive error: {e}", endpoint.url());
-                tokio::time::sleep(Duration::from_millis(1)).await;
-            }
-        }
     }
 }
 

@@ -1,11 +1,12 @@
 //! The vehicle side behind one small interface: odometry in, thruster commands out.
 //! The MAVLink backend speaks ODOMETRY (or LOCAL_POSITION_NED + ATTITUDE) and
-//! SET_ACTUATOR_CONTROL_TARGET over UDP; the simulator backend runs the SITL library
+//! SET_ACTUATOR_CONTROL_TARGET over UDP, TCP or a serial line; the simulator backend runs the SITL library
 //! in-process on its own thread, paced in real time. The loop sees only [`VehicleInput`] from
 //! a [`VehicleRx`] (blocking, owned by the control thread: `daemon::control_thread`) and
 //! sends through a [`VehicleTx`] (shared, usable from any thread).
 
 use std::collections::VecDeque;
+use std::io;
 use std::net::SocketAddr;
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -16,11 +17,14 @@ use nalgebra::Vector3;
 use crate::config::Config;
 use crate::link::codec::{Decoder, Encoder, Signature};
 use crate::link::convert::{self, OdometryAssembler, VehicleFrame};
-use crate::link::{BlockingEndpoint, EndpointUrl, LinkStats};
+use crate::link::endpoint::{DEFAULT_MAX_PEERS, Deliver};
+use crate::link::{BlockingEndpoint, LinkStats, LinkUrl, StreamEndpoint};
 use crate::types::{Odometry, ThrusterCommand, VehicleStatus};
 
 /// Samples the simulator thread may queue ahead of the control thread.
 const SIM_QUEUE: usize = 64;
+/// Frames a stream link's reader may queue ahead of the control thread before dropping.
+const STREAM_QUEUE: usize = 1024;
 /// Link id the daemon writes into signatures on the vehicle link; GCS endpoint `i` uses `i + 1`.
 pub const VEHICLE_LINK_ID: u8 = 0;
 
@@ -50,12 +54,28 @@ pub fn open(
         let (rx, tx) = start_sim(config)?;
         return Ok((VehicleRx::Sim { samples: rx, poll }, tx));
     }
-    let url = EndpointUrl::parse(spec).map_err(|e| anyhow::anyhow!("--vehicle {spec}: {e}"))?;
-    let mut endpoint = BlockingEndpoint::bind(&url, poll)
-        .map_err(|e| anyhow::anyhow!("--vehicle {spec}: cannot bind: {e}"))?;
-    if let Some(t) = tlog {
-        endpoint.set_tap(t);
-    }
+    let url = LinkUrl::parse(spec).map_err(|e| anyhow::anyhow!("--vehicle {spec}: {e}"))?;
+    let (endpoint, frames) = match &url {
+        LinkUrl::Udp(udp) => {
+            let mut endpoint = BlockingEndpoint::bind(udp, poll)
+                .map_err(|e| anyhow::anyhow!("--vehicle {spec}: cannot bind: {e}"))?;
+            if let Some(t) = tlog {
+                endpoint.set_tap(t);
+            }
+            (VehicleEndpoint::Udp(endpoint), None)
+        }
+        _ => {
+            let (tx, rx) = std::sync::mpsc::sync_channel(STREAM_QUEUE);
+            let deliver: Deliver = Arc::new(move |from, bytes: &[u8]| {
+                if let Err(TrySendError::Full(_)) = tx.try_send((from, bytes.to_vec())) {
+                    tracing::debug!("vehicle link: frame dropped, queue full");
+                }
+            });
+            let stream = StreamEndpoint::open(&url, DEFAULT_MAX_PEERS, tlog, deliver)
+                .map_err(|e| anyhow::anyhow!("--vehicle: {e}"))?;
+            (VehicleEndpoint::Stream(stream), Some(rx))
+        }
+    };
     let (decoder, encoder) = match signing {
         Some(s) => (
             Decoder::with_signing(s.clone()),
@@ -71,6 +91,8 @@ pub fn open(
     });
     let rx = MavlinkRx {
         link: link.clone(),
+        frames,
+        poll,
         decoder,
         assembler: OdometryAssembler::new(50),
         pending: VecDeque::new(),
@@ -123,10 +145,7 @@ impl VehicleTx {
     /// Human-readable description for the start-up log.
     pub fn describe(&self) -> String {
         match self {
-            VehicleTx::Mavlink(v) => match v.endpoint.local_addr() {
-                Ok(a) => format!("{} (bound {a})", v.endpoint.url()),
-                Err(_) => v.endpoint.url().to_string(),
-            },
+            VehicleTx::Mavlink(v) => v.endpoint.describe(),
             VehicleTx::Sim(_) => "built-in simulator (real time)".to_string(),
         }
     }
@@ -156,7 +175,7 @@ impl VehicleTx {
     /// Receive counters of the vehicle link (zero for the simulator).
     pub fn stats(&self) -> LinkStats {
         match self {
-            VehicleTx::Mavlink(v) => *lock(&v.stats),
+            VehicleTx::Mavlink(v) => lock(&v.stats).plus(&v.endpoint.framing_stats()),
             VehicleTx::Sim(_) => LinkStats::default(),
         }
     }
@@ -168,10 +187,52 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// The MAVLink link both halves share: the socket, the encoder (sequence numbers and
+/// The vehicle link's transport: a UDP socket, or a byte stream whose reader threads queue
+/// each whole frame for [`MavlinkRx`].
+enum VehicleEndpoint {
+    Udp(BlockingEndpoint),
+    Stream(StreamEndpoint),
+}
+
+impl VehicleEndpoint {
+    fn describe(&self) -> String {
+        let (url, local) = match self {
+            VehicleEndpoint::Udp(e) => (e.url().to_string(), e.local_addr().ok()),
+            VehicleEndpoint::Stream(s) => (s.url().to_string(), s.local_addr()),
+        };
+        match local {
+            Some(a) => format!("{url} (bound {a})"),
+            None => url,
+        }
+    }
+
+    fn send_to(&self, bytes: &[u8], addr: SocketAddr) -> io::Result<usize> {
+        match self {
+            VehicleEndpoint::Udp(e) => e.send_to(bytes, addr),
+            VehicleEndpoint::Stream(s) => s.send_to(bytes, addr),
+        }
+    }
+
+    fn send_all(&self, bytes: &[u8]) -> usize {
+        match self {
+            VehicleEndpoint::Udp(e) => e.send_all(bytes),
+            VehicleEndpoint::Stream(s) => s.send_all(bytes),
+        }
+    }
+
+    /// What the stream framing counted; the decoder counts the rest (and all of UDP).
+    fn framing_stats(&self) -> LinkStats {
+        match self {
+            VehicleEndpoint::Udp(_) => LinkStats::default(),
+            VehicleEndpoint::Stream(s) => s.framing_stats(),
+        }
+    }
+}
+
+/// The MAVLink link both halves share: the transport, the encoder (sequence numbers and
 /// signing state are per link), who the vehicle is, and the receive counters.
 pub struct MavlinkLink {
-    endpoint: BlockingEndpoint,
+    endpoint: VehicleEndpoint,
     encoder: Mutex<Encoder>,
     /// Who sent the last odometry: commands go back there, addressed to its ids.
     source: Mutex<Option<(SocketAddr, u8, u8)>>,
@@ -199,6 +260,10 @@ impl MavlinkLink {
 /// ODOMETRY in over the vehicle endpoint, decoded on the control thread.
 pub struct MavlinkRx {
     link: Arc<MavlinkLink>,
+    /// A stream link's whole frames, with the peer each came from.
+    frames: Option<Receiver<(SocketAddr, Vec<u8>)>>,
+    /// The longest [`MavlinkRx::recv`] waits.
+    poll: Duration,
     decoder: Decoder,
     assembler: OdometryAssembler,
     pending: VecDeque<VehicleInput>,
@@ -208,7 +273,7 @@ pub struct MavlinkRx {
 impl MavlinkRx {
     /// The next input, or `None` after the endpoint's read timeout without one.
     fn recv(&mut self) -> Option<VehicleInput> {
-        let deadline = Instant::now() + self.link.endpoint.read_timeout();
+        let deadline = Instant::now() + self.poll;
         loop {
             if let Some(x) = self.pending.pop_front() {
                 return Some(x);
@@ -216,7 +281,7 @@ impl MavlinkRx {
             if Instant::now() >= deadline {
                 return None;
             }
-            let (n, from) = match self.link.endpoint.recv(&mut self.buf) {
+            let (n, from) = match self.next_bytes(deadline) {
                 Ok(Some(x)) => x,
                 Ok(None) => return None,
                 Err(e) => {
@@ -229,6 +294,24 @@ impl MavlinkRx {
             self.decode(n, from);
             // The copy SYS_STATUS reads.
             *lock(&self.link.stats) = *self.decoder.stats();
+        }
+    }
+
+    /// The next datagram (or stream frame) into `buf`; `Ok(None)` when none came in time.
+    fn next_bytes(&mut self, deadline: Instant) -> io::Result<Option<(usize, SocketAddr)>> {
+        match (&self.link.endpoint, &self.frames) {
+            (_, Some(frames)) => {
+                match frames.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+                    Ok((from, bytes)) => {
+                        let n = bytes.len().min(self.buf.len());
+                        self.buf[..n].copy_from_slice(&bytes[..n]);
+                        Ok(Some((n, from)))
+                    }
+                    Err(_) => Ok(None),
+                }
+            }
+            (VehicleEndpoint::Udp(e), None) => e.recv(&mut self.buf),
+            (VehicleEndpoint::Stream(_), None) => Ok(None),
         }
     }
 
@@ -367,7 +450,10 @@ mod tests {
         let VehicleTx::Mavlink(link) = &tx else {
             unreachable!("a udpin URL gives the MAVLink backend")
         };
-        let daemon = link.endpoint.local_addr().expect("bound");
+        let VehicleEndpoint::Udp(endpoint) = &link.endpoint else {
+            unreachable!("a udpin URL gives a UDP endpoint")
+        };
+        let daemon = endpoint.local_addr().expect("bound");
         let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind");
         vehicle.set_read_timeout(Some(poll)).expect("timeout");
         for (k, time_usec) in [20_000u64, 40_000].into_iter().enumerate() {
