@@ -4,12 +4,13 @@
 //! use (one frame per call); the faults only the stream can see (junk, a bad CRC, a peer that
 //! closed mid-frame) are counted here in the same [`LinkStats`] fields.
 //!
-//! A candidate frame is taken whole only when its CRC checks. A bad CRC gives up just the
-//! marker byte and the walk goes on from the next byte, so a stray marker in junk (with a
-//! length byte that spans the next real frame) never swallows that frame. A frame of an
-//! unknown message id cannot have its CRC checked; it is taken whole unless a frame with a
-//! valid CRC starts inside it, in which case it was junk. The walk waits for the bytes each
-//! decision needs, so the outcome does not depend on how the stream was cut.
+//! A candidate frame is taken whole as soon as its CRC checks. Otherwise a frame with a valid
+//! CRC that starts inside it (whole, among the bytes there are) shows it was junk: a stray
+//! marker in junk, whose length byte spans the next real frame, neither swallows that frame
+//! nor holds it back until its claimed length has arrived. Without one, a bad CRC gives up
+//! just the marker byte, and a frame of an unknown message id (whose CRC cannot be checked)
+//! is taken whole. The walk waits for the bytes each decision needs, so the outcome does not
+//! depend on how the stream was cut.
 
 use mavlink::consts::MAX_FRAME_SIZE;
 
@@ -45,8 +46,8 @@ enum Step {
 /// A frame starting at a marker byte.
 enum Candidate {
     NeedMore,
-    /// Not a frame (bad CRC of a known message, unsupported flags).
-    Bad(FrameError),
+    /// Not a frame (bad CRC of a known message, unsupported flags); the bytes it claims.
+    Bad(FrameError, usize),
     /// Whole and its CRC checks.
     Valid(usize),
     /// Whole, of a message id whose CRC cannot be checked.
@@ -62,7 +63,7 @@ fn candidate(rest: &[u8]) -> Candidate {
     let total = match FrameSlices::split(rest).0 {
         Ok(total) => total,
         Err(FrameError::Truncated { .. }) => return Candidate::NeedMore,
-        Err(e) => return Candidate::Bad(e),
+        Err(e) => return Candidate::Bad(e, 1),
     };
     let Some(Ok(frame)) = raw_frames(&rest[..total]).next() else {
         // `split` just found these bytes whole; the walk agrees.
@@ -72,24 +73,25 @@ fn candidate(rest: &[u8]) -> Candidate {
     if frame.has_valid_crc() {
         Candidate::Valid(total)
     } else if is_known(header.message_id) {
-        Candidate::Bad(FrameError::BadCrc { header })
+        Candidate::Bad(FrameError::BadCrc { header }, total)
     } else {
         Candidate::Unknown(total)
     }
 }
 
-/// Where a frame with a valid CRC starts inside the first `len` bytes (past the first), if
-/// one does; `None` while that cannot be told yet. At the end of the stream (`last`) a frame
-/// still incomplete is no frame.
+/// Where the first whole frame with a valid CRC starts inside the first `len` bytes (past
+/// the first), if one does; `None` while that cannot be told yet (a marker there starts a
+/// frame not yet whole). At the end of the stream (`last`) a frame not whole is no frame.
 fn hidden_frame(rest: &[u8], len: usize, last: bool) -> Option<Option<usize>> {
+    let mut undecided = false;
     for at in (1..len).filter(|&i| is_marker(rest[i])) {
         match candidate(&rest[at..]) {
             Candidate::Valid(_) => return Some(Some(at)),
-            Candidate::NeedMore if !last => return None,
+            Candidate::NeedMore => undecided = true,
             _ => {}
         }
     }
-    Some(None)
+    if undecided && !last { None } else { Some(None) }
 }
 
 fn step(rest: &[u8], last: bool) -> Step {
@@ -103,21 +105,26 @@ fn step(rest: &[u8], last: bool) -> Step {
                 .unwrap_or(rest.len()),
         );
     }
-    match candidate(rest) {
-        Candidate::NeedMore if last => Step::Fault(FrameError::Truncated {
-            needed: match FrameSlices::split(rest).0 {
-                Err(FrameError::Truncated { needed, .. }) => needed,
-                _ => rest.len() + 1,
-            },
-            available: rest.len(),
-        }),
-        Candidate::NeedMore => Step::NeedMore,
-        Candidate::Bad(e) => Step::Fault(e),
-        Candidate::Valid(len) => Step::Frame(len),
-        Candidate::Unknown(len) => match hidden_frame(rest, len, last) {
-            None => Step::NeedMore,
-            Some(Some(at)) => Step::Junk(at),
-            Some(None) => Step::Frame(len),
+    let outer = candidate(rest);
+    let span = match &outer {
+        Candidate::Valid(len) => return Step::Frame(*len),
+        Candidate::NeedMore => rest.len(),
+        Candidate::Bad(_, span) | Candidate::Unknown(span) => *span,
+    };
+    match hidden_frame(rest, span, last) {
+        None => Step::NeedMore,
+        Some(Some(at)) => Step::Junk(at),
+        Some(None) => match outer {
+            Candidate::NeedMore if last => Step::Fault(FrameError::Truncated {
+                needed: match FrameSlices::split(rest).0 {
+                    Err(FrameError::Truncated { needed, .. }) => needed,
+                    _ => rest.len() + 1,
+                },
+                available: rest.len(),
+            }),
+            Candidate::Bad(e, _) => Step::Fault(e),
+            Candidate::Unknown(len) | Candidate::Valid(len) => Step::Frame(len),
+            Candidate::NeedMore => Step::NeedMore,
         },
     }
 }
@@ -252,7 +259,6 @@ mod tests {
         let (msgs, stats, framing) = run(&[&bytes], true);
         assert_eq!(msgs, vec![heartbeat(), odometry()]);
         assert_eq!(stats.frames_ok, 2);
-        assert_eq!(framing.bad_crc, 1, "the stray v1 candidate");
         assert_eq!(
             framing.bad_magic_bytes + framing.bad_crc,
             junk_len as u64,
@@ -260,6 +266,13 @@ mod tests {
         );
         assert_eq!(stats.bytes, bytes.len() as u64);
         assert!(stats.errors() >= 2);
+        // The frames after the junk are out before the stray markers' claimed lengths are.
+        let (early, _, _) = run(&[&bytes[..junk_len + 21]], false);
+        assert_eq!(
+            early,
+            vec![heartbeat()],
+            "not held back by the stray markers"
+        );
         // Cut anywhere, the same outcome.
         for cut in 0..=bytes.len() {
             assert_eq!(
