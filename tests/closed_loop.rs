@@ -87,20 +87,7 @@ fn run(s: &Scenario) -> Outcome {
 
     // Keep reading so the daemon's telemetry does not pile up, until the SITL finishes.
     let wall_budget = Duration::from_secs_f64(s.duration_s / 25.0 * 4.0 + 60.0);
-    let deadline = std::time::Instant::now() + wall_budget;
-    loop {
-        gcs.drain_for(Duration::from_millis(100));
-        if let Some(c) = sitl.child.as_mut()
-            && let Some(status) = c.try_wait().expect("try_wait")
-        {
-            assert!(status.success(), "holdfast-sitl failed: {status}");
-            break;
-        }
-        assert!(
-            std::time::Instant::now() < deadline,
-            "holdfast-sitl did not finish within {wall_budget:?}"
-        );
-    }
+    gcs.drain_until_exit(&mut sitl, wall_budget);
     Outcome {
         rows: read_truth(&truth),
         t_setpoint_s,

@@ -196,12 +196,29 @@ fn lockstep_is_reproducible_per_seed() {
 #[test]
 fn bad_url_and_bad_config_exit_2_with_a_clear_message() {
     let out = Command::new(BIN)
-        .args(["--autopilot", "tcp:1.2.3.4:5", "--duration", "1"])
+        .args(["--autopilot", "tcpx:1.2.3.4:5", "--duration", "1"])
         .output()
         .expect("run");
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("bad URL"), "{err}");
+    assert!(
+        err.contains("bad URL") && err.contains("tcpin:HOST:PORT"),
+        "{err}"
+    );
+
+    // A tcp: autopilot that refuses: the error names it.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("free port")
+        .port();
+    let url = format!("tcp:127.0.0.1:{port}");
+    let out = Command::new(BIN)
+        .args(["--autopilot", url.as_str(), "--duration", "1"])
+        .output()
+        .expect("run");
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&format!("cannot connect to {url}")), "{err}");
 
     let cfg = temp_path("bad.toml");
     std::fs::write(&cfg, "[vehicle]\nmass_kg = -1\n").expect("write");

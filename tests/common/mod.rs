@@ -6,7 +6,8 @@
 #![allow(dead_code)]
 
 use std::collections::VecDeque;
-use std::net::{SocketAddr, UdpSocket};
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -73,6 +74,12 @@ pub fn free_udp_port() -> u16 {
     s.local_addr().expect("local addr").port()
 }
 
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+pub fn free_tcp_port() -> u16 {
+    let l = TcpListener::bind("127.0.0.1:0").expect("bind ephemeral");
+    l.local_addr().expect("local addr").port()
+}
+
 /// A fresh temporary directory for one test.
 pub fn temp_dir(tag: &str) -> PathBuf {
     static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
@@ -103,12 +110,24 @@ pub fn daemon_command(
     dir: &Path,
     extra: &[&std::ffi::OsStr],
 ) -> Command {
+    let vehicle = format!("udpin:127.0.0.1:{vehicle_port}");
+    daemon_command_on(&vehicle, &gcs.url(), dir, extra)
+}
+
+/// `holdfast run` on the given `--vehicle` and `--gcs` URLs, its state in `dir/state`, plus
+/// `extra` arguments (logging at warn).
+pub fn daemon_command_on(
+    vehicle_url: &str,
+    gcs_url: &str,
+    dir: &Path,
+    extra: &[&std::ffi::OsStr],
+) -> Command {
     let mut cmd = Command::new(holdfast_bin());
     cmd.arg("run")
         .arg("--vehicle")
-        .arg(format!("udpin:127.0.0.1:{vehicle_port}"))
+        .arg(vehicle_url)
         .arg("--gcs")
-        .arg(gcs.url())
+        .arg(gcs_url)
         .arg("--state-dir")
         .arg(dir.join("state"))
         .args(extra)
@@ -170,9 +189,12 @@ pub fn sitl_bin() -> PathBuf {
         .clone()
 }
 
-/// A minimal ground station: system 255, component 190, talking to the daemon on loopback.
+/// A minimal ground station: system 255, component 190, talking to the daemon on loopback
+/// over UDP, or over TCP ([`Gcs::connect_tcp`]).
 pub struct Gcs {
     sock: UdpSocket,
+    /// Set when connected over TCP: the stream and the bytes of a frame not yet whole.
+    tcp: Option<(TcpStream, Vec<u8>)>,
     daemon: Option<SocketAddr>,
     seq: u8,
     queue: VecDeque<(MavHeader, MavMessage)>,
@@ -191,6 +213,7 @@ impl Gcs {
             .expect("timeout");
         Gcs {
             sock,
+            tcp: None,
             daemon: None,
             seq: 0,
             queue: VecDeque::new(),
@@ -211,6 +234,26 @@ impl Gcs {
         Gcs { sock, ..g }
     }
 
+    /// Connects to a daemon listening with `--gcs tcpin:ADDR`.
+    pub fn connect_tcp(addr: SocketAddr) -> Gcs {
+        let stream = TcpStream::connect(addr).unwrap_or_else(|e| panic!("connect {addr}: {e}"));
+        stream
+            .set_read_timeout(Some(Duration::from_millis(50)))
+            .expect("timeout");
+        Gcs {
+            tcp: Some((stream, Vec::new())),
+            daemon: Some(addr),
+            ..Gcs::new()
+        }
+    }
+
+    /// Ends a TCP connection (after `send_raw` of half a frame, say).
+    pub fn close_tcp(&mut self) {
+        if let Some((s, _)) = self.tcp.take() {
+            let _ = s.shutdown(std::net::Shutdown::Both);
+        }
+    }
+
     /// The `--gcs` argument that makes the daemon send to this station.
     pub fn url(&self) -> String {
         format!("udpout:{}", self.sock.local_addr().expect("addr"))
@@ -218,26 +261,41 @@ impl Gcs {
 
     fn pump(&mut self) {
         let mut buf = [0u8; 65536];
-        if let Ok((n, from)) = self.sock.recv_from(&mut buf) {
+        if let Some((stream, pending)) = &mut self.tcp {
+            if let Ok(n) = stream.read(&mut buf) {
+                pending.extend_from_slice(&buf[..n]);
+            }
+            // Whole frames only; the rest waits for the next read.
+            let whole = whole_frames_len(pending);
+            let frames: Vec<u8> = pending.drain(..whole).collect();
+            if !frames.is_empty() {
+                self.take(&frames);
+            }
+        } else if let Ok((n, from)) = self.sock.recv_from(&mut buf) {
             self.daemon.get_or_insert(from);
-            if self.raw.len() >= 512 {
-                self.raw.pop_front();
-            }
-            self.raw.push_back(buf[..n].to_vec());
-            let mut reader = MavlinkReader::with_capacity(n, &buf[..n]);
-            while let Ok((h, m)) = reader.read_any_message::<MavMessage>() {
-                match &m {
-                    MavMessage::LOCAL_POSITION_NED(d) => self.last_time_boot_ms = d.time_boot_ms,
-                    MavMessage::HEARTBEAT(d) if h.system_id == 1 && h.component_id == 1 => {
-                        self.last_heartbeat = Some(d.clone())
-                    }
-                    MavMessage::STATUSTEXT(d) => self
-                        .statustexts
-                        .push(d.text.to_str().unwrap_or("?").to_string()),
-                    _ => {}
+            self.take(&buf[..n]);
+        }
+    }
+
+    /// Decodes one datagram (or a run of whole frames from the TCP stream).
+    fn take(&mut self, bytes: &[u8]) {
+        if self.raw.len() >= 512 {
+            self.raw.pop_front();
+        }
+        self.raw.push_back(bytes.to_vec());
+        let mut reader = MavlinkReader::with_capacity(bytes.len(), bytes);
+        while let Ok((h, m)) = reader.read_any_message::<MavMessage>() {
+            match &m {
+                MavMessage::LOCAL_POSITION_NED(d) => self.last_time_boot_ms = d.time_boot_ms,
+                MavMessage::HEARTBEAT(d) if h.system_id == 1 && h.component_id == 1 => {
+                    self.last_heartbeat = Some(d.clone())
                 }
-                self.queue.push_back((h, m));
+                MavMessage::STATUSTEXT(d) => self
+                    .statustexts
+                    .push(d.text.to_str().unwrap_or("?").to_string()),
+                _ => {}
             }
+            self.queue.push_back((h, m));
         }
     }
 
@@ -286,8 +344,32 @@ impl Gcs {
         }
     }
 
+    /// Reads (and discards) traffic until `child` exits by itself, which must be a success
+    /// within `budget` (the daemon's telemetry must not pile up meanwhile).
+    pub fn drain_until_exit(&mut self, child: &mut ChildGuard, budget: Duration) {
+        let deadline = Instant::now() + budget;
+        loop {
+            self.drain_for(Duration::from_millis(100));
+            if let Some(c) = child.child.as_mut()
+                && let Some(status) = c.try_wait().expect("try_wait")
+            {
+                assert!(status.success(), "{} failed: {status}", child.name);
+                return;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{} did not finish within {budget:?}",
+                child.name
+            );
+        }
+    }
+
     /// Sends bytes as they are (hand-made or corrupt frames).
     pub fn send_raw(&mut self, bytes: &[u8]) {
+        if let Some((stream, _)) = &mut self.tcp {
+            stream.write_all(bytes).expect("send");
+            return;
+        }
         let to = self.daemon.expect("the daemon has sent something first");
         self.sock.send_to(bytes, to).expect("send");
     }
@@ -306,16 +388,8 @@ impl Gcs {
     }
 
     pub fn send(&mut self, msg: &MavMessage) {
-        let to = self.daemon.expect("the daemon has sent something first");
-        let header = MavHeader {
-            system_id: 255,
-            component_id: 190,
-            sequence: self.seq,
-        };
-        self.seq = self.seq.wrapping_add(1);
-        let mut buf = Vec::new();
-        mavlink::write_versioned_msg(&mut buf, MavlinkVersion::V2, header, msg).expect("encode");
-        self.sock.send_to(&buf, to).expect("send");
+        let bytes = self.encode(msg);
+        self.send_raw(&bytes);
     }
 
     /// Waits until the daemon is heard (its address is learned from its first datagram).
@@ -404,6 +478,19 @@ impl Gcs {
             _ => None,
         })
     }
+}
+
+/// Bytes at the front of `b` that are whole MAVLink 2 frames (the daemon sends nothing else).
+fn whole_frames_len(b: &[u8]) -> usize {
+    let mut at = 0;
+    while let (Some(&len), Some(&flags)) = (b.get(at + 1), b.get(at + 2)) {
+        let total = 12 + usize::from(len) + if flags & 1 != 0 { 13 } else { 0 };
+        if at + total > b.len() {
+            break;
+        }
+        at += total;
+    }
+    at
 }
 
 /// One row of the SITL truth file, by column name.
