@@ -218,3 +218,25 @@ fn mismatch_scales_the_truth_as_documented() {
         nominal.weight_n - nominal.buoyancy_n
     ));
 }
+
+#[test]
+fn a_current_starting_abeam_near_the_thrust_limit_is_not_taken_for_a_position_jump() {
+    // 0.6 m/s abeam needs 80 % of a thruster. At its start the filter (no disturbance in its
+    // model) falls behind the pushed vehicle until its innovations pass the gate; the fix
+    // moves smoothly (no step), so the filter is re-initialized on it instead of holding on
+    // its prediction into the odometry timeout and SURFACE.
+    let c = config();
+    let mut s = Kind::Sec42.scenario(ControlMode::Ilqg, 1);
+    s.current = (0.6, 90.0);
+    let demand = holdfast::evidence::hold_demand(&c, &s).expect("demand");
+    assert!(demand < 0.9, "the cell must be within the thrust: {demand}");
+    let m = scenario::metrics(&scenario::run(&c, &s).expect("run"));
+    let sum = holdfast::evidence::summarize(&[m]);
+    assert!(sum.stable(), "{sum:?}");
+    assert!(m.offset_m() < 0.01, "steady offset {:.4} m", m.offset_m());
+    assert!(
+        m.rms_heading_rad < 0.1,
+        "heading RMS {:.4}",
+        m.rms_heading_rad
+    );
+}

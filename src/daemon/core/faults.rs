@@ -1,17 +1,24 @@
 //! Sensor and link fault detection: a frozen odometry stream, the staged position-jump
-//! failsafe, GCS link loss, thrusters that cannot hold, and the refusal notices.
+//! failsafe (told from a filter that lost the vehicle), GCS link loss, thrusters that cannot
+//! hold, and the refusal notices.
 
 use std::time::{Duration, Instant};
+
+use nalgebra::DVector;
 
 use super::commands::event_text;
 use super::{Core, Outputs, Route};
 use crate::config::Dof;
+use crate::control::wrap_pi;
 use crate::estimator::{Fused, Measurement, RejectReason};
 use crate::supervisor::FailsafeReason;
 use crate::types::{GcsOut, Odometry, Severity};
 
 /// At most one STATUSTEXT about refused odometry per this period.
 const REFUSAL_TEXT_PERIOD: Duration = Duration::from_secs(5);
+
+/// At most one STATUSTEXT about re-initializing the estimate per this much vehicle time, us.
+const MODEL_RESET_TEXT_EVERY_USEC: u64 = 10_000_000;
 
 /// Values of one odometry sample compared for the frozen-stream check (pose, velocities,
 /// rates), as received.
@@ -37,6 +44,15 @@ pub(super) struct FaultWatch {
     pub(super) gate_run: u32,
     /// Stage 1 of the position-jump failsafe was announced (until a sample is fused).
     pub(super) gate_warned: bool,
+    /// The last fused measurement (position and heading, NED), for telling a jump from a
+    /// filter that lost the vehicle.
+    pub(super) last_fused_y: Option<DVector<f64>>,
+    /// The current run of gated samples began without a step from the last fused
+    /// measurement (the vehicle moved smoothly; the prediction went off).
+    pub(super) gate_run_smooth: bool,
+    /// Re-initializations on the fix so far, and the sample time of the last announced one.
+    pub(super) model_resets: u64,
+    pub(super) model_reset_announced_usec: Option<u64>,
     /// Last message from any ground station.
     pub(super) last_gcs: Option<Instant>,
     /// The GCS link-loss action ran (until a GCS is heard again).
@@ -150,6 +166,88 @@ impl Core {
             }
             Err(_) => {}
         }
+    }
+
+    /// A run of gated samples is a position jump when its first sample stepped away from the
+    /// last fused one by more than the noise allows (`innovation_gate_sigma` x sqrt 2 x the
+    /// measurement noise, the difference of two samples); without such a step the vehicle
+    /// moved smoothly and it is the filter's prediction that went off (a force its model
+    /// lacks, such as a current that has just started). Such a run, `failsafe.gate_warn_samples`
+    /// long, re-initializes the filter on the fix (zero velocity, initial covariance) instead of
+    /// holding on the prediction into the odometry timeout: this sample counts as fused. One
+    /// STATUSTEXT per 10 s of vehicle time. Call before [`Self::gate_outcome`].
+    pub(super) fn reset_if_model_lost(
+        &mut self,
+        result: &mut Result<Fused, Option<RejectReason>>,
+        meas: &Measurement,
+        out: &mut Vec<GcsOut>,
+    ) {
+        match result {
+            Ok(_) => {
+                match &mut self.faults.last_fused_y {
+                    Some(y) if y.len() == meas.y.len() => y.copy_from(&meas.y),
+                    slot => *slot = Some(meas.y.clone()),
+                }
+                return;
+            }
+            Err(Some(RejectReason::Gate { .. })) if !self.faults.gate_warned => {}
+            Err(_) => return,
+        }
+        if self.faults.gate_run == 0 {
+            self.faults.gate_run_smooth = self.no_step_from_last_fused(meas);
+        }
+        let k = self.config.failsafe.gate_warn_samples.max(1);
+        if !self.faults.gate_run_smooth || self.faults.gate_run + 1 < k {
+            return;
+        }
+        self.filter.initialize(meas.time_usec, &meas.y);
+        *result = Ok(Fused {
+            time_usec: meas.time_usec,
+            predicted_steps: 1,
+            initialized: true,
+        });
+        self.faults.model_resets += 1;
+        let quiet = self
+            .faults
+            .model_reset_announced_usec
+            .is_some_and(|t| meas.time_usec.saturating_sub(t) < MODEL_RESET_TEXT_EVERY_USEC);
+        tracing::warn!(
+            "estimate reset on the position fix: {k} samples outside the gate without a jump \
+             ({} resets so far)",
+            self.faults.model_resets
+        );
+        if !quiet {
+            self.faults.model_reset_announced_usec = Some(meas.time_usec);
+            out.push(GcsOut::StatusText {
+                severity: Severity::Warning,
+                text: format!("Estimate reset on fix: {k} gated, no jump"),
+            });
+        }
+    }
+
+    /// Whether `meas` is within the noise of the last fused measurement on every axis.
+    fn no_step_from_last_fused(&self, meas: &Measurement) -> bool {
+        let Some(last) = &self.faults.last_fused_y else {
+            return false;
+        };
+        let gate = self.config.estimator.innovation_gate_sigma;
+        self.dofs.iter().enumerate().all(|(i, d)| {
+            let (Some(y), Some(y0)) = (meas.y.get(i), last.get(i)) else {
+                return false;
+            };
+            let mut step = y - y0;
+            if *d == Dof::Yaw {
+                step = wrap_pi(step);
+            }
+            let std = self
+                .config
+                .estimator
+                .measurement_noise_std
+                .get(i)
+                .copied()
+                .unwrap_or(0.0);
+            step.is_finite() && step.abs() <= gate * std::f64::consts::SQRT_2 * std
+        })
     }
 
     /// Stage 1 of the position-jump failsafe holds a fixed gate: the filter's own gate widens

@@ -402,7 +402,7 @@ impl Core {
         self.measurement_into(o, &mut mbuf);
         let meas = &mbuf.meas;
         let mut out = Vec::new();
-        let result = if self.check_frozen(o, &mut out) {
+        let mut result = if self.check_frozen(o, &mut out) {
             Err(None)
         } else if let Some(e) = self.stage1_gate(meas) {
             Err(Some(e))
@@ -411,6 +411,7 @@ impl Core {
                 .step_deferred(meas, &self.tau_applied)
                 .map_err(Some)
         };
+        self.reset_if_model_lost(&mut result, meas, &mut out);
         self.gate_outcome(&result, &mut out);
         let (fused, steps) = match result {
             Ok(report) => {
