@@ -26,6 +26,9 @@ pub const RECONNECT_MAX: Duration = Duration::from_secs(5);
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
 /// How often blocked reads and the accept loop look at the stop flag.
 const POLL: Duration = Duration::from_millis(50);
+/// Longest one frame's write may wait (a line slower than the traffic, a peer not reading);
+/// past it the frame is lost and counted, the link stays.
+const WRITE_TIMEOUT: Duration = Duration::from_secs(1);
 /// Frames queued to one peer's writer before new ones are dropped (and counted).
 const SEND_QUEUE_FRAMES: usize = 256;
 /// Bytes read per call.
@@ -281,10 +284,7 @@ fn keep_connected(shared: &Arc<Shared>, t: &TcpUrl, stream: TcpStream) {
             let peer = stream
                 .peer_addr()
                 .unwrap_or(SocketAddr::new(IpAddr::V4(Ipv4Addr::UNSPECIFIED), t.port));
-            match stream.try_clone() {
-                Ok(writer) => serve(shared, peer, stream, writer),
-                Err(e) => tracing::warn!("{}: cannot serve {peer}: {e}", shared.url),
-            }
+            serve(shared, peer, stream);
         },
     );
 }
@@ -295,10 +295,7 @@ fn keep_serial(shared: &Arc<Shared>, s: &SerialUrl, port: Box<dyn serialport::Se
         shared,
         port,
         || open_serial(s),
-        |port: Box<dyn serialport::SerialPort>| match port.try_clone() {
-            Ok(writer) => serve(shared, SERIAL_PEER, port, writer),
-            Err(e) => tracing::warn!("{}: cannot serve the line: {e}", shared.url),
-        },
+        |port: Box<dyn serialport::SerialPort>| serve(shared, SERIAL_PEER, port),
     );
 }
 
@@ -315,19 +312,9 @@ fn accept_peers(shared: &Arc<Shared>, listener: &TcpListener) {
                     );
                     continue;
                 }
-                // The accepted socket must block (with the read timeout), not inherit
-                // the listener's non-blocking mode.
-                let writer = stream
-                    .set_nonblocking(false)
-                    .and_then(|()| stream.try_clone());
                 let s = shared.clone();
-                match writer {
-                    Ok(w) => {
-                        if let Err(e) = spawn(&shared.url, move || serve(&s, addr, stream, w)) {
-                            tracing::warn!("{e}");
-                        }
-                    }
-                    Err(e) => tracing::warn!("{}: cannot serve {addr}: {e}", shared.url),
+                if let Err(e) = spawn(&shared.url, move || serve(&s, addr, stream)) {
+                    tracing::warn!("{e}");
                 }
             }
             Err(e) if e.kind() == io::ErrorKind::WouldBlock => std::thread::sleep(POLL),
@@ -339,49 +326,72 @@ fn accept_peers(shared: &Arc<Shared>, listener: &TcpListener) {
     }
 }
 
-/// Something a connection's reader can be told to time out on.
-trait TimedRead: Read + Send {
-    fn set_poll(&mut self) -> io::Result<()>;
+/// A connection: read on the serving thread, written by a writer split from it.
+trait Connection: Read + Send {
+    type Writer: Write + Send + 'static;
+    /// Makes reads wait at most [`POLL`] and returns a writer whose writes wait at most
+    /// [`WRITE_TIMEOUT`].
+    fn split(&mut self) -> io::Result<Self::Writer>;
 }
 
-impl TimedRead for TcpStream {
-    fn set_poll(&mut self) -> io::Result<()> {
+impl Connection for TcpStream {
+    type Writer = TcpStream;
+    fn split(&mut self) -> io::Result<TcpStream> {
+        // An accepted socket must block (with the timeouts), not inherit the listener's
+        // non-blocking mode.
+        self.set_nonblocking(false)?;
         self.set_nodelay(true)?;
-        self.set_read_timeout(Some(POLL))
+        self.set_read_timeout(Some(POLL))?;
+        self.set_write_timeout(Some(WRITE_TIMEOUT))?;
+        self.try_clone()
     }
 }
 
-impl TimedRead for Box<dyn serialport::SerialPort> {
-    fn set_poll(&mut self) -> io::Result<()> {
-        self.set_timeout(POLL).map_err(io::Error::from)
+impl Connection for Box<dyn serialport::SerialPort> {
+    type Writer = Box<dyn serialport::SerialPort>;
+    fn split(&mut self) -> io::Result<Self::Writer> {
+        // Each handle has its own timeout.
+        self.set_timeout(POLL)?;
+        let mut writer = self.try_clone()?;
+        writer.set_timeout(WRITE_TIMEOUT)?;
+        Ok(writer)
     }
 }
 
 /// Serves one connection until it ends: registers the peer, starts its writer, reads and
 /// frames on this thread. The end is a warning and leaves the link otherwise as it was.
-fn serve(
-    shared: &Arc<Shared>,
-    addr: SocketAddr,
-    mut reader: impl TimedRead,
-    mut writer: impl Write + Send + 'static,
-) {
+fn serve(shared: &Arc<Shared>, addr: SocketAddr, mut reader: impl Connection) {
+    let mut writer = match reader.split() {
+        Ok(w) => w,
+        Err(e) => {
+            tracing::warn!("{}: cannot serve {addr}: {e}", shared.url);
+            return;
+        }
+    };
     let id = shared.next_id.fetch_add(1, Ordering::Relaxed);
     let (queue, frames) = mpsc::sync_channel::<Vec<u8>>(SEND_QUEUE_FRAMES);
     let closed = Arc::new(AtomicBool::new(false));
     let writer_closed = closed.clone();
+    let writer_shared = shared.clone();
     let spawned = spawn(&shared.url, move || {
         for bytes in frames {
-            if writer
-                .write_all(&bytes)
-                .and_then(|()| writer.flush())
-                .is_err()
-            {
-                break;
+            match writer.write_all(&bytes).and_then(|()| writer.flush()) {
+                Ok(()) => {}
+                // Too slow a line or a peer not reading: this frame is lost, the link stays.
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::TimedOut | io::ErrorKind::WouldBlock
+                    ) =>
+                {
+                    writer_shared.send_errors.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(_) => break,
             }
         }
         writer_closed.store(true, Ordering::Relaxed);
     });
-    if let Err(e) = spawned.and_then(|()| reader.set_poll()) {
+    if let Err(e) = spawned {
         tracing::warn!("{}: cannot serve {addr}: {e}", shared.url);
         return;
     }
