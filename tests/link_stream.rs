@@ -341,3 +341,72 @@ fn a_refused_tcp_connection_or_a_bad_url_at_start_up_exits_2_naming_it() {
         );
     }
 }
+
+#[test]
+fn a_tcp_ground_station_link_is_signed_like_a_udp_one() {
+    use holdfast::link::codec::{Decoder, Encoder, Signature};
+    use holdfast::link::signing::{Signing, parse_key};
+    const KEY_HEX: &str = "4f1c0a5e9d2b7c3a18e6f0d4b2a97c51e3d8f6a0b4c2e9d7a5f3c1b0e8d6a4f2";
+    let dir = temp_dir("tcp-signed");
+    let key_file = dir.join("gcs.key");
+    std::fs::write(&key_file, format!("{KEY_HEX}\n")).expect("write key");
+    let signing = || Arc::new(Signing::new(parse_key(KEY_HEX).expect("key"), 0));
+    let port = free_tcp_port();
+    let url = format!("tcpin:127.0.0.1:{port}");
+    let extra = ["--signing-key".as_ref(), key_file.as_os_str()];
+    let _daemon = spawn("holdfast", daemon_command_on("sim", &url, &dir, &extra));
+    let addr: SocketAddr = ([127, 0, 0, 1], port).into();
+    let deadline = Instant::now() + T;
+    while std::net::TcpStream::connect(addr).is_err() {
+        assert!(Instant::now() < deadline, "daemon not listening on {url}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut gcs = Gcs::connect_tcp(addr);
+    gcs.wait_daemon(T);
+
+    // What it sends is signed with the key.
+    let mut verify = Decoder::with_signing(signing());
+    let received: Vec<u8> = gcs.raw.iter().flatten().copied().collect();
+    let verified = verify
+        .decode(&received)
+        .into_iter()
+        .filter(|f| matches!(f, Ok(f) if matches!(f.signature, Signature::Verified { .. })))
+        .count();
+    assert!(
+        verified > 0,
+        "no verified frame in {} bytes",
+        received.len()
+    );
+    assert_eq!(verify.stats().bad_signature, 0);
+
+    // An unsigned command is not acted on; a signed one is.
+    gcs.wait_estimate(T);
+    let arm = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: 1.0,
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    });
+    gcs.send(&arm);
+    let ack = |_: &_, m: &MavMessage| match m {
+        MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+            Some(a.result)
+        }
+        _ => None,
+    };
+    assert_eq!(
+        gcs.try_wait_for(Duration::from_secs(2), ack),
+        None,
+        "unsigned arm acted on"
+    );
+    let signed = Encoder::new(255, 190)
+        .with_signing(signing(), 0)
+        .encode(&arm);
+    gcs.send_raw(&signed);
+    assert_eq!(
+        gcs.try_wait_for(Duration::from_secs(5), ack),
+        Some(MavResult::MAV_RESULT_ACCEPTED),
+        "signed arm"
+    );
+}
