@@ -548,6 +548,28 @@ mod tests {
     }
 
     #[test]
+    fn every_frame_in_and_out_goes_to_the_tlog() {
+        let path =
+            std::env::temp_dir().join(format!("holdfast-stream-{}.tlog", std::process::id()));
+        let tlog = Arc::new(Tlog::create(&path).expect("tlog"));
+        let url = LinkUrl::parse("tcpin:127.0.0.1:0").expect("url");
+        let (deliver, rx) = collecting();
+        let ep = StreamEndpoint::open(&url, 1, Some(tlog.clone()), deliver).expect("listen");
+        let mut peer = TcpStream::connect(ep.local_addr().expect("bound")).expect("connect");
+        let hb = heartbeat();
+        peer.write_all(&[0x01, 0x02]).expect("junk");
+        peer.write_all(&hb).expect("in");
+        rx.recv_timeout(WAIT).expect("frame in");
+        assert_eq!(ep.send_all(&hb), 1);
+        tlog.flush();
+        let bytes = std::fs::read(&path).expect("read tlog");
+        let _ = std::fs::remove_file(&path);
+        // Two records (8-byte time stamp + frame); the junk is not logged.
+        assert_eq!(bytes.len(), 2 * (8 + hb.len()));
+        assert_eq!(&bytes[8..8 + hb.len()], &hb[..]);
+    }
+
+    #[test]
     fn a_missing_serial_device_is_an_error_naming_it() {
         let url = LinkUrl::parse("serial:/dev/holdfast-no-such-tty:115200").expect("url");
         let (deliver, _rx) = collecting();
