@@ -17,7 +17,7 @@ use nalgebra::Vector3;
 use crate::config::Config;
 use crate::link::codec::{Decoder, Encoder, Signature};
 use crate::link::convert::{self, OdometryAssembler, VehicleFrame};
-use crate::link::endpoint::{DEFAULT_MAX_PEERS, Deliver};
+use crate::link::endpoint::{DEFAULT_MAX_PEERS, Deliver, FrameBuf};
 use crate::link::{BlockingEndpoint, LinkStats, LinkUrl, StreamEndpoint};
 use crate::types::{Odometry, ThrusterCommand, VehicleStatus};
 
@@ -66,8 +66,12 @@ pub fn open(
         }
         _ => {
             let (tx, rx) = std::sync::mpsc::sync_channel(STREAM_QUEUE);
+            // Fixed-size frames through a preallocated queue: nothing allocated per sample.
             let deliver: Deliver = Arc::new(move |from, bytes: &[u8]| {
-                if let Err(TrySendError::Full(_)) = tx.try_send((from, bytes.to_vec())) {
+                let Some(frame) = FrameBuf::new(bytes) else {
+                    return;
+                };
+                if let Err(TrySendError::Full(_)) = tx.try_send((from, frame)) {
                     tracing::debug!("vehicle link: frame dropped, queue full");
                 }
             });
@@ -261,7 +265,7 @@ impl MavlinkLink {
 pub struct MavlinkRx {
     link: Arc<MavlinkLink>,
     /// A stream link's whole frames, with the peer each came from.
-    frames: Option<Receiver<(SocketAddr, Vec<u8>)>>,
+    frames: Option<Receiver<(SocketAddr, FrameBuf)>>,
     /// The longest [`MavlinkRx::recv`] waits.
     poll: Duration,
     decoder: Decoder,
@@ -302,7 +306,8 @@ impl MavlinkRx {
         match (&self.link.endpoint, &self.frames) {
             (_, Some(frames)) => {
                 match frames.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
-                    Ok((from, bytes)) => {
+                    Ok((from, frame)) => {
+                        let bytes = frame.as_slice();
                         let n = bytes.len().min(self.buf.len());
                         self.buf[..n].copy_from_slice(&bytes[..n]);
                         Ok(Some((n, from)))

@@ -7,7 +7,7 @@ pub mod stream;
 mod url;
 
 pub use peers::{DEFAULT_MAX_PEERS, DEFAULT_PEER_EXPIRY, PeerTable};
-pub use stream::{Deliver, SERIAL_PEER, StreamEndpoint};
+pub use stream::{Deliver, FrameBuf, SERIAL_PEER, StreamEndpoint};
 pub use url::{EndpointUrl, LinkUrl, SerialUrl, TcpMode, TcpUrl, URL_FORMS, UdpMode, UrlError};
 
 use std::io;

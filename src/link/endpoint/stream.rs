@@ -12,6 +12,8 @@ use std::sync::mpsc::{self, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
+use mavlink::consts::MAX_FRAME_SIZE;
+
 use super::url::{LinkUrl, SerialUrl, TcpMode, TcpUrl};
 use crate::link::codec::{LinkStats, StreamFramer};
 use crate::link::tlog::Tlog;
@@ -37,11 +39,35 @@ const READ_CHUNK_BYTES: usize = 4096;
 /// Where each whole received frame goes: the peer it came from and its bytes.
 pub type Deliver = Arc<dyn Fn(SocketAddr, &[u8]) + Send + Sync>;
 
+/// One frame in a fixed buffer, so queueing a frame allocates nothing (the vehicle link's
+/// per-sample path).
+#[derive(Clone, Copy)]
+pub struct FrameBuf {
+    len: usize,
+    bytes: [u8; MAX_FRAME_SIZE],
+}
+
+impl FrameBuf {
+    /// A copy of `frame`; `None` if it is longer than a MAVLink frame can be.
+    pub fn new(frame: &[u8]) -> Option<FrameBuf> {
+        let mut bytes = [0u8; MAX_FRAME_SIZE];
+        bytes.get_mut(..frame.len())?.copy_from_slice(frame);
+        Some(FrameBuf {
+            len: frame.len(),
+            bytes,
+        })
+    }
+
+    pub fn as_slice(&self) -> &[u8] {
+        &self.bytes[..self.len]
+    }
+}
+
 /// A connected peer: its address and its writer's queue.
 struct Peer {
     addr: SocketAddr,
     id: u64,
-    queue: SyncSender<Vec<u8>>,
+    queue: SyncSender<FrameBuf>,
 }
 
 /// What the link's threads share.
@@ -140,13 +166,25 @@ impl StreamEndpoint {
         lock(&self.shared.peers).iter().map(|p| p.addr).collect()
     }
 
-    /// Queues `bytes` to the peer at `addr`; a peer that is gone or too far behind is an
-    /// error, counted.
+    /// Queues one frame, `bytes`, to the peer at `addr`; a peer that is gone or too far
+    /// behind is an error, counted.
     pub fn send_to(&self, bytes: &[u8], addr: SocketAddr) -> io::Result<usize> {
+        let Some(frame) = FrameBuf::new(bytes) else {
+            self.shared.send_errors.fetch_add(1, Ordering::Relaxed);
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!("{}: {} bytes are no frame", self.shared.url, bytes.len()),
+            ));
+        };
         let queued = lock(&self.shared.peers)
             .iter()
             .find(|p| p.addr == addr)
-            .map(|p| p.queue.try_send(bytes.to_vec()));
+            // Err(true): the queue is full; Err(false): the writer is gone.
+            .map(|p| {
+                p.queue
+                    .try_send(frame)
+                    .map_err(|e| matches!(e, TrySendError::Full(_)))
+            });
         let r = match queued {
             Some(Ok(())) => {
                 if let Some(t) = &self.shared.tlog {
@@ -154,7 +192,7 @@ impl StreamEndpoint {
                 }
                 Ok(bytes.len())
             }
-            Some(Err(TrySendError::Full(_))) => Err(io::Error::new(
+            Some(Err(true)) => Err(io::Error::new(
                 io::ErrorKind::WouldBlock,
                 format!(
                     "{}: peer {addr} is not reading; frame dropped",
@@ -369,13 +407,16 @@ fn serve(shared: &Arc<Shared>, addr: SocketAddr, mut reader: impl Connection) {
         }
     };
     let id = shared.next_id.fetch_add(1, Ordering::Relaxed);
-    let (queue, frames) = mpsc::sync_channel::<Vec<u8>>(SEND_QUEUE_FRAMES);
+    let (queue, frames) = mpsc::sync_channel::<FrameBuf>(SEND_QUEUE_FRAMES);
     let closed = Arc::new(AtomicBool::new(false));
     let writer_closed = closed.clone();
     let writer_shared = shared.clone();
     let spawned = spawn(&shared.url, move || {
-        for bytes in frames {
-            match writer.write_all(&bytes).and_then(|()| writer.flush()) {
+        for frame in frames {
+            match writer
+                .write_all(frame.as_slice())
+                .and_then(|()| writer.flush())
+            {
                 Ok(()) => {}
                 // Too slow a line or a peer not reading: this frame is lost, the link stays.
                 Err(e)
