@@ -12,6 +12,8 @@ use std::sync::mpsc::{self, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
+use mavlink::consts::MAX_FRAME_SIZE;
+
 use super::url::{LinkUrl, SerialUrl, TcpMode, TcpUrl};
 use crate::link::codec::{LinkStats, StreamFramer};
 use crate::link::tlog::Tlog;
@@ -26,6 +28,9 @@ pub const RECONNECT_MAX: Duration = Duration::from_secs(5);
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
 /// How often blocked reads and the accept loop look at the stop flag.
 const POLL: Duration = Duration::from_millis(50);
+/// Longest one frame's write may wait (a line slower than the traffic, a peer not reading);
+/// past it the frame is lost and counted, the link stays.
+const WRITE_TIMEOUT: Duration = Duration::from_secs(1);
 /// Frames queued to one peer's writer before new ones are dropped (and counted).
 const SEND_QUEUE_FRAMES: usize = 256;
 /// Bytes read per call.
@@ -34,11 +39,35 @@ const READ_CHUNK_BYTES: usize = 4096;
 /// Where each whole received frame goes: the peer it came from and its bytes.
 pub type Deliver = Arc<dyn Fn(SocketAddr, &[u8]) + Send + Sync>;
 
+/// One frame in a fixed buffer, so queueing a frame allocates nothing (the vehicle link's
+/// per-sample path).
+#[derive(Clone, Copy)]
+pub struct FrameBuf {
+    len: usize,
+    bytes: [u8; MAX_FRAME_SIZE],
+}
+
+impl FrameBuf {
+    /// A copy of `frame`; `None` if it is longer than a MAVLink frame can be.
+    pub fn new(frame: &[u8]) -> Option<FrameBuf> {
+        let mut bytes = [0u8; MAX_FRAME_SIZE];
+        bytes.get_mut(..frame.len())?.copy_from_slice(frame);
+        Some(FrameBuf {
+            len: frame.len(),
+            bytes,
+        })
+    }
+
+    pub fn as_slice(&self) -> &[u8] {
+        &self.bytes[..self.len]
+    }
+}
+
 /// A connected peer: its address and its writer's queue.
 struct Peer {
     addr: SocketAddr,
     id: u64,
-    queue: SyncSender<Vec<u8>>,
+    queue: SyncSender<FrameBuf>,
 }
 
 /// What the link's threads share.
@@ -137,13 +166,25 @@ impl StreamEndpoint {
         lock(&self.shared.peers).iter().map(|p| p.addr).collect()
     }
 
-    /// Queues `bytes` to the peer at `addr`; a peer that is gone or too far behind is an
-    /// error, counted.
+    /// Queues one frame, `bytes`, to the peer at `addr`; a peer that is gone or too far
+    /// behind is an error, counted.
     pub fn send_to(&self, bytes: &[u8], addr: SocketAddr) -> io::Result<usize> {
+        let Some(frame) = FrameBuf::new(bytes) else {
+            self.shared.send_errors.fetch_add(1, Ordering::Relaxed);
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!("{}: {} bytes are no frame", self.shared.url, bytes.len()),
+            ));
+        };
         let queued = lock(&self.shared.peers)
             .iter()
             .find(|p| p.addr == addr)
-            .map(|p| p.queue.try_send(bytes.to_vec()));
+            // Err(true): the queue is full; Err(false): the writer is gone.
+            .map(|p| {
+                p.queue
+                    .try_send(frame)
+                    .map_err(|e| matches!(e, TrySendError::Full(_)))
+            });
         let r = match queued {
             Some(Ok(())) => {
                 if let Some(t) = &self.shared.tlog {
@@ -151,7 +192,7 @@ impl StreamEndpoint {
                 }
                 Ok(bytes.len())
             }
-            Some(Err(TrySendError::Full(_))) => Err(io::Error::new(
+            Some(Err(true)) => Err(io::Error::new(
                 io::ErrorKind::WouldBlock,
                 format!(
                     "{}: peer {addr} is not reading; frame dropped",
@@ -281,10 +322,7 @@ fn keep_connected(shared: &Arc<Shared>, t: &TcpUrl, stream: TcpStream) {
             let peer = stream
                 .peer_addr()
                 .unwrap_or(SocketAddr::new(IpAddr::V4(Ipv4Addr::UNSPECIFIED), t.port));
-            match stream.try_clone() {
-                Ok(writer) => serve(shared, peer, stream, writer),
-                Err(e) => tracing::warn!("{}: cannot serve {peer}: {e}", shared.url),
-            }
+            serve(shared, peer, stream);
         },
     );
 }
@@ -295,10 +333,7 @@ fn keep_serial(shared: &Arc<Shared>, s: &SerialUrl, port: Box<dyn serialport::Se
         shared,
         port,
         || open_serial(s),
-        |port: Box<dyn serialport::SerialPort>| match port.try_clone() {
-            Ok(writer) => serve(shared, SERIAL_PEER, port, writer),
-            Err(e) => tracing::warn!("{}: cannot serve the line: {e}", shared.url),
-        },
+        |port: Box<dyn serialport::SerialPort>| serve(shared, SERIAL_PEER, port),
     );
 }
 
@@ -315,19 +350,9 @@ fn accept_peers(shared: &Arc<Shared>, listener: &TcpListener) {
                     );
                     continue;
                 }
-                // The accepted socket must block (with the read timeout), not inherit
-                // the listener's non-blocking mode.
-                let writer = stream
-                    .set_nonblocking(false)
-                    .and_then(|()| stream.try_clone());
                 let s = shared.clone();
-                match writer {
-                    Ok(w) => {
-                        if let Err(e) = spawn(&shared.url, move || serve(&s, addr, stream, w)) {
-                            tracing::warn!("{e}");
-                        }
-                    }
-                    Err(e) => tracing::warn!("{}: cannot serve {addr}: {e}", shared.url),
+                if let Err(e) = spawn(&shared.url, move || serve(&s, addr, stream)) {
+                    tracing::warn!("{e}");
                 }
             }
             Err(e) if e.kind() == io::ErrorKind::WouldBlock => std::thread::sleep(POLL),
@@ -339,49 +364,75 @@ fn accept_peers(shared: &Arc<Shared>, listener: &TcpListener) {
     }
 }
 
-/// Something a connection's reader can be told to time out on.
-trait TimedRead: Read + Send {
-    fn set_poll(&mut self) -> io::Result<()>;
+/// A connection: read on the serving thread, written by a writer split from it.
+trait Connection: Read + Send {
+    type Writer: Write + Send + 'static;
+    /// Makes reads wait at most [`POLL`] and returns a writer whose writes wait at most
+    /// [`WRITE_TIMEOUT`].
+    fn split(&mut self) -> io::Result<Self::Writer>;
 }
 
-impl TimedRead for TcpStream {
-    fn set_poll(&mut self) -> io::Result<()> {
+impl Connection for TcpStream {
+    type Writer = TcpStream;
+    fn split(&mut self) -> io::Result<TcpStream> {
+        // An accepted socket must block (with the timeouts), not inherit the listener's
+        // non-blocking mode.
+        self.set_nonblocking(false)?;
         self.set_nodelay(true)?;
-        self.set_read_timeout(Some(POLL))
+        self.set_read_timeout(Some(POLL))?;
+        self.set_write_timeout(Some(WRITE_TIMEOUT))?;
+        self.try_clone()
     }
 }
 
-impl TimedRead for Box<dyn serialport::SerialPort> {
-    fn set_poll(&mut self) -> io::Result<()> {
-        self.set_timeout(POLL).map_err(io::Error::from)
+impl Connection for Box<dyn serialport::SerialPort> {
+    type Writer = Box<dyn serialport::SerialPort>;
+    fn split(&mut self) -> io::Result<Self::Writer> {
+        // Each handle has its own timeout.
+        self.set_timeout(POLL)?;
+        let mut writer = self.try_clone()?;
+        writer.set_timeout(WRITE_TIMEOUT)?;
+        Ok(writer)
     }
 }
 
 /// Serves one connection until it ends: registers the peer, starts its writer, reads and
 /// frames on this thread. The end is a warning and leaves the link otherwise as it was.
-fn serve(
-    shared: &Arc<Shared>,
-    addr: SocketAddr,
-    mut reader: impl TimedRead,
-    mut writer: impl Write + Send + 'static,
-) {
+fn serve(shared: &Arc<Shared>, addr: SocketAddr, mut reader: impl Connection) {
+    let mut writer = match reader.split() {
+        Ok(w) => w,
+        Err(e) => {
+            tracing::warn!("{}: cannot serve {addr}: {e}", shared.url);
+            return;
+        }
+    };
     let id = shared.next_id.fetch_add(1, Ordering::Relaxed);
-    let (queue, frames) = mpsc::sync_channel::<Vec<u8>>(SEND_QUEUE_FRAMES);
+    let (queue, frames) = mpsc::sync_channel::<FrameBuf>(SEND_QUEUE_FRAMES);
     let closed = Arc::new(AtomicBool::new(false));
     let writer_closed = closed.clone();
+    let writer_shared = shared.clone();
     let spawned = spawn(&shared.url, move || {
-        for bytes in frames {
-            if writer
-                .write_all(&bytes)
+        for frame in frames {
+            match writer
+                .write_all(frame.as_slice())
                 .and_then(|()| writer.flush())
-                .is_err()
             {
-                break;
+                Ok(()) => {}
+                // Too slow a line or a peer not reading: this frame is lost, the link stays.
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::TimedOut | io::ErrorKind::WouldBlock
+                    ) =>
+                {
+                    writer_shared.send_errors.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(_) => break,
             }
         }
         writer_closed.store(true, Ordering::Relaxed);
     });
-    if let Err(e) = spawned.and_then(|()| reader.set_poll()) {
+    if let Err(e) = spawned {
         tracing::warn!("{}: cannot serve {addr}: {e}", shared.url);
         return;
     }
@@ -535,6 +586,28 @@ mod tests {
         until("connected again", || ep.destinations().len() == 1);
         second.write_all(&heartbeat()).expect("frame");
         assert_eq!(rx.recv_timeout(WAIT).expect("frame").1, heartbeat());
+    }
+
+    #[test]
+    fn every_frame_in_and_out_goes_to_the_tlog() {
+        let path =
+            std::env::temp_dir().join(format!("holdfast-stream-{}.tlog", std::process::id()));
+        let tlog = Arc::new(Tlog::create(&path).expect("tlog"));
+        let url = LinkUrl::parse("tcpin:127.0.0.1:0").expect("url");
+        let (deliver, rx) = collecting();
+        let ep = StreamEndpoint::open(&url, 1, Some(tlog.clone()), deliver).expect("listen");
+        let mut peer = TcpStream::connect(ep.local_addr().expect("bound")).expect("connect");
+        let hb = heartbeat();
+        peer.write_all(&[0x01, 0x02]).expect("junk");
+        peer.write_all(&hb).expect("in");
+        rx.recv_timeout(WAIT).expect("frame in");
+        assert_eq!(ep.send_all(&hb), 1);
+        tlog.flush();
+        let bytes = std::fs::read(&path).expect("read tlog");
+        let _ = std::fs::remove_file(&path);
+        // Two records (8-byte time stamp + frame); the junk is not logged.
+        assert_eq!(bytes.len(), 2 * (8 + hb.len()));
+        assert_eq!(&bytes[8..8 + hb.len()], &hb[..]);
     }
 
     #[test]
