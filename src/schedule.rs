@@ -15,9 +15,10 @@
 //! estimate): the current seen in body axes at the held heading, the relative flow that sets
 //! the Munk moment (Fossen 2021 sec. 6.4), differs by more than `flow_threshold_mps`, or,
 //! with a current, the held heading by more than `heading_threshold_rad`. A move of less than
-//! [`LARGE_MOVE`] thresholds waits until the estimate has settled (it moved less than half a
-//! flow threshold over the last `min_interval_s`), so a rising estimate is designed for where
-//! it ends. Requests are at least `min_interval_s` apart, and the caller asks only while no
+//! [`LARGE_MOVE`] thresholds waits until the estimate has settled (it moved less than a quarter
+//! of a flow threshold over the last `min_interval_s`), and when a moving estimate settles more
+//! than [`SETTLED_MOVE`] thresholds from the designed point it is designed for there once: a
+//! rising estimate is designed for where it ends. Requests are at least `min_interval_s` apart, and the caller asks only while no
 //! design is in flight.
 
 use std::f64::consts::TAU;
@@ -61,6 +62,11 @@ pub fn moved(cfg: &Schedule, designed: &OperatingPoint, candidate: &OperatingPoi
 /// estimate ends, not at whenever the filter's tail happens to cross the threshold.
 pub const LARGE_MOVE: f64 = 2.0;
 
+/// When the estimate settles after moving, a design is asked for if it ended more than this
+/// many thresholds from the designed point (the end of a rise that stopped between two
+/// thresholds is designed for once, instead of waiting on noise to cross the next).
+pub const SETTLED_MOVE: f64 = 0.5;
+
 /// The scheduler's state: the filtered current, the designed operating point, the last
 /// request and whether designs are failing.
 #[derive(Debug, Clone)]
@@ -77,9 +83,11 @@ pub struct Scheduler {
     failing: bool,
     /// The filtered current and the time at the start of the settling window.
     window_start: Option<([f64; 2], f64)>,
-    /// The filtered current moved less than half a flow threshold over the last whole
+    /// The filtered current moved less than a quarter of a flow threshold over the last whole
     /// window of `min_interval_s` (at least 1 s).
     settled: bool,
+    /// A settling window closed unsettled since the last design asked for while settled.
+    moving: bool,
 }
 
 impl Scheduler {
@@ -94,6 +102,7 @@ impl Scheduler {
             failing: false,
             window_start: None,
             settled: false,
+            moving: false,
         }
     }
 
@@ -137,7 +146,8 @@ impl Scheduler {
             None => self.window_start = Some((now, t_s)),
             Some((then, t0)) if t_s - t0 >= self.cfg.min_interval_s.max(1.0) => {
                 let change = (now[0] - then[0]).hypot(now[1] - then[1]);
-                self.settled = change < 0.5 * self.cfg.flow_threshold_mps;
+                self.settled = change < 0.25 * self.cfg.flow_threshold_mps;
+                self.moving |= !self.settled;
                 self.window_start = Some((now, t_s));
             }
             Some(_) => {}
@@ -205,11 +215,15 @@ impl Scheduler {
         }
         let candidate = self.estimate(heading_rad);
         let d = distance(&self.cfg, &self.designed, &candidate);
-        if d <= 1.0 {
-            self.failing = false;
-            return None;
+        let end_of_move = self.settled && self.moving;
+        if end_of_move {
+            self.moving = false;
         }
-        if d < LARGE_MOVE && !self.settled {
+        let ask = d >= LARGE_MOVE || (d > 1.0 && self.settled) || (end_of_move && d > SETTLED_MOVE);
+        if !ask {
+            if d <= 1.0 {
+                self.failing = false;
+            }
             return None;
         }
         self.last_request_s = Some(t_s);
@@ -399,19 +413,19 @@ mod tests {
                 && op1.current_speed_mps < LARGE_MOVE * c.flow_threshold_mps + 0.01,
             "asked at {op1:?}"
         );
-        // A current that settles just past one threshold is asked for once it has settled.
+        // A current that settles between one and two thresholds away is asked for once, when
+        // it has settled.
         let mut slow = Scheduler::new(&c, OperatingPoint::still_water(0.0));
         let reqs = run(&mut slow, 0.0, 300.0, 0.0, |_| toward(0.15, 0.0));
         let (t1, op) = *reqs
             .first()
             .expect("a settled 0.15 m/s current is designed for");
         assert!(
-            op.current_speed_mps > c.flow_threshold_mps
-                && (op.current_speed_mps - 0.15).abs() < c.flow_threshold_mps,
+            (op.current_speed_mps - 0.15).abs() < SETTLED_MOVE * c.flow_threshold_mps,
             "asked at {op:?}"
         );
-        // Not on the first crossing: only once a whole settling window moved less than half
-        // a threshold.
+        // Not on the first crossing: only once a whole settling window moved less than a
+        // quarter of a threshold.
         assert!(
             t1 >= 2.0 * c.min_interval_s,
             "asked at {t1} s, before it settled"
@@ -424,8 +438,9 @@ mod tests {
                 (w[0].0, w[1].0)
             );
         }
-        // Adopting each answer: a ramp to 0.5 m/s asks a few times, each past the threshold
-        // from the point before, then nothing once the estimate settles.
+        // Adopting each answer: a ramp to 0.5 m/s asks a few times, each past two thresholds
+        // from the point before while it rises and past half of one where it settles, then
+        // nothing.
         let mut s = Scheduler::new(&c, OperatingPoint::still_water(0.0));
         let mut designed = Vec::new();
         for k in 0..=4000u64 {
@@ -433,7 +448,7 @@ mod tests {
             s.observe(t, toward(0.5, 0.0));
             if let Some(op) = s.poll(t, 0.0) {
                 let before = s.designed();
-                assert!(moved(&c, &before, &op));
+                assert!(distance(&c, &before, &op) > SETTLED_MOVE);
                 s.adopted(op);
                 designed.push((t, op));
             }
@@ -444,7 +459,7 @@ mod tests {
             designed.len()
         );
         let (t_last, last) = *designed.last().expect("at least one");
-        assert!((last.current_speed_mps - 0.5).abs() <= c.flow_threshold_mps);
+        assert!((last.current_speed_mps - 0.5).abs() <= SETTLED_MOVE * c.flow_threshold_mps);
         assert!(
             t_last < 5.0 * c.filter_time_constant_s,
             "the last design came late, at {t_last} s: {designed:?}"
