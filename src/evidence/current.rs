@@ -168,7 +168,7 @@ pub fn table(cells: &[Cell]) -> String {
 /// Per speed: how many directions each design holds the heading in, and the goal's count.
 pub fn summary_table(cells: &[Cell]) -> String {
     let mut t = String::from(
-        "| current, m/s | N per cell | heading held (RMS < 0.1 rad), still water | heading held, scheduled | worst heading RMS, still water / scheduled, rad | worst measured / predicted, scheduled | goal met / cells within 90 % of thrust |\n\
+        "| current, m/s | N per cell | heading held (RMS < 0.1 rad), still water | heading held, scheduled | worst heading RMS, still water / scheduled, rad | worst measured / predicted, scheduled, within 90 % of thrust | goal met / cells within 90 % of thrust |\n\
          |---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for &v in &SPEEDS_MPS {
@@ -194,7 +194,10 @@ pub fn summary_table(cells: &[Cell]) -> String {
             row.len(),
             worst(&|c| c.still_water.rms_heading_rad.0),
             worst(&|c| c.scheduled.rms_heading_rad.0),
-            worst(&|c| c.ratio().unwrap_or(f64::NAN)),
+            within
+                .iter()
+                .map(|c| c.ratio().unwrap_or(f64::NAN))
+                .fold(0.0, f64::max),
             within.len(),
         );
     }
