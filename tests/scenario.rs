@@ -85,7 +85,7 @@ fn noise_only_rms_matches_the_design_prediction() {
         .collect();
     let rms = (ms.iter().sum::<f64>() / ms.len() as f64).sqrt();
     let ratio = rms / predicted;
-    // The bound is 1.1x on N >= 100 (docs/results.md); 6 seeds of 60 s scatter more.
+    // The bound is 1.1x on N >= 100 (docs/results.md); 6 seeds of 60 s scatter more.
     assert!(
         (0.85..1.15).contains(&ratio),
         "measured {rms:.4} m vs predicted {predicted:.4} m: ratio {ratio:.3}"
