@@ -231,23 +231,34 @@ impl Core {
             return false;
         };
         let gate = self.config.estimator.innovation_gate_sigma;
-        self.dofs.iter().enumerate().all(|(i, d)| {
-            let (Some(y), Some(y0)) = (meas.y.get(i), last.get(i)) else {
+        (0..self.dofs.len()).all(|i| {
+            let Some((step, std)) = self.axis_difference(i, meas, last) else {
                 return false;
             };
-            let mut step = y - y0;
-            if *d == Dof::Yaw {
-                step = wrap_pi(step);
-            }
-            let std = self
-                .config
-                .estimator
-                .measurement_noise_std
-                .get(i)
-                .copied()
-                .unwrap_or(0.0);
             step.is_finite() && step.abs() <= gate * std::f64::consts::SQRT_2 * std
         })
+    }
+
+    /// Axis `i` of `meas` minus `reference` (the heading the short way) and that axis's
+    /// configured measurement noise; None when either lacks the axis.
+    fn axis_difference(
+        &self,
+        i: usize,
+        meas: &Measurement,
+        reference: &DVector<f64>,
+    ) -> Option<(f64, f64)> {
+        let mut r = meas.y.get(i)? - reference.get(i)?;
+        if self.dofs.get(i) == Some(&Dof::Yaw) {
+            r = wrap_pi(r);
+        }
+        let std = self
+            .config
+            .estimator
+            .measurement_noise_std
+            .get(i)
+            .copied()
+            .unwrap_or(0.0);
+        Some((r, std))
     }
 
     /// Stage 1 of the position-jump failsafe holds a fixed gate: the filter's own gate widens
@@ -262,19 +273,8 @@ impl Core {
         }
         let pose = self.filter.pose_ned();
         let gate = self.config.estimator.innovation_gate_sigma;
-        for (i, d) in self.dofs.iter().enumerate() {
-            let mut r = meas.y.get(i).copied()? - pose[i];
-            if *d == Dof::Yaw {
-                r = (r + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
-                    - std::f64::consts::PI;
-            }
-            let std = self
-                .config
-                .estimator
-                .measurement_noise_std
-                .get(i)
-                .copied()
-                .unwrap_or(0.0);
+        for i in 0..self.dofs.len() {
+            let (r, std) = self.axis_difference(i, meas, &pose)?;
             let limit = gate * 2.0 * std;
             if !r.is_finite() || r.abs() <= limit {
                 continue;
