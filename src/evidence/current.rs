@@ -52,11 +52,9 @@ impl Cell {
         self.demand < GOAL_DEMAND_BELOW
     }
 
-    /// "yes", "thrust-limited", or what of the goal the scheduled design misses.
-    pub fn goal(&self) -> String {
-        if !self.within_thrust() {
-            return "thrust-limited".into();
-        }
+    /// What of the goal the scheduled design misses (empty: met). Asked only of cells
+    /// within the thrust.
+    pub fn goal_misses(&self) -> Vec<String> {
         let s = &self.scheduled;
         let mut miss = Vec::new();
         if !s.all_finite {
@@ -73,6 +71,15 @@ impl Cell {
             Some(_) => {}
             None => miss.push("no prediction".into()),
         }
+        miss
+    }
+
+    /// "yes", "thrust-limited", or what of the goal the scheduled design misses.
+    pub fn goal(&self) -> String {
+        if !self.within_thrust() {
+            return "thrust-limited".into();
+        }
+        let miss = self.goal_misses();
         if miss.is_empty() {
             "yes".into()
         } else {
@@ -183,7 +190,7 @@ pub fn summary_table(cells: &[Cell]) -> String {
         };
         let worst = |f: &dyn Fn(&Cell) -> f64| row.iter().map(|c| f(c)).fold(0.0, f64::max);
         let within: Vec<&&Cell> = row.iter().filter(|c| c.within_thrust()).collect();
-        let met = within.iter().filter(|c| c.goal() == "yes").count();
+        let met = within.iter().filter(|c| c.goal_misses().is_empty()).count();
         let _ = writeln!(
             t,
             "| {v:.2} | {} | {} / {} | {} / {} | {:.3} / {:.3} | {:.3} | {met} / {} |",
