@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 
 /// Integral LQG station-keeping autopilot for underwater vehicles, over MAVLink 2.
 ///
@@ -57,6 +57,14 @@ struct RunArgs {
     /// exit code 2; a link lost later is silence until it comes back.
     #[arg(long, value_name = "URL|sim", default_value = "sim")]
     vehicle: String,
+    /// What flies the vehicle at --vehicle URL. `holdfast`: holdfast's own contract
+    /// (ODOMETRY in, per-thruster SET_ACTUATOR_CONTROL_TARGET out). `ardusub`: an ArduSub
+    /// vehicle (e.g. --vehicle tcp:127.0.0.1:5760), flown as its pilot with MANUAL_CONTROL in
+    /// ArduSub's MANUAL mode; needs the config's [ardusub] section (config/ardusub-sitl.toml),
+    /// whose parameters are checked against ArduSub's at start. On stop ArduSub is left in
+    /// ALT_HOLD with neutral sticks.
+    #[arg(long, value_enum, default_value_t = BackendArg::Holdfast)]
+    backend: BackendArg,
     /// Where parameter changes and the mission persist (atomic writes); one daemon per
     /// directory. Default: $XDG_STATE_HOME/holdfast, or ~/.local/state/holdfast.
     #[arg(long, value_name = "DIR")]
@@ -72,6 +80,13 @@ struct RunArgs {
     /// kept in --state-dir/signing.key and used on the next start while newer than FILE.
     #[arg(long, value_name = "FILE")]
     signing_key: Option<PathBuf>,
+}
+
+#[derive(ValueEnum, Debug, Clone, Copy, Default)]
+enum BackendArg {
+    #[default]
+    Holdfast,
+    Ardusub,
 }
 
 #[derive(Args, Debug)]
@@ -202,6 +217,10 @@ fn run(args: RunArgs) -> ExitCode {
             args.gcs
         },
         vehicle: args.vehicle,
+        backend: match args.backend {
+            BackendArg::Holdfast => holdfast::daemon::vehicle::Backend::Holdfast,
+            BackendArg::Ardusub => holdfast::daemon::vehicle::Backend::ArduSub,
+        },
         state_dir: args.state_dir,
         signing_key: args.signing_key,
         tlog: args.tlog,

@@ -36,6 +36,16 @@ pub struct ThrusterCommand {
     pub count: usize,
 }
 
+/// Something the vehicle's own autopilot reported or did (`--backend ardusub`): passed to the
+/// ground stations as a STATUSTEXT; `disarm` when holdfast must stop steering (the vehicle
+/// disarmed itself, was taken over in another mode, or rebooted).
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleEvent {
+    pub severity: Severity,
+    pub text: String,
+    pub disarm: bool,
+}
+
 /// Flight modes; the numbers are ArduSub's `custom_mode` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Mode {

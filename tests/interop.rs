@@ -9,100 +9,18 @@
 //! (the daemon, the SITL, the script and whatever it starts: MAVProxy, mavsdk_server) runs
 //! in a process group of its own that is killed when the test ends.
 
+#[path = "common/clients.rs"]
+mod clients;
 mod common;
 #[path = "common/venv.rs"]
 mod venv;
 
-use std::fs::File;
-use std::os::unix::process::CommandExt;
-use std::path::{Path, PathBuf};
-use std::process::{Command, ExitStatus, Stdio};
+use std::path::PathBuf;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
+use clients::{Group, Logs, Report};
 use common::{free_udp_port, holdfast_bin, sitl_bin, temp_dir};
-
-/// A child in its own process group; on drop the whole group gets SIGKILL (so grandchildren
-/// such as MAVProxy or mavsdk_server go too) and the child is reaped.
-struct Group {
-    child: Option<std::process::Child>,
-    name: String,
-    log: PathBuf,
-}
-
-impl Group {
-    fn spawn(name: &str, mut cmd: Command, log: PathBuf) -> Group {
-        let out = File::create(&log).unwrap_or_else(|e| panic!("{}: {e}", log.display()));
-        let err = out.try_clone().expect("clone log handle");
-        let child = cmd
-            .stdin(Stdio::null())
-            .stdout(out)
-            .stderr(err)
-            .process_group(0)
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
-        Group {
-            child: Some(child),
-            name: name.to_string(),
-            log,
-        }
-    }
-
-    fn kill_group(&self, signal: &str) {
-        if let Some(c) = &self.child {
-            let _ = Command::new("kill")
-                .arg(format!("-{signal}"))
-                .arg("--")
-                .arg(format!("-{}", c.id()))
-                .stderr(Stdio::null())
-                .status();
-        }
-    }
-
-    /// Waits for the child to exit by itself; None after `timeout`.
-    fn wait(&mut self, timeout: Duration) -> Option<ExitStatus> {
-        let deadline = Instant::now() + timeout;
-        let child = self.child.as_mut().expect("child present");
-        loop {
-            if let Some(s) = child.try_wait().expect("try_wait") {
-                return Some(s);
-            }
-            if Instant::now() > deadline {
-                return None;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-
-    /// SIGTERM to the child (the daemon must flush its state and exit 0), then wait.
-    fn terminate(&mut self, timeout: Duration) -> ExitStatus {
-        if let Some(c) = &self.child {
-            let _ = Command::new("kill")
-                .arg("-TERM")
-                .arg(c.id().to_string())
-                .status();
-        }
-        let name = self.name.clone();
-        let status = self
-            .wait(timeout)
-            .unwrap_or_else(|| panic!("{name} did not exit within {timeout:?} of SIGTERM"));
-        self.kill_group("KILL");
-        status
-    }
-
-    fn output(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-}
-
-impl Drop for Group {
-    fn drop(&mut self) {
-        self.kill_group("KILL");
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
 
 /// The daemon (vehicle link on udpin, GCS link udpout to the client's port) and the SITL.
 struct Stack {
@@ -177,27 +95,13 @@ impl Stack {
 
     /// Runs `tests/interop/<script>` with the venv's python; returns its report.
     fn client(&self, script: &str, args: &[String], timeout: Duration) -> Report {
-        let venv = venv::venv();
-        let scripts = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/interop");
-        let home = self.dir.join("home");
-        std::fs::create_dir_all(&home).expect("client home");
-        let mut cmd = Command::new(&venv.python);
-        cmd.arg(scripts.join(script))
-            .args(args)
-            .current_dir(&self.dir)
-            .env("MAVLINK20", "1")
-            .env("PYTHONUNBUFFERED", "1")
-            .env("PYTHONDONTWRITEBYTECODE", "1")
-            .env("HOME", &home)
-            .env("MAVSDK_SERVER", &venv.mavsdk_server);
-        let log = self.dir.join(format!("{script}.{}.log", args.len()));
-        let t0 = Instant::now();
-        let mut g = Group::spawn(script, cmd, log);
-        let status = g.wait(timeout);
-        let elapsed = t0.elapsed();
-        g.kill_group("KILL");
-        let output = g.output();
-        Report::parse(script, status, elapsed, timeout, output)
+        clients::run_script(&venv::venv(), &self.dir, script, args, timeout)
+    }
+}
+
+impl Logs for Stack {
+    fn started(&self) -> Instant {
+        self.started
     }
 
     fn logs(&self) -> String {
@@ -212,101 +116,6 @@ impl Stack {
             ));
         }
         s
-    }
-}
-
-/// What a client script reported.
-struct Report {
-    script: String,
-    /// None: killed at the deadline.
-    status: Option<ExitStatus>,
-    elapsed: Duration,
-    timeout: Duration,
-    output: String,
-    /// (passed, name, detail), in order.
-    checks: Vec<(bool, String, String)>,
-}
-
-impl Report {
-    fn parse(
-        script: &str,
-        status: Option<ExitStatus>,
-        elapsed: Duration,
-        timeout: Duration,
-        output: String,
-    ) -> Report {
-        let checks = output
-            .lines()
-            .filter_map(|l| {
-                let rest = l.strip_prefix("CHECK ")?;
-                let (ok, rest) = if let Some(r) = rest.strip_prefix("OK ") {
-                    (true, r)
-                } else {
-                    (false, rest.strip_prefix("FAIL ")?)
-                };
-                let (name, detail) = rest.split_once(" | ").unwrap_or((rest, ""));
-                Some((ok, name.trim().to_string(), detail.trim().to_string()))
-            })
-            .collect();
-        Report {
-            script: script.to_string(),
-            status,
-            elapsed,
-            timeout,
-            output,
-            checks,
-        }
-    }
-
-    /// `INFO key=value` lines.
-    fn info(&self, key: &str) -> Option<String> {
-        let prefix = format!("INFO {key}=");
-        self.output
-            .lines()
-            .find_map(|l| l.strip_prefix(&prefix).map(|v| v.trim().to_string()))
-    }
-
-    /// Panics unless the script finished in time, exited 0, and every check passed; `expect`
-    /// lists checks that must be among those reported (so a script that dies early fails).
-    fn assert_all_passed(&self, stack: &Stack, expect: &[&str]) {
-        let say = |t: String| {
-            use std::io::Write;
-            let _ = writeln!(std::io::stderr().lock(), "{t}");
-        };
-        say(format!(
-            "interop {}: {} checks, {} failed, {:.1} s (stack up {:.1} s)",
-            self.script,
-            self.checks.len(),
-            self.checks.iter().filter(|c| !c.0).count(),
-            self.elapsed.as_secs_f64(),
-            stack.started.elapsed().as_secs_f64()
-        ));
-        let mut problems: Vec<String> = self
-            .checks
-            .iter()
-            .filter(|c| !c.0)
-            .map(|(_, n, d)| format!("FAIL {n}: {d}"))
-            .collect();
-        for e in expect {
-            if !self.checks.iter().any(|c| c.1 == *e) {
-                problems.push(format!("MISSING check {e} (script ended before it)"));
-            }
-        }
-        match self.status {
-            None => problems.push(format!("script overran its {:?} deadline", self.timeout)),
-            Some(s) if !s.success() => problems.push(format!("script exit {s}")),
-            _ => {}
-        }
-        if !problems.is_empty() {
-            panic!(
-                "{}: {} problem(s):\n  {}\n--- client output ---\n{}\n{}",
-                self.script,
-                problems.len(),
-                problems.join("\n  "),
-                self.output,
-                stack.logs()
-            );
-        }
     }
 }
 

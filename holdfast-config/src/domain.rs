@@ -23,6 +23,29 @@ pub struct Config {
     /// Geodetic anchor of the local NED frame for global-frame mission items (`[origin]`;
     /// SET_GPS_GLOBAL_ORIGIN replaces it at run time).
     pub origin: Option<Origin>,
+    /// The link to an ArduSub vehicle (`[ardusub]`), for `holdfast run --backend ardusub`.
+    pub ardusub: Option<ArduSub>,
+}
+
+/// What crosses the link to an ArduSub vehicle: holdfast is its pilot, sending MANUAL_CONTROL
+/// through ArduSub's joystick path and mixer (docs/interface.md, "ArduSub backend").
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArduSub {
+    /// System id holdfast uses on the link; ArduSub obeys only `MAV_GCS_SYSID` (255).
+    pub gcs_sysid: u8,
+    /// ArduSub's joystick gain (`JS_GAIN_DEFAULT`): a full stick is this share of the motor range.
+    pub js_gain: f64,
+    /// ArduSub's throttle gain (`JS_THR_GAIN`), on top of `js_gain` for the vertical stick.
+    pub throttle_gain: f64,
+    /// Thrust grows as |motor output|^exponent (2 for ArduSub's simulator).
+    pub thrust_exponent: f64,
+    /// ArduSub's `FRAME_CONFIG` the motor table was written for; checked at start when given.
+    pub frame_config: Option<u8>,
+    /// Per thruster, in `vehicle.thrusters` order: ArduSub's mixer factors
+    /// [forward, lateral, throttle, yaw] (motor output per unit of each stick input).
+    pub motors: Vec<[f64; 4]>,
+    /// How long to wait for ArduSub's first HEARTBEAT and parameters at start, s.
+    pub connect_timeout_s: f64,
 }
 
 /// A point on WGS-84: degrees, and metres above mean sea level.
@@ -589,8 +612,13 @@ fn validate(ctx: &Ctx, raw: FileToml) -> Result<Config, ConfigError> {
         }),
         None => None,
     };
+    let ardusub = match raw.ardusub {
+        Some(a) => Some(validate_ardusub(ctx, a, vehicle.thrusters.len())?),
+        None => None,
+    };
     Ok(Config {
         source: ctx.file.clone(),
+        ardusub,
         vehicle,
         controller,
         estimator,
@@ -635,6 +663,45 @@ fn validate_schedule(ctx: &Ctx, s: &schema::ScheduleToml) -> Result<Schedule, Co
         max_speed_mps,
         min_interval_s: ctx.range("schedule.min_interval_s", s.min_interval_s, 0.0, 3600.0)?,
         still_water_below_mps,
+    })
+}
+
+fn validate_ardusub(
+    ctx: &Ctx,
+    a: schema::ArduSubToml,
+    thrusters: usize,
+) -> Result<ArduSub, ConfigError> {
+    if a.motors.len() != thrusters {
+        return Err(ctx.err(
+            "ardusub.motors",
+            format!(
+                "{} rows for {thrusters} [[vehicle.thrusters]]: one [forward, lateral, throttle, yaw] row per thruster, in the same order",
+                a.motors.len()
+            ),
+        ));
+    }
+    for (i, row) in a.motors.iter().enumerate() {
+        ctx.each(&format!("ardusub.motors[{i}]"), row, -1.0, 1.0)?;
+    }
+    if a.gcs_sysid == 0 {
+        return Err(ctx.err(
+            "ardusub.gcs_sysid",
+            "0 is the broadcast id; ArduSub's default is 255",
+        ));
+    }
+    Ok(ArduSub {
+        gcs_sysid: a.gcs_sysid,
+        js_gain: ctx.range("ardusub.js_gain", a.js_gain, 0.1, 1.0)?,
+        throttle_gain: ctx.range("ardusub.throttle_gain", a.throttle_gain, 0.1, 4.0)?,
+        thrust_exponent: ctx.range("ardusub.thrust_exponent", a.thrust_exponent, 1.0, 3.0)?,
+        frame_config: a.frame_config,
+        motors: a.motors,
+        connect_timeout_s: ctx.range(
+            "ardusub.connect_timeout_s",
+            a.connect_timeout_s,
+            0.5,
+            600.0,
+        )?,
     })
 }
 

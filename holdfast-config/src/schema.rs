@@ -21,6 +21,41 @@ pub struct FileToml {
     #[serde(default)]
     pub schedule: ScheduleToml,
     pub origin: Option<OriginToml>,
+    pub ardusub: Option<ArduSubToml>,
+}
+
+/// `[ardusub]`: what crosses the link to an ArduSub vehicle (`holdfast run --backend ardusub`).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArduSubToml {
+    #[serde(default = "default_gcs_sysid")]
+    pub gcs_sysid: u8,
+    #[serde(default = "default_half")]
+    pub js_gain: f64,
+    #[serde(default = "default_one")]
+    pub throttle_gain: f64,
+    #[serde(default = "default_two")]
+    pub thrust_exponent: f64,
+    pub frame_config: Option<u8>,
+    pub motors: Vec<[f64; 4]>,
+    #[serde(default = "default_connect_timeout")]
+    pub connect_timeout_s: f64,
+}
+
+fn default_gcs_sysid() -> u8 {
+    255
+}
+fn default_half() -> f64 {
+    0.5
+}
+fn default_one() -> f64 {
+    1.0
+}
+fn default_two() -> f64 {
+    2.0
+}
+fn default_connect_timeout() -> f64 {
+    30.0
 }
 
 #[derive(Debug, Deserialize)]

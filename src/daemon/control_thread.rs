@@ -118,6 +118,13 @@ fn run(
                         .on_odometry_with(now, &o, |cmd| tx.send_command(cmd))
                         .out
                 }
+                VehicleInput::Event(e) => {
+                    let step = s.core.on_vehicle_event(now, &e);
+                    if let Some(cmd) = &step.command {
+                        tx.send_command(cmd);
+                    }
+                    step.out
+                }
                 VehicleInput::Refused { time_usec, reason } => {
                     let step = s.core.on_refused(now, time_usec, &reason);
                     if let Some(cmd) = &step.command {

@@ -29,6 +29,8 @@ pub struct Options {
     pub gcs: Vec<String>,
     /// Vehicle link URL (any form the GCS links take) or `sim`.
     pub vehicle: String,
+    /// What flies the vehicle at `vehicle`: holdfast's own contract or ArduSub.
+    pub backend: vehicle::Backend,
     /// `--state-dir`; `None` = the per-user default.
     pub state_dir: Option<PathBuf>,
     /// `--signing-key`.

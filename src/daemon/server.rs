@@ -171,6 +171,7 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         .map(|s| s.signing.clone());
     let (vehicle_rx, vehicle) = vehicle::open(
         &options.vehicle,
+        options.backend,
         &config,
         tlog.clone(),
         vehicle_signing,
@@ -299,6 +300,9 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 if let Some(status) = tick_out.heartbeat {
                     vehicle.send_heartbeat(&status);
                 }
+                if let Some(status) = tick_out.status {
+                    vehicle.sync(now, &status);
+                }
                 if let Some(r) = tick_out.redesign.take() {
                     spawn_redesign(r, &redesign_tx);
                 }
@@ -314,6 +318,7 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
     }
 
     let (params, mission) = core.stop(&vehicle);
+    vehicle.release();
     // The thread sees the stop within one poll period (or has already ended).
     if control.join().is_err() {
         tracing::error!("the control thread panicked");

@@ -12,7 +12,7 @@ use crate::config::Dof;
 use crate::control::wrap_pi;
 use crate::estimator::{Fused, Measurement, RejectReason};
 use crate::supervisor::FailsafeReason;
-use crate::types::{GcsOut, Odometry, Severity};
+use crate::types::{GcsOut, Odometry, Severity, VehicleEvent};
 
 /// At most one STATUSTEXT about refused odometry per this period.
 const REFUSAL_TEXT_PERIOD: Duration = Duration::from_secs(5);
@@ -62,6 +62,29 @@ pub(super) struct FaultWatch {
 }
 
 impl Core {
+    /// What the vehicle's autopilot reported: told to every GCS; holdfast disarms when the
+    /// vehicle stopped obeying (it never fights the vehicle's own failsafes).
+    pub fn on_vehicle_event(&mut self, now: Instant, event: &VehicleEvent) -> super::Step {
+        let t = self.t(now);
+        match event.severity {
+            Severity::Info | Severity::Notice | Severity::Debug => tracing::info!("{}", event.text),
+            _ => tracing::warn!("{}", event.text),
+        }
+        let mut out = vec![GcsOut::StatusText {
+            severity: event.severity,
+            text: event.text.clone(),
+        }];
+        let mut command = None;
+        if event.disarm && self.supervisor.armed() {
+            let d = self.supervisor.request_disarm(t, true);
+            let mut o = Outputs::default();
+            self.decision(&mut o, &d);
+            out.extend(o.out.into_iter().map(|(_, m)| m));
+            command = Some(self.zero_command());
+        }
+        super::Step { command, out }
+    }
+
     /// Frozen-stream detection: an in-order sample whose values (pose, velocities, rates)
     /// equal its predecessor's, the `failsafe.frozen_samples`-th such in a row or later, while
     /// the sensor reports noise or thrust is applied, is refused (a real sensor's noise or the

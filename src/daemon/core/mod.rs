@@ -93,7 +93,10 @@ pub struct Outputs {
 /// What a tick produced: the heartbeat for the vehicle link too.
 #[derive(Debug, Default)]
 pub struct TickOut {
+    /// The 1 Hz HEARTBEAT's status, when one is due.
     pub heartbeat: Option<VehicleStatus>,
+    /// The status now (every tick), for a vehicle autopilot that follows holdfast's mode.
+    pub status: Option<VehicleStatus>,
     pub command: Option<ThrusterCommand>,
     pub out: Vec<GcsOut>,
     /// Mission-protocol retries addressed to one peer.

@@ -60,6 +60,7 @@ impl Core {
                 .saturating_add(dropped_datagrams.min(u64::from(u16::MAX)) as u16);
         }
         let time_boot_ms = (self.last_time_usec / 1000).min(u64::from(u32::MAX)) as u32;
+        tick.status = Some(status);
         if due {
             self.last_heartbeat = Some(now);
             tick.heartbeat = Some(status);

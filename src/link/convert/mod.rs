@@ -7,14 +7,17 @@
 //! | [`odometry`] | vehicle <-> core | ODOMETRY, LOCAL_POSITION_NED + ATTITUDE in; SET_ACTUATOR_CONTROL_TARGET out |
 //! | [`telemetry`] | core -> GCS | HEARTBEAT, SYS_STATUS, estimate, target, STATUSTEXT, COMMAND_ACK, PARAM_VALUE, ... |
 //! | [`mission`] | both | MISSION_* |
+//! | [`ardusub`] | vehicle <-> core | ArduSub as the vehicle: HEARTBEAT, STATUSTEXT, PARAM_VALUE, COMMAND_ACK in; MANUAL_CONTROL, COMMAND_LONG, GCS HEARTBEAT out |
 //!
 //! MAVLink floats are f32 and the domain uses f64; every other unit or frame change is commented
-//! at the field that makes it. Every public name is re-exported here (`convert::from_gcs`).
+//! at the field that makes it. Every public name is re-exported here (`convert::from_gcs`), except
+//! [`ardusub`]'s, used by its path.
 
 use mavlink::dialects::common::PositionTargetTypemask;
 
 use super::{OUR_COMPONENT_ID, OUR_SYSTEM_ID};
 
+pub mod ardusub;
 pub mod gcs;
 pub mod mission;
 pub mod odometry;

@@ -1,59 +1,55 @@
-//! The vehicle side behind one small interface: odometry in, thruster commands out.
-//! The MAVLink backend speaks ODOMETRY (or LOCAL_POSITION_NED + ATTITUDE) and
-//! SET_ACTUATOR_CONTROL_TARGET over UDP, TCP or a serial line; the simulator backend runs the SITL library
-//! in-process on its own thread, paced in real time. The loop sees only [`VehicleInput`] from
-//! a [`VehicleRx`] (blocking, owned by the control thread: `daemon::control_thread`) and
-//! sends through a [`VehicleTx`] (shared, usable from any thread).
+//! The MAVLink backend: a vehicle over UDP, TCP or a serial line. Odometry comes in as
+//! ODOMETRY or LOCAL_POSITION_NED + ATTITUDE; commands go out as SET_ACTUATOR_CONTROL_TARGET,
+//! or, with `--backend ardusub`, as ArduSub's MANUAL_CONTROL through a [`Bridge`].
 
 use std::collections::VecDeque;
 use std::io;
 use std::net::SocketAddr;
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::mpsc::{Receiver, TrySendError};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use nalgebra::Vector3;
+use mavlink::dialects::common::MavMessage;
 
+use super::ardusub::Bridge;
+use super::{Backend, VEHICLE_LINK_ID, VehicleInput, lock};
 use crate::config::Config;
-use crate::link::codec::{Decoder, Encoder, Signature};
+use crate::link::codec::{Decoder, Encoder, Frame, Signature};
+use crate::link::convert::ardusub::{self as wire, FromArduSub, StickMap};
 use crate::link::convert::{self, OdometryAssembler, VehicleFrame};
 use crate::link::endpoint::{DEFAULT_MAX_PEERS, Deliver, FrameBuf};
 use crate::link::{BlockingEndpoint, LinkStats, LinkUrl, StreamEndpoint};
-use crate::types::{Odometry, ThrusterCommand, VehicleStatus};
+use crate::types::{ThrusterCommand, VehicleStatus};
 
-/// Samples the simulator thread may queue ahead of the control thread.
-const SIM_QUEUE: usize = 64;
 /// Frames a stream link's reader may queue ahead of the control thread before dropping.
 const STREAM_QUEUE: usize = 1024;
-/// Link id the daemon writes into signatures on the vehicle link; GCS endpoint `i` uses `i + 1`.
-pub const VEHICLE_LINK_ID: u8 = 0;
+/// Component id holdfast uses as ArduSub's pilot (MAV_COMP_ID_MISSIONPLANNER, a GCS).
+const ARDUSUB_PILOT_COMPONENT: u8 = 190;
+/// How often the stopping daemon repeats its last frames to ArduSub, and how far apart.
+const RELEASE_REPEATS: u32 = 3;
+const RELEASE_GAP: Duration = Duration::from_millis(100);
 
-/// What the vehicle side delivers.
-#[derive(Debug, Clone)]
-pub enum VehicleInput {
-    /// A sample to fuse and answer.
-    Odometry(Odometry),
-    /// A sample that cannot be fused (non-finite field, bad frame id...). It still gets its
-    /// answer when its `time_usec` is known.
-    Refused {
-        time_usec: Option<u64>,
-        reason: String,
-    },
-}
-
-/// Builds both halves for `--vehicle URL|sim`; `poll` bounds how long
-/// [`VehicleRx::recv`] blocks, so its thread notices a stop request.
-pub fn open(
+/// Opens the link; with [`Backend::ArduSub`], waits for ArduSub and checks its parameters.
+pub(super) fn open(
     spec: &str,
+    backend: Backend,
     config: &Config,
     tlog: Option<Arc<crate::link::tlog::Tlog>>,
     signing: Option<Arc<crate::link::signing::Signing>>,
     poll: Duration,
-) -> anyhow::Result<(VehicleRx, VehicleTx)> {
-    if spec == "sim" {
-        let (rx, tx) = start_sim(config)?;
-        return Ok((VehicleRx::Sim { samples: rx, poll }, tx));
-    }
+) -> anyhow::Result<(MavlinkRx, Arc<MavlinkLink>)> {
+    let bridge = match backend {
+        Backend::Holdfast => None,
+        Backend::ArduSub => {
+            let Some(cfg) = &config.ardusub else {
+                anyhow::bail!(
+                    "--backend ardusub needs an [ardusub] section in the config (see config/ardusub-sitl.toml)"
+                );
+            };
+            let map = StickMap::new(cfg).map_err(|e| anyhow::anyhow!("config: {e}"))?;
+            Some(Mutex::new(Bridge::new(map)))
+        }
+    };
     let url = LinkUrl::parse(spec).map_err(|e| anyhow::anyhow!("--vehicle {spec}: {e}"))?;
     let (endpoint, frames) = match &url {
         LinkUrl::Udp(udp) => {
@@ -80,20 +76,25 @@ pub fn open(
             (VehicleEndpoint::Stream(stream), Some(rx))
         }
     };
+    let encoder = match &config.ardusub {
+        Some(a) if bridge.is_some() => Encoder::new(a.gcs_sysid, ARDUSUB_PILOT_COMPONENT),
+        _ => Encoder::autopilot(),
+    };
     let (decoder, encoder) = match signing {
         Some(s) => (
             Decoder::with_signing(s.clone()),
-            Encoder::autopilot().with_signing(s, VEHICLE_LINK_ID),
+            encoder.with_signing(s, VEHICLE_LINK_ID),
         ),
-        None => (Decoder::new(), Encoder::autopilot()),
+        None => (Decoder::new(), encoder),
     };
     let link = Arc::new(MavlinkLink {
         endpoint,
         encoder: Mutex::new(encoder),
         source: Mutex::new(None),
         stats: Mutex::new(LinkStats::default()),
+        bridge,
     });
-    let rx = MavlinkRx {
+    let mut rx = MavlinkRx {
         link: link.clone(),
         frames,
         poll,
@@ -102,93 +103,16 @@ pub fn open(
         pending: VecDeque::new(),
         buf: vec![0u8; 65536],
     };
-    Ok((VehicleRx::Mavlink(Box::new(rx)), VehicleTx::Mavlink(link)))
-}
-
-/// The receiving half, owned by the control thread.
-pub enum VehicleRx {
-    Mavlink(Box<MavlinkRx>),
-    Sim {
-        samples: Receiver<Odometry>,
-        poll: Duration,
-    },
-}
-
-/// Why [`VehicleRx::recv`] returned without an input.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Idle {
-    /// Nothing within the poll period; ask again.
-    Timeout,
-    /// The backend ended (the simulator thread is gone): nothing more will come.
-    Closed,
-}
-
-impl VehicleRx {
-    /// The next input, waiting at most the poll period.
-    pub fn recv(&mut self) -> Result<VehicleInput, Idle> {
-        match self {
-            VehicleRx::Mavlink(v) => v.recv().ok_or(Idle::Timeout),
-            VehicleRx::Sim { samples, poll } => match samples.recv_timeout(*poll) {
-                Ok(o) => Ok(VehicleInput::Odometry(o)),
-                Err(RecvTimeoutError::Timeout) => Err(Idle::Timeout),
-                Err(RecvTimeoutError::Disconnected) => Err(Idle::Closed),
-            },
-        }
+    if let Some(cfg) = config.ardusub.as_ref().filter(|_| link.bridge.is_some()) {
+        super::ardusub::handshake(
+            &mut rx,
+            cfg,
+            &config.source,
+            config.controller.rate_hz,
+            spec,
+        )?;
     }
-}
-
-/// The sending half: thruster commands and heartbeats, from the control thread and from the
-/// server alike.
-#[derive(Clone)]
-pub enum VehicleTx {
-    Mavlink(Arc<MavlinkLink>),
-    Sim(Arc<Mutex<Vec<f64>>>),
-}
-
-impl VehicleTx {
-    /// Human-readable description for the start-up log.
-    pub fn describe(&self) -> String {
-        match self {
-            VehicleTx::Mavlink(v) => v.endpoint.describe(),
-            VehicleTx::Sim(_) => "built-in simulator (real time)".to_string(),
-        }
-    }
-
-    /// Sends one thruster command (to whoever sent the last odometry, addressed to its ids).
-    pub fn send_command(&self, cmd: &ThrusterCommand) {
-        match self {
-            VehicleTx::Mavlink(v) => v.send_command(cmd),
-            VehicleTx::Sim(latest) => {
-                let mut held = lock(latest);
-                let n = held.len().min(cmd.controls.len());
-                for (h, c) in held.iter_mut().zip(&cmd.controls[..n]) {
-                    *h = f64::from(*c);
-                }
-            }
-        }
-    }
-
-    /// HEARTBEAT on the vehicle link (every endpoint gets one at 1 Hz).
-    pub fn send_heartbeat(&self, status: &VehicleStatus) {
-        if let VehicleTx::Mavlink(v) = self {
-            let bytes = lock(&v.encoder).encode(&convert::heartbeat(status));
-            v.endpoint.send_all(&bytes);
-        }
-    }
-
-    /// Receive counters of the vehicle link (zero for the simulator).
-    pub fn stats(&self) -> LinkStats {
-        match self {
-            VehicleTx::Mavlink(v) => lock(&v.stats).plus(&v.endpoint.framing_stats()),
-            VehicleTx::Sim(_) => LinkStats::default(),
-        }
-    }
-}
-
-/// A lock whose data is valid whatever a panicking holder was doing (plain values, each
-/// written whole).
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
+    Ok((rx, link))
 }
 
 /// The vehicle link's transport: a UDP socket, or a byte stream whose reader threads queue
@@ -242,26 +166,85 @@ pub struct MavlinkLink {
     source: Mutex<Option<(SocketAddr, u8, u8)>>,
     /// The decoder's counters as of the last datagram.
     stats: Mutex<LinkStats>,
+    /// `--backend ardusub`: holdfast as ArduSub's pilot.
+    bridge: Option<Mutex<Bridge>>,
 }
 
 impl MavlinkLink {
-    fn send_command(&self, cmd: &ThrusterCommand) {
-        let Some((addr, sys, comp)) = *lock(&self.source) else {
+    pub(super) fn describe(&self) -> String {
+        let url = self.endpoint.describe();
+        match &self.bridge {
+            Some(_) => format!("ArduSub at {url}"),
+            None => url,
+        }
+    }
+
+    pub(super) fn stats(&self) -> LinkStats {
+        lock(&self.stats).plus(&self.endpoint.framing_stats())
+    }
+
+    /// Frames `msg` and sends it to the vehicle (the last odometry's or heartbeat's sender).
+    pub(super) fn send(&self, msg: &MavMessage) {
+        let Some((addr, _, _)) = *lock(&self.source) else {
+            return;
+        };
+        // Framed in the encoder's stack buffer (no allocation per sample), under its lock
+        // (sequence order); a send failure is counted by the endpoint.
+        let _ = lock(&self.encoder).encode_with(msg, |bytes| self.endpoint.send_to(bytes, addr));
+    }
+
+    pub(super) fn send_command(&self, cmd: &ThrusterCommand) {
+        if let Some(bridge) = &self.bridge {
+            if let Some(msg) = lock(bridge).command(cmd) {
+                self.send(&msg);
+            }
+            return;
+        }
+        let Some((_, sys, comp)) = *lock(&self.source) else {
             return;
         };
         match convert::set_actuator_control_target(cmd, sys, comp) {
-            // Framed in the encoder's stack buffer (no allocation per sample), under its lock
-            // (sequence order); a send failure is counted by the endpoint.
-            Ok(msg) => {
-                let _ = lock(&self.encoder)
-                    .encode_with(&msg, |bytes| self.endpoint.send_to(bytes, addr));
-            }
+            Ok(msg) => self.send(&msg),
             Err(e) => tracing::error!("refusing to send a thruster command: {e}"),
+        }
+    }
+
+    pub(super) fn send_heartbeat(&self, status: &VehicleStatus) {
+        // ArduSub gets a GCS heartbeat from `sync` instead.
+        if self.bridge.is_none() {
+            let bytes = lock(&self.encoder).encode(&convert::heartbeat(status));
+            self.endpoint.send_all(&bytes);
+        }
+    }
+
+    pub(super) fn sync(&self, now: Instant, status: &VehicleStatus) {
+        if let Some(bridge) = &self.bridge {
+            let out = lock(bridge).sync(now, status);
+            for msg in &out {
+                self.send(msg);
+            }
+        }
+    }
+
+    pub(super) fn release(&self) {
+        let Some(bridge) = &self.bridge else { return };
+        for k in 0..RELEASE_REPEATS {
+            let out = lock(bridge).release();
+            if out.is_empty() {
+                return;
+            }
+            for msg in &out {
+                self.send(msg);
+            }
+            if k == 0 {
+                tracing::info!("ArduSub left in ALT_HOLD with neutral sticks");
+            }
+            std::thread::sleep(RELEASE_GAP);
         }
     }
 }
 
-/// ODOMETRY in over the vehicle endpoint, decoded on the control thread.
+/// Odometry in over the vehicle endpoint, decoded on the control thread.
 pub struct MavlinkRx {
     link: Arc<MavlinkLink>,
     /// A stream link's whole frames, with the peer each came from.
@@ -276,9 +259,14 @@ pub struct MavlinkRx {
 
 impl MavlinkRx {
     /// The next input, or `None` after the endpoint's read timeout without one.
-    fn recv(&mut self) -> Option<VehicleInput> {
+    pub(super) fn recv(&mut self) -> Option<VehicleInput> {
         let deadline = Instant::now() + self.poll;
         loop {
+            if let Some(bridge) = &self.link.bridge {
+                let events = lock(bridge).take_events();
+                self.pending
+                    .extend(events.into_iter().map(VehicleInput::Event));
+            }
             if let Some(x) = self.pending.pop_front() {
                 return Some(x);
             }
@@ -287,7 +275,7 @@ impl MavlinkRx {
             }
             let (n, from) = match self.next_bytes(deadline) {
                 Ok(Some(x)) => x,
-                Ok(None) => return None,
+                Ok(None) => continue,
                 Err(e) => {
                     // ICMP port-unreachable from a vanished peer surfaces here; keep going.
                     tracing::debug!("vehicle link receive error: {e}");
@@ -320,6 +308,39 @@ impl MavlinkRx {
         }
     }
 
+    /// Frames until `f` returns a value or `deadline` passes; sends nothing, fuses nothing
+    /// (the start-up handshake with ArduSub).
+    pub(super) fn wait_for<T>(
+        &mut self,
+        deadline: Instant,
+        mut f: impl FnMut(&Frame) -> Option<T>,
+    ) -> Option<T> {
+        while Instant::now() < deadline {
+            let Ok(Some((n, from))) = self.next_bytes(deadline) else {
+                continue;
+            };
+            let mut found = None;
+            let link = &self.link;
+            self.decoder.decode_each(&self.buf[..n], |frame| {
+                let Ok(frame) = frame else { return };
+                if let FromArduSub::Heartbeat { .. } = wire::from_ardusub(&frame) {
+                    *lock(&link.source) = Some((from, frame.system_id, frame.component_id));
+                }
+                if found.is_none() {
+                    found = f(&frame);
+                }
+            });
+            if found.is_some() {
+                return found;
+            }
+        }
+        None
+    }
+
+    pub(super) fn link(&self) -> &MavlinkLink {
+        &self.link
+    }
+
     fn decode(&mut self, n: usize, from: SocketAddr) {
         let datagram = &self.buf[..n];
         let verifies = self.decoder.verifies();
@@ -330,6 +351,13 @@ impl MavlinkRx {
             if verifies && !matches!(frame.signature, Signature::Verified { .. }) {
                 unsigned += 1;
                 return;
+            }
+            if let Some(bridge) = &link.bridge {
+                let from_ardusub = wire::from_ardusub(&frame);
+                if let FromArduSub::Heartbeat { .. } = from_ardusub {
+                    *lock(&link.source) = Some((from, frame.system_id, frame.component_id));
+                }
+                lock(bridge).on_frame(&from_ardusub, frame.system_id, frame.component_id);
             }
             let input = match convert::vehicle_frame(&frame) {
                 VehicleFrame::Odometry(r) => {
@@ -363,74 +391,9 @@ impl MavlinkRx {
     }
 }
 
-/// Starts the simulator thread: it advances one sensor period per wall-clock period and
-/// queues the samples; the latest command applies over the next period (a zero-order hold,
-/// as on a real vehicle). The thread ends when the receiver is dropped.
-fn start_sim(config: &Config) -> anyhow::Result<(Receiver<Odometry>, VehicleTx)> {
-    let sim = holdfast_sitl::Simulator::new(config, holdfast_sitl::SimOptions::default())
-        .map_err(|e| anyhow::anyhow!("built-in simulator: {e}"))?;
-    let latest = Arc::new(Mutex::new(vec![0.0; config.vehicle.thrusters.len()]));
-    let (tx, rx) = std::sync::mpsc::sync_channel(SIM_QUEUE);
-    let held = latest.clone();
-    std::thread::Builder::new()
-        .name("holdfast-sim".into())
-        .spawn(move || sim_thread(sim, tx, &held))
-        .map_err(|e| anyhow::anyhow!("built-in simulator: cannot start its thread: {e}"))?;
-    Ok((rx, VehicleTx::Sim(latest)))
-}
-
-fn sim_thread(
-    mut sim: holdfast_sitl::Simulator,
-    samples: SyncSender<Odometry>,
-    held: &Mutex<Vec<f64>>,
-) {
-    let period = Duration::from_secs_f64(sim.period_s());
-    let mut next = Instant::now();
-    loop {
-        next += period;
-        let now = Instant::now();
-        match next.checked_duration_since(now) {
-            Some(wait) => std::thread::sleep(wait),
-            // Late (a suspended process, a loaded machine): no burst to catch up.
-            None => next = now,
-        }
-        let controls = lock(held).clone();
-        sim.advance(&controls);
-        if let Some(s) = sim.sample() {
-            match samples.try_send(from_sim(&s)) {
-                Ok(()) => {}
-                // The control thread is behind: this sample is dropped, as a real sensor
-                // link would, and the estimator predicts through the gap.
-                Err(TrySendError::Full(_)) => {
-                    tracing::debug!("built-in simulator: sample dropped, queue full")
-                }
-                Err(TrySendError::Disconnected(_)) => return,
-            }
-        }
-    }
-}
-
-/// The simulator's sample as the domain's odometry (the in-process twin of
-/// `link::convert::odometry_from`); also used by the headless scenario runner.
-pub(crate) fn from_sim(s: &holdfast_sitl::SensorSample) -> Odometry {
-    // A variance of 0 (a --calm run) means "no noise added", not "infinitely precise".
-    let positive = |v: f64| (v > 0.0).then_some(v);
-    Odometry {
-        time_usec: s.time_usec,
-        position_ned_m: Vector3::from(s.position_ned_m),
-        roll_rad: s.roll_rad,
-        pitch_rad: s.pitch_rad,
-        yaw_rad: s.yaw_rad,
-        velocity_body_mps: Vector3::from(s.velocity_body_mps),
-        rates_body_radps: Vector3::from(s.rates_body_radps),
-        position_variance_m2: positive(s.position_var_m2).map(Vector3::repeat),
-        yaw_variance_rad2: positive(s.yaw_var_rad2),
-        velocity_variance: positive(s.velocity_var_m2ps2).map(Vector3::repeat),
-    }
-}
-
 #[cfg(test)]
 mod tests {
+    use super::super::{Idle, VehicleTx};
     use super::*;
     use mavlink::dialects::common::{MavFrame, MavMessage, ODOMETRY_DATA};
 
@@ -451,7 +414,15 @@ mod tests {
     fn a_sample_is_decoded_counted_and_answered_to_its_sender() {
         let config = Config::load(None).expect("built-in config");
         let poll = Duration::from_millis(500);
-        let (mut rx, tx) = open("udpin:127.0.0.1:0", &config, None, None, poll).expect("open");
+        let (mut rx, tx) = super::super::open(
+            "udpin:127.0.0.1:0",
+            Backend::Holdfast,
+            &config,
+            None,
+            None,
+            poll,
+        )
+        .expect("open");
         let VehicleTx::Mavlink(link) = &tx else {
             unreachable!("a udpin URL gives the MAVLink backend")
         };
