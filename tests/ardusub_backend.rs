@@ -39,6 +39,13 @@ fn run(dir: &Path, args: &[&str]) -> Command {
     cmd
 }
 
+/// `holdfast run --backend ardusub --vehicle VEHICLE --config CONFIG`.
+fn ardusub_run(dir: &Path, vehicle: &str, config: &Path) -> Command {
+    let mut cmd = run(dir, &["--backend", "ardusub", "--vehicle", vehicle]);
+    cmd.arg("--config").arg(config);
+    cmd
+}
+
 fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
@@ -72,19 +79,7 @@ fn no_ardusub_heartbeat_within_the_timeout_is_an_error_naming_the_key() {
     );
     let vehicle = format!("udpin:127.0.0.1:{}", free_udp_port());
     let t0 = Instant::now();
-    let out = run(
-        &dir,
-        &[
-            "--backend",
-            "ardusub",
-            "--vehicle",
-            &vehicle,
-            "--config",
-            config.to_str().expect("utf-8"),
-        ],
-    )
-    .output()
-    .expect("run");
+    let out = ardusub_run(&dir, &vehicle, &config).output().expect("run");
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     let err = stderr(&out);
     assert!(
@@ -161,20 +156,10 @@ fn a_joystick_gain_that_differs_from_ardusubs_is_refused_naming_both() {
     );
     let port = free_udp_port();
     let vehicle = format!("udpin:127.0.0.1:{port}");
-    let mut child = run(
-        &dir,
-        &[
-            "--backend",
-            "ardusub",
-            "--vehicle",
-            &vehicle,
-            "--config",
-            config.to_str().expect("utf-8"),
-        ],
-    )
-    .stderr(std::process::Stdio::piped())
-    .spawn()
-    .expect("spawn");
+    let mut child = ardusub_run(&dir, &vehicle, &config)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn");
     let asked = fake_ardusub(
         port,
         &[("MAV_GCS_SYSID", 255.0), ("JS_GAIN_DEFAULT", 0.8)],

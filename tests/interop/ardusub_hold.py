@@ -22,53 +22,9 @@ import os
 import signal
 import time
 
+from ardusub_observer import Observer
 from hfclient import MODES, Checks, command, info, ml
 from pymavlink import mavutil
-
-EARTH_RADIUS_M = 6378137.0
-
-
-class Observer:
-    """The second ArduSub port: truth, estimate, mode; simulated time from time_boot_ms."""
-
-    def __init__(self, url):
-        self.conn = mavutil.mavlink_connection(url, source_system=250, source_component=191,
-                                               dialect="ardupilotmega")
-        self.latest = {}
-        self.boot_s = 0.0
-        self.origin = None
-
-    def pump(self):
-        while True:
-            m = self.conn.recv_match(blocking=False)
-            if m is None:
-                return
-            t = m.get_type()
-            if m.get_srcSystem() != 1:
-                continue
-            self.latest[t] = m
-            if hasattr(m, "time_boot_ms"):
-                self.boot_s = max(self.boot_s, m.time_boot_ms / 1000.0)
-            if t == "GPS_GLOBAL_ORIGIN":
-                self.origin = (m.latitude / 1e7, m.longitude / 1e7)
-
-    def truth_ne(self):
-        """SIMSTATE's position as north, east metres from the EKF origin."""
-        s = self.latest.get("SIMSTATE")
-        if s is None or self.origin is None:
-            return None
-        lat0, lon0 = self.origin
-        n = math.radians(s.lat / 1e7 - lat0) * EARTH_RADIUS_M
-        e = math.radians(s.lng / 1e7 - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
-        return n, e, s.yaw
-
-    def interval(self, msg_id, hz):
-        self.conn.mav.command_long_send(1, 1, ml.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / hz,
-                                        0, 0, 0, 0, 0)
-
-    def param_set(self, name, value):
-        self.conn.mav.param_set_send(1, 1, name.encode(), value, ml.MAV_PARAM_TYPE_REAL32)
-
 
 class Run:
     def __init__(self, a):
@@ -157,20 +113,14 @@ def main():
             "origin %s" % (obs.origin,))
     if obs.origin is None:
         return c.done()
-    obs.param_set("SIM_WIND_T", 1)
-    obs.param_set("SIM_WIND_DIR", a.current_from_deg)
-    obs.param_set("SIM_WIND_SPD", a.current)
+    obs.current(a.current, a.current_from_deg)
 
     ack = command(r.gcs, 1, 1, ml.MAV_CMD_DO_SET_MODE, 1, MODES["GUIDED"])
     c.check("holdfast GUIDED", ack is not None and ack.result == ml.MAV_RESULT_ACCEPTED, "ack %s" % ack)
     ack = command(r.gcs, 1, 1, ml.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     c.check("holdfast arms", ack is not None and ack.result == ml.MAV_RESULT_ACCEPTED, "ack %s" % ack)
 
-    def ardusub_is(armed, mode):
-        h = obs.latest.get("HEARTBEAT")
-        return h is not None and bool(h.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED) == armed \
-            and h.custom_mode == mode
-    c.check("ArduSub armed in MANUAL", r.until(10, lambda: ardusub_is(True, MODES["MANUAL"])),
+    c.check("ArduSub armed in MANUAL", r.until(10, lambda: obs.armed_in(True, MODES["MANUAL"])),
             "ArduSub heartbeat %s" % obs.latest.get("HEARTBEAT"))
 
     lp = obs.latest["LOCAL_POSITION_NED"]
@@ -248,7 +198,7 @@ def main():
             "RC3 throttle, RC4 yaw, RC5 forward, RC6 lateral = %s while holding" % (before,))
     os.kill(a.holdfast_pid, signal.SIGTERM)
     t_kill = obs.boot_s
-    released = r.until(10, lambda: ardusub_is(True, MODES["ALT_HOLD"]) or ardusub_is(False, MODES["ALT_HOLD"]))
+    released = r.until(10, lambda: obs.armed_in(True, MODES["ALT_HOLD"]) or obs.armed_in(False, MODES["ALT_HOLD"]))
     c.check("ArduSub in ALT_HOLD after holdfast stops", released,
             "heartbeat %s, %.1f s simulated after SIGTERM" % (obs.latest.get("HEARTBEAT"), obs.boot_s - t_kill))
     rc = obs.latest.get("RC_CHANNELS")
