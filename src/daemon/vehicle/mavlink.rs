@@ -104,7 +104,7 @@ pub(super) fn open(
         buf: vec![0u8; 65536],
     };
     if let Some(cfg) = config.ardusub.as_ref().filter(|_| link.bridge.is_some()) {
-        super::ardusub::handshake(
+        super::ardusub_start::handshake(
             &mut rx,
             cfg,
             &config.source,

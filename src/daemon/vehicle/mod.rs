@@ -6,10 +6,11 @@
 //! | module | backend |
 //! | --- | --- |
 //! | [`mavlink`] | a vehicle over UDP, TCP or a serial line: ODOMETRY (or LOCAL_POSITION_NED + ATTITUDE) in; SET_ACTUATOR_CONTROL_TARGET out, or with `--backend ardusub` MANUAL_CONTROL |
-//! | [`ardusub`] | holdfast as ArduSub's pilot: the modes it asks for and what it does when ArduSub goes its own way |
+//! | [`ardusub`] | holdfast as ArduSub's pilot: the modes it asks for and what it does when ArduSub goes its own way (its start-up checks: `ardusub_start`) |
 //! | [`sim`] | the built-in simulator in-process on its own thread, paced in real time |
 
 pub mod ardusub;
+mod ardusub_start;
 pub mod mavlink;
 pub mod sim;
 
