@@ -16,7 +16,8 @@ sticks; the setpoint is where POSHOLD was engaged) and `holdfast` (holdfast is t
 script its ground station: GUIDED setpoint). Columns, over the hold after --skip s:
 truth (SIMSTATE) steady offset (norm of the mean error), RMS and max radial, heading RMS,
 depth RMS (ArduSub's depth estimate); the peak radial truth error within --skip s of the
-current coming on; ArduSub's estimate offset and RMS against the setpoint, and the
+current coming on, and the same for ArduSub's estimate; ArduSub's estimate offset and RMS
+against the setpoint, and the
 estimate's own RMS error against the truth. Prints a markdown table and writes --json.
 """
 import argparse
@@ -217,6 +218,7 @@ def figures(rows, sp, skip, armed):
         "heading_rms_deg": math.degrees(rms(yaw)),
         "depth_rms_m": rms([r[6] - sp[2] for r in steady]),
         "peak_m": max((math.hypot(r[1] - sp[0], r[2] - sp[1]) for r in early), default=float("nan")),
+        "est_peak_m": max((math.hypot(r[4] - sp[0], r[5] - sp[1]) for r in early), default=float("nan")),
         "est_offset_m": offset(est),
         "est_rms_m": rms([math.hypot(*e) for e in est]),
         "est_error_rms_m": rms(est_err),
@@ -225,7 +227,7 @@ def figures(rows, sp, skip, armed):
 
 COLUMNS = [("truth_offset_m", "offset", 100), ("truth_rms_m", "RMS", 100), ("truth_max_m", "max", 100),
            ("heading_rms_deg", "heading RMS deg", 1), ("depth_rms_m", "depth RMS", 100),
-           ("peak_m", "peak at onset", 100), ("est_offset_m", "est. offset", 100),
+           ("peak_m", "peak at onset", 100), ("est_peak_m", "est. peak", 100), ("est_offset_m", "est. offset", 100),
            ("est_rms_m", "est. RMS", 100), ("est_error_rms_m", "est. error", 100)]
 
 
@@ -243,8 +245,13 @@ def main():
     p.add_argument("--skip", type=float, default=60.0, help="s after current onset: the peak window")
     p.add_argument("--rows", default="poshold,holdfast")
     p.add_argument("--instance", type=int, default=9)
-    p.add_argument("--json", default="ardusub_vs_poshold.json")
+    p.add_argument("--json", default="ardusub_vs_poshold.json", help="where the figures go")
+    p.add_argument("--from-json", help="render a previous run's figures instead of flying")
+    p.add_argument("--splice", help="a markdown file whose <!-- ardusub:table --> block gets the table")
     a = p.parse_args()
+    if a.from_json:
+        with open(a.from_json) as fh:
+            return report(json.load(fh), a)
     cells = []
     for s in [float(x) for x in a.currents.split(",")]:
         for d in ([0.0] if s == 0 else [float(x) for x in a.from_deg.split(",")]):
@@ -264,17 +271,63 @@ def main():
                 flush=True)
     with open(a.json, "w") as fh:
         json.dump(results, fh, indent=1)
-    print("\n| controller | current | " + " | ".join(
-        c[1] + (" cm" if c[2] == 100 else "") for c in COLUMNS) + " |")
-    print("|" + "---|" * (len(COLUMNS) + 2))
+    report(results, a)
+
+
+def table(results):
+    lines = ["| controller | current m/s, from | " + " | ".join(
+        c[1] + (" cm" if c[2] == 100 else "") for c in COLUMNS) + " |",
+        "|---|---|" + "---:|" * len(COLUMNS)]
     for f in results:
+        where = "%.2f, %.0f°" % (f["current_mps"], f["from_deg"])
         if "error" in f:
-            print("| %s | %.2f from %.0f | %s |" % (f["controller"], f["current_mps"], f["from_deg"], f["error"]))
+            lines.append("| %s | %s | %s |" % (f["controller"], where, f["error"]))
             continue
         cells = ["%.2f" % (f[k] * scale) for k, _, scale in COLUMNS]
         flag = "" if f["still_flying"] else " (stopped flying)"
-        print("| %s%s | %.2f from %.0f | %s |" % (f["controller"], flag, f["current_mps"], f["from_deg"],
-                                                 " | ".join(cells)))
+        lines.append("| %s%s | %s | %s |" % (f["controller"], flag, where, " | ".join(cells)))
+    return lines
+
+
+def verdicts(results):
+    """The goal per cell: holdfast's estimate offset < 5 mm and estimate RMS <= half POSHOLD's;
+    truth RMS below POSHOLD's and <= 1.1x the estimate's own error; onset peak <= half POSHOLD's."""
+    by = {(f["controller"], f["current_mps"], f["from_deg"]): f for f in results}
+    lines = []
+    for (kind, s, d), h in sorted(by.items()):
+        ph = by.get(("poshold", s, d))
+        if kind != "holdfast" or ph is None or "error" in h or "error" in ph:
+            continue
+        misses = []
+        if h["est_offset_m"] >= 0.005:
+            misses.append("estimate offset %.1f mm" % (h["est_offset_m"] * 1000))
+        if h["est_rms_m"] > 0.5 * ph["est_rms_m"]:
+            misses.append("estimate RMS %.2f cm > half of POSHOLD's %.2f" % (h["est_rms_m"] * 100, ph["est_rms_m"] * 100))
+        if h["truth_rms_m"] >= ph["truth_rms_m"]:
+            misses.append("truth RMS %.2f cm >= POSHOLD's %.2f" % (h["truth_rms_m"] * 100, ph["truth_rms_m"] * 100))
+        if h["truth_rms_m"] > 1.1 * h["est_error_rms_m"]:
+            misses.append("truth RMS %.2f cm > 1.1 x estimate error %.2f" % (
+                h["truth_rms_m"] * 100, h["est_error_rms_m"] * 100))
+        if s > 0 and h["peak_m"] > 0.5 * ph["peak_m"]:
+            misses.append("onset peak %.1f cm > half of POSHOLD's %.1f (estimate: %.1f against %.1f)" % (
+                h["peak_m"] * 100, ph["peak_m"] * 100, h["est_peak_m"] * 100, ph["est_peak_m"] * 100))
+        lines.append("- %.2f m/s from %.0f°: %s" % (s, d, "; ".join(misses) if misses else "every goal met"))
+    return lines
+
+
+def report(results, a):
+    text = table(results) + [""] + verdicts(results)
+    print("\n".join(text))
+    if a.splice:
+        with open(a.splice) as fh:
+            doc = fh.read()
+        start, end = "<!-- ardusub:table -->", "<!-- /ardusub:table -->"
+        i, j = doc.find(start), doc.find(end)
+        if i < 0 or j < i:
+            raise SystemExit("%s has no %s ... %s block" % (a.splice, start, end))
+        doc = doc[:i + len(start)] + "\n" + "\n".join(text) + "\n" + doc[j:]
+        with open(a.splice, "w") as fh:
+            fh.write(doc)
 
 
 if __name__ == "__main__":
