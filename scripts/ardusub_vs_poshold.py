@@ -245,7 +245,11 @@ def main():
     p.add_argument("--skip", type=float, default=60.0, help="s after current onset: the peak window")
     p.add_argument("--rows", default="poshold,holdfast")
     p.add_argument("--instance", type=int, default=9)
-    p.add_argument("--json", default="ardusub_vs_poshold.json", help="where the figures go")
+    p.add_argument(
+        "--json",
+        default=os.path.join(HERE, "..", "target", "ardusub_vs_poshold.json"),
+        help="where the figures go",
+    )
     p.add_argument("--from-json", help="render a previous run's figures instead of flying")
     p.add_argument("--splice", help="a markdown file whose <!-- ardusub:table --> block gets the table")
     a = p.parse_args()
