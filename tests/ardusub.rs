@@ -5,7 +5,8 @@
 //! checks that ArduSub is left in ALT_HOLD with neutral sticks.
 //!
 //! Needs ArduSub SITL, which `cargo test` does not build: the directory of its `run.sh` comes
-//! from `HOLDFAST_ARDUSUB_DIR` (`.ci/run` sets it to `../shared/ardusub`; README, "ArduSub").
+//! from `HOLDFAST_ARDUSUB_DIR` (`.ci/run` sets it to `../shared/ardusub`; how to make one:
+//! docs/interface.md, "ArduSub backend").
 //! Ignored by default, and a panic when run without it.
 
 #[path = "common/clients.rs"]
