@@ -19,6 +19,7 @@
 //! | [`allocation`] | generalized force -> normalized thruster commands, saturation flags |
 //! | [`supervisor`] | arming, modes and failsafes: a pure state machine |
 //! | [`schedule`] | gain scheduling on the estimated current: the filtered operating point and when to re-design (pure) |
+//! | [`identify`] | least-squares fit of mass, damping and bias per DOF from velocity and force records (pure) |
 //! | [`mission`] | mission store, mission protocol (upload/download/clear/set current) and AUTO executor: a pure state machine |
 //! | [`state`] | atomic persistence in `--state-dir` |
 //! | [`types`] | domain types shared by the link and the core (SI units, NED/body frames; no MAVLink) |
@@ -27,7 +28,7 @@
 //! | [`scenario`] | headless lockstep runs of `daemon::core::Core` against the SITL in one process (paper sec. 4.1/4.2) |
 //! | [`evidence`] | Monte Carlo, sweeps, figures and tables behind `holdfast scenario evidence` |
 //!
-//! The math core (`model`, `design`, `estimator`, `control`, `allocation`, `supervisor`, `mission`, `schedule`) has no
+//! The math core (`model`, `design`, `estimator`, `control`, `allocation`, `supervisor`, `mission`, `schedule`, `identify`) has no
 //! tokio, no sockets and no clock: time is an input.
 
 pub use holdfast_config as config;
@@ -38,6 +39,7 @@ pub mod daemon;
 pub mod design;
 pub mod estimator;
 pub mod evidence;
+pub mod identify;
 pub mod link;
 pub mod mission;
 pub mod model;
