@@ -168,6 +168,13 @@ pub fn fit_dof(
         options,
     )?;
     let heldout_r2 = simulate_r2(dof, validation, &params, options)?;
+    if heldout_r2.is_nan() || heldout_r2 < options.min_heldout_r2 {
+        return Err(IdentifyError::PoorPrediction {
+            dof: name,
+            r2: heldout_r2,
+            need: options.min_heldout_r2,
+        });
+    }
     Ok(DofFit {
         dof,
         m_eff,

@@ -10,17 +10,23 @@
 //! | [`FitOptions`] | window length, train/validation split, excitation thresholds |
 //! | [`fit_dof`] | samples of one DOF -> [`DofFit`]: estimates, standard errors, R^2 |
 //! | [`IdentifyError`] | why a fit was refused: which DOF, what to change |
+//! | [`Record`], [`samples`] | a recorded vehicle link -> the samples of one DOF |
+//! | [`write_identified`] | the base configuration's text with the fitted values written in |
 //!
 //! Method (details in [`fit_dof`]): the equation weighted by a smooth window and integrated
 //! (modulating functions), so the noisy velocity is never differentiated; validation by
 //! free-run simulation on the last 25 %.
 
+mod config_out;
 mod fit;
+mod record;
 
 use thiserror::Error;
 
 pub use crate::config::Dof;
+pub use config_out::{WriteError, write_identified};
 pub use fit::fit_dof;
+pub use record::{Record, RecordItem, samples};
 
 /// Parameters fitted: 1/m_eff, d_lin/m_eff, d_quad/m_eff, bias/m_eff.
 const N_PARAMS: usize = 4;
@@ -56,6 +62,8 @@ pub struct FitOptions {
     pub max_condition: f64,
     /// Largest accepted standard error of m_eff relative to m_eff.
     pub max_mass_relative_std_error: f64,
+    /// Least accepted R^2 of the free run on the held-out data.
+    pub min_heldout_r2: f64,
 }
 
 impl Default for FitOptions {
@@ -69,6 +77,7 @@ impl Default for FitOptions {
             min_peak_velocity: 0.05,
             max_condition: 1.0e3,
             max_mass_relative_std_error: 0.1,
+            min_heldout_r2: 0.9,
         }
     }
 }
@@ -195,6 +204,17 @@ pub enum IdentifyError {
         t_s: f64,
         d_lin: f64,
         d_quad: f64,
+    },
+    /// The fitted model does not predict the data it was not fitted on.
+    #[error(
+        "{dof}: the fitted model predicts the held-out velocity with R^2 {r2:.3}, need {need}; \
+         the DOF is coupled to others in this record (move one DOF at a time, the others still) \
+         or the thrust map is wrong"
+    )]
+    PoorPrediction {
+        dof: &'static str,
+        r2: f64,
+        need: f64,
     },
 }
 

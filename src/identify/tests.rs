@@ -343,3 +343,25 @@ fn reversed_force_sign_gives_negative_mass() {
         "{err}"
     );
 }
+
+#[test]
+fn a_model_that_does_not_predict_the_held_out_data_is_refused() {
+    // An unrecorded 6 N force (another DOF's coupling, say) acts in the held-out last quarter
+    // only: the fit on the first 75 % is sound, its free run is not.
+    let ms = multisine(4.0);
+    let hidden = |t_s: f64| if t_s > 230.0 { 6.0 } else { 0.0 };
+    let mut samples = record(BLUEROV, &|t_s| ms(t_s) + hidden(t_s), 0.0, 300.0, 0.02, 9);
+    for s in &mut samples {
+        s.force -= hidden(s.t_s);
+    }
+    let err = fit_dof(Dof::X, &samples, &FitOptions::default()).expect_err("coupled");
+    eprintln!("refused: {err}");
+    assert!(
+        matches!(err, IdentifyError::PoorPrediction { r2, need, .. } if r2 < need),
+        "{err}"
+    );
+    // The same record without the hidden force is accepted.
+    let clean = record(BLUEROV, &ms, 0.0, 300.0, 0.02, 9);
+    let fit = fit_dof(Dof::X, &clean, &FitOptions::default()).expect("clean record");
+    assert!(fit.heldout_r2 > 0.9, "{fit:?}");
+}

@@ -54,11 +54,87 @@ pub fn frames(d: &[u8]) -> Vec<&[u8]> {
     FrameSlices::new(d).filter_map(Result::ok).collect()
 }
 
+/// Why a telemetry log could not be read.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TlogError {
+    /// The bytes after a time stamp are not a whole MAVLink frame.
+    #[error("byte {offset}: not a telemetry-log entry (8-byte time stamp, then a MAVLink frame)")]
+    NotAnEntry { offset: usize },
+}
+
+/// A telemetry log read back: its entries in order, reception time (µs since the Unix epoch)
+/// and the bytes of one frame each.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Entries<'a> {
+    pub entries: Vec<(u64, &'a [u8])>,
+    /// The last entry was cut short (a log still being written, a daemon killed) and left out.
+    pub cut_short: bool,
+}
+
+/// Reads a telemetry log; anything but a whole entry, or a last one cut short, is an error.
+pub fn read(bytes: &[u8]) -> Result<Entries<'_>, TlogError> {
+    let mut entries = Vec::new();
+    let mut offset = 0;
+    let cut_short = loop {
+        if offset == bytes.len() {
+            break false;
+        }
+        let Some((stamp, rest)) = bytes[offset..].split_first_chunk::<8>() else {
+            break true;
+        };
+        match FrameSlices::new(rest).next() {
+            Some(Ok(frame)) if rest.starts_with(frame) => {
+                entries.push((u64::from_be_bytes(*stamp), frame));
+                offset += 8 + frame.len();
+            }
+            Some(Err(super::codec::FrameError::Truncated { .. })) | None => break true,
+            _ => return Err(TlogError::NotAnEntry { offset }),
+        }
+    };
+    Ok(Entries { entries, cut_short })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::link::codec::Encoder;
     use mavlink::dialects::common::{HEARTBEAT_DATA, MavMessage};
+
+    #[test]
+    fn read_gives_back_what_record_wrote_and_refuses_junk() {
+        let dir = std::env::temp_dir().join(format!("holdfast-tlog-read-{}", std::process::id()));
+        let path = dir.with_extension("tlog");
+        let log = Tlog::create(&path).expect("create");
+        let mut e = Encoder::autopilot();
+        let a = e.encode(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()));
+        let mut two = a.clone();
+        two.extend_from_slice(&a);
+        log.record(&two);
+        log.record(&a);
+        log.flush();
+        let bytes = std::fs::read(&path).expect("read");
+        let _ = std::fs::remove_file(&path);
+        let log = read(&bytes).expect("a log");
+        assert_eq!(log.entries.len(), 3);
+        assert!(!log.cut_short);
+        assert!(
+            log.entries
+                .iter()
+                .all(|(t, f)| *t > 0 && *f == a.as_slice())
+        );
+        // A tail cut inside the last frame is left out, not an error.
+        let log = read(&bytes[..bytes.len() - 3]).expect("cut tail");
+        assert_eq!((log.entries.len(), log.cut_short), (2, true));
+        // Junk where a frame should start is an error naming its offset.
+        let mut junk = bytes.clone();
+        junk[8 + a.len() + 8] = 0x00;
+        assert_eq!(
+            read(&junk),
+            Err(TlogError::NotAnEntry {
+                offset: 8 + a.len()
+            })
+        );
+    }
 
     #[test]
     fn frames_splits_a_datagram_and_skips_garbage() {

@@ -40,7 +40,7 @@ pub const IFLAG_SIGNED: u8 = mavlink::consts::v2::IFLAG_SIGNED;
 
 /// Messages and helpers the tests of every codec file share.
 #[cfg(test)]
-mod test_support {
+pub(crate) mod test_support {
     use super::*;
     use mavlink::dialects::common::*;
 

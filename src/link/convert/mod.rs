@@ -7,6 +7,7 @@
 //! | [`odometry`] | vehicle <-> core | ODOMETRY, LOCAL_POSITION_NED + ATTITUDE in; SET_ACTUATOR_CONTROL_TARGET out |
 //! | [`telemetry`] | core -> GCS | HEARTBEAT, SYS_STATUS, estimate, target, STATUSTEXT, COMMAND_ACK, PARAM_VALUE, ... |
 //! | [`mission`] | both | MISSION_* |
+//! | [`record`] | log -> identification | ODOMETRY, SET_ACTUATOR_CONTROL_TARGET (MANUAL_CONTROL counted) |
 //! | [`ardusub`] | vehicle <-> core | ArduSub as the vehicle: HEARTBEAT, STATUSTEXT, PARAM_VALUE, COMMAND_ACK in; MANUAL_CONTROL, COMMAND_LONG, GCS HEARTBEAT out |
 //!
 //! MAVLink floats are f32 and the domain uses f64; every other unit or frame change is commented
@@ -21,11 +22,13 @@ pub mod ardusub;
 pub mod gcs;
 pub mod mission;
 pub mod odometry;
+pub mod record;
 pub mod telemetry;
 
 pub use gcs::*;
 pub use mission::*;
 pub use odometry::*;
+pub use record::*;
 pub use telemetry::*;
 
 /// True if a message addressed to (`system`, `component`) is for the daemon: our system or 0

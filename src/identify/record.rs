@@ -1,0 +1,185 @@
+//! A recorded run (odometry in, thruster commands out, in the order they crossed the link)
+//! turned into the per-DOF samples the fit takes.
+
+use crate::config::Vehicle;
+use nalgebra::DMatrix;
+
+use super::{Dof, Sample};
+use crate::types::{Odometry, ThrusterCommand};
+
+/// One entry of a recorded vehicle link, in log order.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RecordItem {
+    Odometry(Odometry),
+    Command(ThrusterCommand),
+}
+
+/// What a log held for identification.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Record {
+    pub items: Vec<RecordItem>,
+    /// MANUAL_CONTROL frames (the ArduSub backend's thrust), not turned into forces.
+    pub manual_control: usize,
+    /// Odometry frames refused (non-finite values, unsupported frames).
+    pub refused_odometry: usize,
+    /// Frames that did not decode (bad CRC, unknown to the common dialect).
+    pub undecodable: usize,
+}
+
+impl Record {
+    pub fn odometry_count(&self) -> usize {
+        self.items
+            .iter()
+            .filter(|i| matches!(i, RecordItem::Odometry(_)))
+            .count()
+    }
+
+    pub fn command_count(&self) -> usize {
+        self.items.len() - self.odometry_count()
+    }
+}
+
+/// Thruster forces of a command, N: `c max_forward_n` for c >= 0, `c max_reverse_n` below
+/// (the inverse of the allocation's normalization); missing entries are 0.
+fn thrust_n(vehicle: &Vehicle, cmd: &ThrusterCommand) -> Vec<f64> {
+    let n = cmd.count.min(cmd.controls.len());
+    vehicle
+        .thrusters
+        .iter()
+        .enumerate()
+        .map(|(i, th)| {
+            let c = if i < n {
+                f64::from(cmd.controls[i])
+            } else {
+                0.0
+            };
+            let c = if c.is_finite() {
+                c.clamp(-1.0, 1.0)
+            } else {
+                0.0
+            };
+            if c >= 0.0 {
+                c * th.max_forward_n
+            } else {
+                c * th.max_reverse_n
+            }
+        })
+        .collect()
+}
+
+/// Body velocity of `dof`: u, v, w or p, q, r (FRD).
+fn velocity(o: &Odometry, dof: Dof) -> f64 {
+    let i = dof.index();
+    if i < 3 {
+        o.velocity_body_mps[i]
+    } else {
+        o.rates_body_radps[i - 3]
+    }
+}
+
+/// The samples of one DOF: each odometry sample (its own time stamp, the vehicle's clock) with
+/// the generalized force tau = T f at that time, f the thrusters' forces after their
+/// first-order lag (`time_constant_s`) with each command held from the odometry sample
+/// before it to the next (the daemon answers each sample with one command). Odometry before
+/// the first command, or not later than the sample before it (a restarted vehicle), is left out.
+pub fn samples(record: &Record, vehicle: &Vehicle, dof: Dof) -> Vec<Sample> {
+    let t: DMatrix<f64> = vehicle.thrust_configuration();
+    let row = dof.index();
+    let n = vehicle.thrusters.len();
+    let mut command: Option<Vec<f64>> = None;
+    let mut thrust = vec![0.0; n];
+    let mut out: Vec<Sample> = Vec::new();
+    for item in &record.items {
+        match item {
+            RecordItem::Command(c) => command = Some(thrust_n(vehicle, c)),
+            RecordItem::Odometry(o) => {
+                let Some(target) = &command else { continue };
+                let t_s = o.time_usec as f64 * 1e-6;
+                let dt_s = match out.last() {
+                    Some(prev) if t_s <= prev.t_s => continue,
+                    Some(prev) => t_s - prev.t_s,
+                    None => f64::INFINITY,
+                };
+                for (j, th) in vehicle.thrusters.iter().enumerate() {
+                    let decay = if th.time_constant_s > 0.0 {
+                        (-dt_s / th.time_constant_s).exp()
+                    } else {
+                        0.0
+                    };
+                    thrust[j] = target[j] + (thrust[j] - target[j]) * decay;
+                }
+                out.push(Sample {
+                    t_s,
+                    velocity: velocity(o, dof),
+                    force: (0..n).map(|j| t[(row, j)] * thrust[j]).sum(),
+                });
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    fn odometry(time_usec: u64, u: f64, r: f64) -> RecordItem {
+        RecordItem::Odometry(Odometry {
+            time_usec,
+            position_ned_m: Vector3::zeros(),
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+            yaw_rad: 0.0,
+            velocity_body_mps: Vector3::new(u, 0.0, 0.0),
+            rates_body_radps: Vector3::new(0.0, 0.0, r),
+            position_variance_m2: None,
+            yaw_variance_rad2: None,
+            velocity_variance: None,
+        })
+    }
+
+    fn command(controls: &[f32]) -> RecordItem {
+        let mut c = [0.0f32; 8];
+        c[..controls.len()].copy_from_slice(controls);
+        RecordItem::Command(ThrusterCommand {
+            time_usec: 0,
+            controls: c,
+            count: controls.len(),
+        })
+    }
+
+    #[test]
+    fn each_sample_gets_the_force_of_the_command_before_it() {
+        let config = crate::config::Config::load(None).expect("built-in config");
+        let v = &config.vehicle;
+        let t = v.thrust_configuration();
+        let n = v.thrusters.len();
+        let full: Vec<f32> = (0..n).map(|i| if i == 0 { 1.0 } else { 0.0 }).collect();
+        let half_back: Vec<f32> = (0..n).map(|i| if i == 0 { -0.5 } else { 0.0 }).collect();
+        let record = Record {
+            items: vec![
+                odometry(1_000_000, 9.0, 9.0), // before any command: left out
+                command(&full),
+                odometry(1_020_000, 0.1, 0.01),
+                command(&half_back),
+                odometry(1_040_000, 0.2, 0.02),
+                odometry(1_030_000, 0.3, 0.03), // time went back: left out
+            ],
+            ..Record::default()
+        };
+        let x = samples(&record, v, Dof::X);
+        assert_eq!(x.len(), 2);
+        let th = &v.thrusters[0];
+        // The first sample has the command's force; the next lags toward the new one.
+        let (full_n, back_n) = (th.max_forward_n, -0.5 * th.max_reverse_n);
+        let decay = (-0.02 / th.time_constant_s).exp();
+        assert!((x[0].force - t[(0, 0)] * full_n).abs() < 1e-9);
+        let lagged = back_n + (full_n - back_n) * decay;
+        assert!((x[1].force - t[(0, 0)] * lagged).abs() < 1e-9, "{x:?}");
+        assert_eq!((x[0].t_s, x[0].velocity), (1.02, 0.1));
+        let yaw = samples(&record, v, Dof::Yaw);
+        assert!((yaw[0].force - t[(5, 0)] * full_n).abs() < 1e-9);
+        assert_eq!(yaw[1].velocity, 0.02);
+    }
+}
