@@ -19,7 +19,8 @@
 //! | [`allocation`] | generalized force -> normalized thruster commands, saturation flags |
 //! | [`supervisor`] | arming, modes and failsafes: a pure state machine |
 //! | [`schedule`] | gain scheduling on the estimated current: the filtered operating point and when to re-design (pure) |
-//! | [`identify`] | least-squares fit of mass, damping and bias per DOF from velocity and force records (pure) |
+//! | [`identify`] | least-squares fit of mass, damping and bias per DOF from a recorded run; the identified config's text (pure) |
+//! | [`identify_cmd`] | `holdfast identify --tlog`: read a log, fit, write the identified configuration |
 //! | [`mission`] | mission store, mission protocol (upload/download/clear/set current) and AUTO executor: a pure state machine |
 //! | [`state`] | atomic persistence in `--state-dir` |
 //! | [`types`] | domain types shared by the link and the core (SI units, NED/body frames; no MAVLink) |
@@ -40,6 +41,7 @@ pub mod design;
 pub mod estimator;
 pub mod evidence;
 pub mod identify;
+pub mod identify_cmd;
 pub mod link;
 pub mod mission;
 pub mod model;

@@ -33,6 +33,12 @@ enum Command {
     /// lockstep): one run to CSV, or the whole evidence set (Monte Carlo, sweeps, figures,
     /// tables) that docs/results.md shows.
     Scenario(holdfast::evidence::cli::ScenarioArgs),
+    /// Fit the vehicle's added mass and linear and quadratic damping per DOF from a recorded
+    /// run (a .tlog of the vehicle link), print the fit with standard errors and held-out R^2,
+    /// and write the base configuration with the identified values (--out), then its design.
+    /// The run must move each DOF by force steps of several sizes, one DOF at a time (e.g.
+    /// scripts/stick_steps.py through MANUAL); a station-keeping hold is refused.
+    Identify(holdfast::identify_cmd::IdentifyArgs),
 }
 
 #[derive(Args, Debug, Clone, Default)]
@@ -153,6 +159,7 @@ fn main() -> ExitCode {
             }
             holdfast::evidence::cli::main(args)
         }
+        Some(Command::Identify(args)) => holdfast::identify_cmd::main(args),
         None => run(cli.run),
     }
 }
