@@ -110,7 +110,7 @@ pub fn write_identified(
     let lines: Vec<&str> = base.lines().collect();
     let header = lines
         .iter()
-        .position(|l| l.trim() == "[vehicle]")
+        .position(|l| l.split('#').next().map(str::trim) == Some("[vehicle]"))
         .ok_or(WriteError::NoVehicleTable)?;
     let end = lines[header + 1..]
         .iter()
