@@ -143,28 +143,14 @@ fn identify_log(args: &IdentifyArgs) -> Result<(), String> {
     Ok(())
 }
 
-/// Writes `text` to a temporary file beside `out`, loads it as a configuration, and only then
-/// moves it to `out`: a file that would not load is never left at `out`.
+/// Checks that `text` loads as a configuration, then writes it to `out` atomically: a file
+/// that would not load is never written.
 fn write_checked(out: &Path, text: &str) -> Result<Config, String> {
-    let mut tmp = out.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, text).map_err(|e| format!("{}: {e}", tmp.display()))?;
-    let loaded = Config::load(Some(&tmp));
-    let result = loaded
-        .map_err(|e| format!("the identified configuration does not load, nothing written: {e}"))
-        .and_then(|c| {
-            std::fs::rename(&tmp, out)
-                .map(|()| Config {
-                    source: out.display().to_string(),
-                    ..c
-                })
-                .map_err(|e| format!("{}: {e}", out.display()))
-        });
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    let source = out.display().to_string();
+    let config = Config::from_toml_str(text, &source)
+        .map_err(|e| format!("the identified configuration does not load, nothing written: {e}"))?;
+    crate::state::write_atomic(out, text.as_bytes()).map_err(|e| e.to_string())?;
+    Ok(config)
 }
 
 /// The fit per DOF against the base configuration's values.

@@ -184,15 +184,7 @@ mod tests {
     const BASE: &str = include_str!("../../config/bluerov2-heavy.toml");
 
     fn load(text: &str) -> Config {
-        let path = std::env::temp_dir().join(format!(
-            "holdfast-identified-{}-{:?}.toml",
-            std::process::id(),
-            std::thread::current().id()
-        ));
-        std::fs::write(&path, text).expect("write");
-        let c = Config::load(Some(&path));
-        let _ = std::fs::remove_file(&path);
-        c.expect("the written configuration loads")
+        Config::from_toml_str(text, "identified.toml").expect("the written configuration loads")
     }
 
     #[test]

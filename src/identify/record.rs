@@ -1,8 +1,9 @@
 //! A recorded run (odometry in, thruster commands out, in the order they crossed the link)
 //! turned into the per-DOF samples the fit takes.
 
+use holdfast_sitl::thrusters::Thrusters;
+
 use crate::config::Vehicle;
-use nalgebra::DMatrix;
 
 use super::{Dof, Sample};
 use crate::types::{Odometry, ThrusterCommand};
@@ -39,34 +40,6 @@ impl Record {
     }
 }
 
-/// Thruster forces of a command, N: `c max_forward_n` for c >= 0, `c max_reverse_n` below
-/// (the inverse of the allocation's normalization); missing entries are 0.
-fn thrust_n(vehicle: &Vehicle, cmd: &ThrusterCommand) -> Vec<f64> {
-    let n = cmd.count.min(cmd.controls.len());
-    vehicle
-        .thrusters
-        .iter()
-        .enumerate()
-        .map(|(i, th)| {
-            let c = if i < n {
-                f64::from(cmd.controls[i])
-            } else {
-                0.0
-            };
-            let c = if c.is_finite() {
-                c.clamp(-1.0, 1.0)
-            } else {
-                0.0
-            };
-            if c >= 0.0 {
-                c * th.max_forward_n
-            } else {
-                c * th.max_reverse_n
-            }
-        })
-        .collect()
-}
-
 /// Body velocity of `dof`: u, v, w or p, q, r (FRD).
 fn velocity(o: &Odometry, dof: Dof) -> f64 {
     let i = dof.index();
@@ -78,42 +51,39 @@ fn velocity(o: &Odometry, dof: Dof) -> f64 {
 }
 
 /// The samples of one DOF: each odometry sample (its own time stamp, the vehicle's clock) with
-/// the generalized force tau = T f at that time, f the thrusters' forces after their
-/// first-order lag (`time_constant_s`) with each command held from the odometry sample
-/// before it to the next (the daemon answers each sample with one command). Odometry before
-/// the first command, or not later than the sample before it (a restarted vehicle), is left out.
+/// the generalized force tau = T f at that time, f the thrusters' forces by the configured
+/// thruster model (holdfast-sitl's: deadband, asymmetric maximum, first-order lag) with each
+/// command held from the odometry sample before it to the next (the daemon answers each sample
+/// with one command). Odometry before the first command, or not later than the sample before
+/// it (a restarted vehicle), is left out.
 pub fn samples(record: &Record, vehicle: &Vehicle, dof: Dof) -> Vec<Sample> {
-    let t: DMatrix<f64> = vehicle.thrust_configuration();
-    let row = dof.index();
-    let n = vehicle.thrusters.len();
-    let mut command: Option<Vec<f64>> = None;
-    let mut thrust = vec![0.0; n];
+    let mut thrusters = Thrusters::new(vehicle);
+    let mut commanded = false;
+    let mut controls = Vec::with_capacity(8);
     let mut out: Vec<Sample> = Vec::new();
     for item in &record.items {
         match item {
-            RecordItem::Command(c) => command = Some(thrust_n(vehicle, c)),
-            RecordItem::Odometry(o) => {
-                let Some(target) = &command else { continue };
+            RecordItem::Command(c) => {
+                let n = c.count.min(c.controls.len());
+                controls.clear();
+                controls.extend(c.controls[..n].iter().map(|&u| f64::from(u)));
+                thrusters.set_command(&controls);
+                commanded = true;
+            }
+            RecordItem::Odometry(o) if commanded => {
                 let t_s = o.time_usec as f64 * 1e-6;
-                let dt_s = match out.last() {
+                match out.last() {
                     Some(prev) if t_s <= prev.t_s => continue,
-                    Some(prev) => t_s - prev.t_s,
-                    None => f64::INFINITY,
-                };
-                for (j, th) in vehicle.thrusters.iter().enumerate() {
-                    let decay = if th.time_constant_s > 0.0 {
-                        (-dt_s / th.time_constant_s).exp()
-                    } else {
-                        0.0
-                    };
-                    thrust[j] = target[j] + (thrust[j] - target[j]) * decay;
+                    Some(prev) => thrusters.advance(t_s - prev.t_s),
+                    None => thrusters.advance(f64::INFINITY),
                 }
                 out.push(Sample {
                     t_s,
                     velocity: velocity(o, dof),
-                    force: (0..n).map(|j| t[(row, j)] * thrust[j]).sum(),
+                    force: thrusters.tau_after(0.0)[dof.index()],
                 });
             }
+            RecordItem::Odometry(_) => {}
         }
     }
     out
