@@ -357,14 +357,8 @@ fn gcs_link_loss_runs_the_configured_surface_action() {
     );
     assert_eq!(hb.system_status, MavState::MAV_STATE_CRITICAL);
     assert!(s.text("GCS lost"), "{:?}", s.gcs.statustexts);
-    s.gcs.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    }));
+    s.gcs
+        .send(&holdfast::link::convert::ardusub::gcs_heartbeat());
     s.wait_text("GCS link regained", Duration::from_secs(3));
 }
 

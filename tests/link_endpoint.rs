@@ -4,26 +4,14 @@ use std::time::Duration;
 
 use holdfast::link::codec::{Decoder, Encoder};
 use holdfast::link::convert;
+use holdfast::link::convert::ardusub::gcs_heartbeat;
 use holdfast::link::{Endpoint, EndpointUrl};
 use holdfast::types::{GcsRequest, Mode, SystemStatus, VehicleStatus};
-use mavlink::dialects::common::{
-    HEARTBEAT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavState, MavType,
-};
+use mavlink::dialects::common::{MavMessage, MavModeFlag, MavType};
 use tokio::net::UdpSocket;
 use tokio::time::timeout;
 
 const WAIT: Duration = Duration::from_secs(5);
-
-fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
-}
 
 #[tokio::test]
 async fn two_gcs_both_receive_send_all() {

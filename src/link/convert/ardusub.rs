@@ -148,7 +148,7 @@ pub fn neutral(target: u8) -> MavMessage {
     })
 }
 
-/// holdfast's HEARTBEAT on the ArduSub link: a ground station, as ArduSub expects of its pilot.
+/// A ground station's HEARTBEAT (MAV_TYPE_GCS): what holdfast sends ArduSub as its pilot.
 pub fn gcs_heartbeat() -> MavMessage {
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
         custom_mode: 0,
