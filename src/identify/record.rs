@@ -1,7 +1,9 @@
 //! A recorded run (odometry in, thruster commands out, in the order they crossed the link)
 //! turned into the per-DOF samples the fit takes.
 
+use holdfast_sitl::dynamics::Model;
 use holdfast_sitl::thrusters::Thrusters;
+use nalgebra::Vector6;
 
 use crate::config::Vehicle;
 
@@ -51,13 +53,19 @@ fn velocity(o: &Odometry, dof: Dof) -> f64 {
 }
 
 /// The samples of one DOF: each odometry sample (its own time stamp, the vehicle's clock) with
-/// the generalized force tau = T f at that time, f the thrusters' forces by the configured
+/// the generalized force tau = T f at that time less the base model's coupling and restoring
+/// terms at the measured velocities and attitude (C_RB(nu) nu + C_A(nu) nu + g: in water at
+/// rest; a constant current's share is left to the fitted bias, whose known part this removes
+/// so that a DOF moving while another turns is not read as damping), f the thrusters' forces by the configured
 /// thruster model (holdfast-sitl's: deadband, asymmetric maximum, first-order lag) with each
 /// command held from the odometry sample before it to the next (the daemon answers each sample
 /// with one command). Odometry before the first command, or not later than the sample before
 /// it (a restarted vehicle), is left out.
 pub fn samples(record: &Record, vehicle: &Vehicle, dof: Dof) -> Vec<Sample> {
     let mut thrusters = Thrusters::new(vehicle);
+    // A vehicle whose mass matrix is not positive definite fails its configuration's
+    // validation before it gets here; without a model the coupling is left in the force.
+    let model = Model::nominal(vehicle).ok();
     let mut commanded = false;
     let mut controls = Vec::with_capacity(8);
     let mut out: Vec<Sample> = Vec::new();
@@ -77,10 +85,14 @@ pub fn samples(record: &Record, vehicle: &Vehicle, dof: Dof) -> Vec<Sample> {
                     Some(prev) => thrusters.advance(t_s - prev.t_s),
                     None => thrusters.advance(f64::INFINITY),
                 }
+                let nu = Vector6::from_fn(|i, _| velocity(o, Dof::ALL[i]));
+                let known = model.as_ref().map_or(0.0, |m| {
+                    m.coupling_and_restoring(&nu, &nu, o.roll_rad, o.pitch_rad)[dof.index()]
+                });
                 out.push(Sample {
                     t_s,
                     velocity: velocity(o, dof),
-                    force: thrusters.tau_after(0.0)[dof.index()],
+                    force: thrusters.tau_after(0.0)[dof.index()] - known,
                 });
             }
             RecordItem::Odometry(_) => {}

@@ -185,18 +185,30 @@ impl Model {
         let (nu_c, nu_c_dot) = Model::current_body(eta, nu, f);
         let nu_r = nu - nu_c;
         let rhs = f.tau + self.added_mass.component_mul(&nu_c_dot)
-            - rigid_body::c_rb_times(self.mass_kg, &self.inertia_co, &self.r_g_m, nu)
-            - hydro::c_a_times(&self.added_mass, &nu_r)
-            - hydro::damping_times(&self.damping_linear, &self.damping_quadratic, &nu_r)
-            - hydro::restoring(
+            - self.coupling_and_restoring(nu, &nu_r, eta[3], eta[4])
+            - hydro::damping_times(&self.damping_linear, &self.damping_quadratic, &nu_r);
+        self.m_inv * rhs
+    }
+
+    /// C_RB(ν) ν + C_A(ν_r) ν_r + g(η): the Coriolis, centripetal and Munk terms and the
+    /// restoring forces, body frame (what acts besides τ, damping and the current's inertia).
+    pub fn coupling_and_restoring(
+        &self,
+        nu: &Vector6<f64>,
+        nu_r: &Vector6<f64>,
+        phi_rad: f64,
+        theta_rad: f64,
+    ) -> Vector6<f64> {
+        rigid_body::c_rb_times(self.mass_kg, &self.inertia_co, &self.r_g_m, nu)
+            + hydro::c_a_times(&self.added_mass, nu_r)
+            + hydro::restoring(
                 self.weight_n,
                 self.buoyancy_n,
                 &self.r_g_m,
                 &self.r_b_m,
-                eta[3],
-                eta[4],
-            );
-        self.m_inv * rhs
+                phi_rad,
+                theta_rad,
+            )
     }
 
     /// (η̇, ν̇) of paper eq. 1-2.
