@@ -19,8 +19,8 @@
 //! | [`allocation`] | generalized force -> normalized thruster commands, saturation flags |
 //! | [`supervisor`] | arming, modes and failsafes: a pure state machine |
 //! | [`schedule`] | gain scheduling on the estimated current: the filtered operating point and when to re-design (pure) |
-//! | [`identify`] | least-squares fit of mass, damping and bias per DOF from a recorded run; the identified config's text (pure) |
-//! | [`identify_cmd`] | `holdfast identify --tlog`: read a log, fit, write the identified configuration |
+//! | [`identify`] | least-squares fit of mass, damping and bias per DOF from a recorded run; the live run's excitation; the identified config's text (pure) |
+//! | [`identify_cmd`] | `holdfast identify --tlog` or `--vehicle`: read a log or fly the excitation, fit, write the identified configuration |
 //! | [`mission`] | mission store, mission protocol (upload/download/clear/set current) and AUTO executor: a pure state machine |
 //! | [`state`] | atomic persistence in `--state-dir` |
 //! | [`types`] | domain types shared by the link and the core (SI units, NED/body frames; no MAVLink) |

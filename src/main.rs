@@ -159,7 +159,10 @@ fn main() -> ExitCode {
             }
             holdfast::evidence::cli::main(args)
         }
-        Some(Command::Identify(args)) => holdfast::identify_cmd::main(args),
+        Some(Command::Identify(args)) => {
+            init_tracing();
+            holdfast::identify_cmd::main(args)
+        }
         None => run(cli.run),
     }
 }
@@ -231,6 +234,7 @@ fn run(args: RunArgs) -> ExitCode {
         state_dir: args.state_dir,
         signing_key: args.signing_key,
         tlog: args.tlog,
+        excitation: None,
     };
     match holdfast::daemon::run(config, options) {
         Ok(()) => ExitCode::SUCCESS,

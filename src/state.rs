@@ -285,7 +285,11 @@ fn write_atomic_mode(path: &Path, bytes: &[u8], private: bool) -> Result<(), Sta
         path: path.to_path_buf(),
         reason,
     };
-    let dir = path.parent().unwrap_or(Path::new("."));
+    // A bare file name has the parent "": the current directory.
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     let file_name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())

@@ -37,11 +37,21 @@ pub struct Options {
     pub signing_key: Option<PathBuf>,
     /// `--tlog`: telemetry log of every frame in and out.
     pub tlog: Option<PathBuf>,
+    /// `holdfast identify --vehicle`: arm, run this excitation, stop when it has ended.
+    pub excitation: Option<crate::identify::excite::Excitation>,
 }
 
 /// Runs the daemon until SIGINT/SIGTERM. Errors are start-up errors (bad URL, port in use,
 /// design failure, unreadable state), reported by `main` with exit code 2.
 pub fn run(config: Config, options: Options) -> anyhow::Result<()> {
+    run_until_end(config, options).map(|_| ())
+}
+
+/// [`run`], returning when `options.excitation` has ended too (with its outcome).
+pub fn run_until_end(
+    config: Config,
+    options: Options,
+) -> anyhow::Result<Option<core::ExcitationOutcome>> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;

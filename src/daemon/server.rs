@@ -17,7 +17,7 @@ use tokio::sync::mpsc;
 
 use super::Options;
 use super::control_thread::{self, LockedCore};
-use super::core::{Core, CoreError, Outputs, Redesign, Route, STREAMED};
+use super::core::{Core, CoreError, ExcitationOutcome, Outputs, Redesign, Route, STREAMED};
 use super::dispatch::{self, Admission, Handled};
 use super::gcs_link::{GcsLink, Incoming};
 use super::signing::{self, SigningReport, SigningSetup};
@@ -108,8 +108,8 @@ impl Gcs {
     }
 }
 
-/// Runs until SIGINT/SIGTERM.
-pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
+/// Runs until SIGINT/SIGTERM, or with `options.excitation` until it has ended (its outcome).
+pub async fn run(config: Config, options: Options) -> anyhow::Result<Option<ExcitationOutcome>> {
     let state_path = options
         .state_dir
         .clone()
@@ -130,6 +130,9 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         e => anyhow::anyhow!("{}: {e}", config.source),
     })?;
 
+    if let Some(e) = options.excitation.clone() {
+        core.set_excitation(e);
+    }
     if let Some(saved_mission) = state.load_mission()? {
         tracing::info!("mission restored: {} items", saved_mission.items.len());
         core.restore_mission(saved_mission);
@@ -222,6 +225,7 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
     )
     .map_err(|e| anyhow::anyhow!("cannot start the control thread: {e}"))?;
     let mut failure = None;
+    let mut outcome = None;
 
     // Re-designs (a weight change, a new operating point of the gain schedule) run on a
     // blocking thread, off the control path; the result comes back here and is swapped in by
@@ -313,6 +317,10 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
                 if let Some(t) = &tlog {
                     t.flush();
                 }
+                outcome = core.with(|c| c.excitation_outcome(now));
+                if outcome.is_some() {
+                    break;
+                }
             }
         }
     }
@@ -343,7 +351,7 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<()> {
         Some(e) => Err(e),
         None => {
             tracing::info!("stopped: zero thrust sent, state flushed");
-            Ok(())
+            Ok(outcome)
         }
     }
 }

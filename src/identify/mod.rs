@@ -11,6 +11,7 @@
 //! | [`fit_dof`] | samples of one DOF -> [`DofFit`]: estimates, standard errors, R^2 |
 //! | [`IdentifyError`] | why a fit was refused: which DOF, what to change |
 //! | [`Record`], [`samples`] | a recorded vehicle link -> the samples of one DOF |
+//! | [`excite`] | the live run's excitation: a relay per DOF inside a safety box |
 //! | [`write_identified`] | the base configuration's text with the fitted values written in |
 //!
 //! Method (details in [`fit_dof`]): the equation weighted by a smooth window and integrated
@@ -18,6 +19,7 @@
 //! free-run simulation on the last 25 %.
 
 mod config_out;
+pub mod excite;
 mod fit;
 mod record;
 

@@ -291,7 +291,7 @@ impl Core {
     /// noise on any axis is refused here (as gated, counted); one inside is left to the filter
     /// and, if fused, ends the episode.
     pub(super) fn stage1_gate(&mut self, meas: &Measurement) -> Option<RejectReason> {
-        if !self.faults.gate_warned || !self.filter.is_initialized() {
+        if !self.faults.gate_warned || !self.filter.is_initialized() || self.excitation_forcing() {
             return None;
         }
         let pose = self.filter.pose_ned();

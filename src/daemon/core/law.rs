@@ -133,6 +133,7 @@ impl Core {
             Target::HoldCurrentPose | Target::Setpoint | Target::Surface { .. } => {
                 // Taken out for the step (the buffers stay allocated) and put back.
                 let mut law = std::mem::take(&mut self.law_inputs);
+                let excitation = self.excitation_action(time_usec, y);
                 self.reference.step_into(dt_s, &mut law.reference);
                 if let Some(y) = y {
                     self.record_error(y, &law.reference.position, dt_s);
@@ -149,6 +150,7 @@ impl Core {
                 let command = match self.controller.step_into(&input, &mut law.out) {
                     Ok(()) => {
                         let tau = &mut law.out.tau_body;
+                        self.apply_excitation(excitation, tau);
                         if let Target::Surface { .. } = hold {
                             // SURFACE: no horizontal thrust and no yaw; depth (if controlled)
                             // ascends under the law.
@@ -158,7 +160,9 @@ impl Core {
                                 }
                             }
                         }
-                        self.finish(time_usec, tau)
+                        let command = self.finish(time_usec, tau);
+                        self.excitation_filter_input(excitation);
+                        command
                     }
                     Err(e) => {
                         tracing::error!("control step refused its inputs: {e}; zero thrust");

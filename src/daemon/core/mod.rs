@@ -12,6 +12,7 @@
 //! [`telemetry`] (the 10 Hz tick).
 
 mod commands;
+mod excite;
 mod faults;
 mod law;
 mod mission;
@@ -20,6 +21,7 @@ mod redesign;
 mod telemetry;
 
 pub use commands::STREAMED;
+pub use excite::ExcitationOutcome;
 pub use redesign::Redesign;
 
 use std::collections::BTreeMap;
@@ -193,6 +195,12 @@ pub struct Core {
     pending_texts: Vec<GcsOut>,
     /// Sensor and link fault detection (frozen stream, gate run, GCS loss, thrusters).
     faults: FaultWatch,
+    /// A live identification's excitation (`holdfast identify --vehicle`).
+    excitation: Option<excite::LiveExcitation>,
+    /// Roll and pitch of the last odometry sample, rad (measured even where uncontrolled).
+    last_tilt_rad: [f64; 2],
+    /// NED position of the last odometry sample, m (measured even where uncontrolled).
+    last_position_ned_m: [f64; 3],
 }
 
 /// The allocator of `cfg` over its healthy thrusters. If they cannot produce the controlled
@@ -322,6 +330,9 @@ impl Core {
             },
             mission_running: false,
             mission_dirty: false,
+            excitation: None,
+            last_tilt_rad: [0.0; 2],
+            last_position_ned_m: [0.0; 3],
         })
     }
 
@@ -400,6 +411,12 @@ impl Core {
         send: impl FnOnce(&ThrusterCommand),
     ) -> Step {
         let t = self.t(now);
+        if o.roll_rad.is_finite() && o.pitch_rad.is_finite() {
+            self.last_tilt_rad = [o.roll_rad, o.pitch_rad];
+        }
+        if o.position_ned_m.iter().all(|v| v.is_finite()) {
+            self.last_position_ned_m = o.position_ned_m.into();
+        }
         // Taken out for the sample (the vectors stay allocated) and put back at its end.
         let mut mbuf = std::mem::take(&mut self.measurement_buf);
         self.measurement_into(o, &mut mbuf);

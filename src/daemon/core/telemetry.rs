@@ -46,6 +46,7 @@ impl Core {
         }
         self.check_gcs(now, &mut tick.out);
         self.check_thrusters(&mut tick.out);
+        self.excitation_tick(now, &mut tick.out);
         if !was_failsafe && self.supervisor.failsafe().is_some() {
             // The vehicle may have gone silent: stop the thrusters now, do not wait for a sample.
             tick.command = Some(self.zero_command());
