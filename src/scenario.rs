@@ -262,15 +262,23 @@ fn gcs(core: &mut Core, now: Instant, req: GcsRequest, ack: Option<u16>) -> anyh
 
 /// Runs one scenario to its end.
 pub fn run(base: &Config, s: &Scenario) -> anyhow::Result<Trace> {
+    run_against(base, None, s)
+}
+
+/// [`run`] with the simulated vehicle taken from `vehicle` (its `[vehicle]` and `[sitl]`,
+/// the scenario's scales on top) instead of `base`: a design flown against a vehicle it was
+/// not made for (an identified model against the truth it was identified from).
+pub fn run_against(base: &Config, vehicle: Option<&Config>, s: &Scenario) -> anyhow::Result<Trace> {
     let wall = Instant::now();
     let config = scenario_config(base, s);
+    let simulated = vehicle.map(|v| scenario_config(v, s));
     let op = match s.gains {
         Gains::At(op) => Some(op),
         Gains::Scheduled | Gains::StillWater => None,
     };
     let mut core = Core::with_operating_point(config.clone(), &BTreeMap::new(), op.as_ref())?;
     let mut sim = holdfast_sitl::Simulator::new(
-        &config,
+        simulated.as_ref().unwrap_or(&config),
         holdfast_sitl::SimOptions {
             seed: Some(s.seed),
             calm: s.calm,

@@ -64,6 +64,11 @@ pub struct RunArgs {
     /// Vehicle and controller configuration. Default: the built-in paper AUV.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
+    /// The simulated vehicle's configuration (its [vehicle] and [sitl]; the thrusters must
+    /// match --config's), when it is not --config's: e.g. an identified --config flown
+    /// against the vehicle it was identified from.
+    #[arg(long, value_name = "FILE")]
+    pub vehicle_config: Option<PathBuf>,
 }
 
 pub fn main(args: ScenarioArgs) -> ExitCode {
@@ -105,7 +110,21 @@ fn run(a: RunArgs) -> anyhow::Result<()> {
         "at-current" => Gains::At(s.true_operating_point()),
         _ => Gains::Scheduled,
     };
-    let trace = scenario::run(&config, &s)?;
+    let vehicle = match &a.vehicle_config {
+        Some(p) => Some(crate::config::Config::load(Some(p))?),
+        None => None,
+    };
+    if let Some(v) = &vehicle
+        && v.vehicle.thrusters.len() != config.vehicle.thrusters.len()
+    {
+        anyhow::bail!(
+            "--vehicle-config {}: {} thrusters, --config has {}",
+            v.source,
+            v.vehicle.thrusters.len(),
+            config.vehicle.thrusters.len()
+        );
+    }
+    let trace = scenario::run_against(&config, vehicle.as_ref(), &s)?;
     if let Some(p) = &a.csv {
         std::fs::write(p, scenario::csv(&trace))
             .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
