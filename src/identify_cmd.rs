@@ -23,7 +23,8 @@ pub struct IdentifyArgs {
     /// Fly the vehicle at URL (holdfast's own contract, e.g. udpin:127.0.0.1:14560 for
     /// holdfast-sitl) and excite it: the command is the operator's consent, so it arms the
     /// vehicle itself, holds the start with the base design, excites one DOF at a time (a
-    /// relay on the DOF's offset, inside --box, at most --max-thrust), disarms and fits.
+    /// relay on the DOF's offset, inside --box, at most --max-thrust), stops (zero thrust)
+    /// and fits each DOF on its own part of the run.
     /// A disarm or mode change from a --gcs, leaving the box, saturated thrusters or lost
     /// odometry stops the excitation at once; the vehicle holds for the settle time, then
     /// the command exits 2 and writes nothing.

@@ -33,11 +33,12 @@ enum Command {
     /// lockstep): one run to CSV, or the whole evidence set (Monte Carlo, sweeps, figures,
     /// tables) that docs/results.md shows.
     Scenario(holdfast::evidence::cli::ScenarioArgs),
-    /// Fit the vehicle's added mass and linear and quadratic damping per DOF from a recorded
-    /// run (a .tlog of the vehicle link), print the fit with standard errors and held-out R^2,
-    /// and write the base configuration with the identified values (--out), then its design.
-    /// The run must move each DOF by force steps of several sizes, one DOF at a time (e.g.
-    /// scripts/stick_steps.py through MANUAL); a station-keeping hold is refused.
+    /// Fit the vehicle's added mass and linear and quadratic damping per DOF, either by
+    /// flying it (--vehicle URL: holdfast arms it, holds it with the base design and excites
+    /// one DOF at a time inside a safety box) or from a recorded run (--tlog FILE, each DOF
+    /// moved by force steps of several sizes, one at a time); print the fit with standard
+    /// errors and held-out R^2, and write the base configuration with the identified values
+    /// (--out), then its design. A station-keeping hold is refused: it does not excite.
     Identify(holdfast::identify_cmd::IdentifyArgs),
 }
 
