@@ -127,16 +127,18 @@ fn a_heavier_vehicle_is_identified_and_its_design_holds_as_the_truths() {
             "--dofs",
             "x",
             "--box",
-            "8",
+            "5",
             "--max-thrust",
             "0.4",
             "--excite-s",
-            "120",
+            "180",
             "--out",
             out_s,
         ],
     );
-    let _sitl = sitl(&truth, port, "0", &[]);
+    // Paced, so the arming (on the daemon's 10 Hz tick) comes within a fraction of a simulated
+    // second of the first estimate: the same start every run.
+    let _sitl = sitl(&truth, port, "20", &[]);
     let status = ident.wait(Duration::from_secs(240));
     let text = log(&dir);
     assert!(status.success(), "identify failed: {text}");
