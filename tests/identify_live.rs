@@ -12,23 +12,17 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use common::{ChildGuard, Gcs, free_udp_port, holdfast_bin, sitl_bin, temp_dir};
-use holdfast::config::{Config, DEFAULT_TOML};
+use common::{ChildGuard, Gcs, config_file_named, free_udp_port, holdfast_bin, sitl_bin, temp_dir};
+use holdfast::config::Config;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
 
 const BASE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/default.toml");
 const MASS_SCALE: f64 = 1.3;
 
-/// config/default.toml with each `(from, to)` replaced once, written to `dir/name`.
+/// [`config_file_named`] with computed replacements.
 fn edited(dir: &Path, name: &str, edits: &[(&str, String)]) -> PathBuf {
-    let mut text = DEFAULT_TOML.to_string();
-    for (from, to) in edits {
-        assert!(text.contains(from), "config edit target `{from}` not found");
-        text = text.replacen(from, to, 1);
-    }
-    let path = dir.join(name);
-    std::fs::write(&path, text).expect("write config");
-    path
+    let edits: Vec<(&str, &str)> = edits.iter().map(|(f, t)| (*f, t.as_str())).collect();
+    config_file_named(dir, name, &edits)
 }
 
 fn sitl(config: &Path, port: u16, speed: &str, extra: &[&str]) -> ChildGuard {

@@ -179,6 +179,14 @@ impl Excitation {
         &self.windows
     }
 
+    /// The DOF being excited now, if any.
+    pub fn excited(&self) -> Option<Dof> {
+        match self.phase {
+            Phase::Excite { k, .. } => self.plan.dofs.get(k).copied(),
+            _ => None,
+        }
+    }
+
     /// Done or aborted.
     pub fn finished(&self) -> bool {
         matches!(self.phase, Phase::Done | Phase::Aborted(_))

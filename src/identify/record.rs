@@ -42,14 +42,10 @@ impl Record {
     }
 }
 
-/// Body velocity of `dof`: u, v, w or p, q, r (FRD).
-fn velocity(o: &Odometry, dof: Dof) -> f64 {
-    let i = dof.index();
-    if i < 3 {
-        o.velocity_body_mps[i]
-    } else {
-        o.rates_body_radps[i - 3]
-    }
+/// Body velocity nu = [u, v, w, p, q, r] (FRD), indexed by [`Dof::index`].
+fn nu(o: &Odometry) -> Vector6<f64> {
+    let (v, w) = (&o.velocity_body_mps, &o.rates_body_radps);
+    Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z)
 }
 
 /// The samples of one DOF: each odometry sample (its own time stamp, the vehicle's clock) with
@@ -85,13 +81,13 @@ pub fn samples(record: &Record, vehicle: &Vehicle, dof: Dof) -> Vec<Sample> {
                     Some(prev) => thrusters.advance(t_s - prev.t_s),
                     None => thrusters.advance(f64::INFINITY),
                 }
-                let nu = Vector6::from_fn(|i, _| velocity(o, Dof::ALL[i]));
+                let nu = nu(o);
                 let known = model.as_ref().map_or(0.0, |m| {
                     m.coupling_and_restoring(&nu, &nu, o.roll_rad, o.pitch_rad)[dof.index()]
                 });
                 out.push(Sample {
                     t_s,
-                    velocity: velocity(o, dof),
+                    velocity: nu[dof.index()],
                     force: thrusters.tau_after(0.0)[dof.index()] - known,
                 });
             }

@@ -137,12 +137,17 @@ pub fn daemon_command_on(
 
 /// config/default.toml with each `(from, to)` replaced once, written to `dir/config.toml`.
 pub fn config_file(dir: &Path, edits: &[(&str, &str)]) -> PathBuf {
+    config_file_named(dir, "config.toml", edits)
+}
+
+/// [`config_file`] written to `dir/name`.
+pub fn config_file_named(dir: &Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
     let mut text = holdfast::config::DEFAULT_TOML.to_string();
     for (from, to) in edits {
         assert!(text.contains(from), "config edit target `{from}` not found");
         text = text.replacen(from, to, 1);
     }
-    let path = dir.join("config.toml");
+    let path = dir.join(name);
     std::fs::write(&path, text).expect("write config");
     path
 }

@@ -78,25 +78,24 @@ impl Core {
 
     /// The estimated body velocity in `dof` (0 if it is not controlled).
     fn body_velocity(&self, dof: Dof) -> f64 {
-        let v_ned = self.filter.velocity_ned();
-        let of = |d: Dof| {
-            self.dofs
-                .iter()
-                .position(|x| *x == d)
-                .map_or(0.0, |k| v_ned[k])
-        };
-        let (s, c) = self.filter.heading_rad().sin_cos();
-        match dof {
-            Dof::X => c * of(Dof::X) + s * of(Dof::Y),
-            Dof::Y => -s * of(Dof::X) + c * of(Dof::Y),
-            d => of(d),
-        }
+        let v_body = self
+            .controller
+            .layout()
+            .ned_to_body(&self.filter.velocity_ned(), self.filter.heading_rad());
+        self.dof_index(dof).map_or(0.0, |i| v_body[i])
     }
 
     /// The pose measured this sample (`y`, controlled DOFs' order), else the estimate; the
     /// axes not controlled as the last odometry reported them.
     fn excitation_pose(&self, y: Option<&DVector<f64>>) -> Pose {
-        let pose = y.cloned().unwrap_or_else(|| self.filter.pose_ned());
+        let estimate;
+        let pose = match y {
+            Some(y) => y,
+            None => {
+                estimate = self.filter.pose_ned();
+                &estimate
+            }
+        };
         let mut p = Pose {
             position_ned_m: self.last_position_ned_m,
             roll_rad: self.last_tilt_rad[0],
@@ -221,12 +220,10 @@ impl Core {
             return Action::Hold;
         }
         let mut pose = self.excitation_pose(y);
-        if let Some(Phase::Excite { k, .. }) =
-            self.excitation.as_ref().map(|l| l.excitation.phase())
-            && let Some(&dof) = self
-                .excitation
-                .as_ref()
-                .and_then(|l| l.excitation.plan().dofs.get(*k))
+        if let Some(dof) = self
+            .excitation
+            .as_ref()
+            .and_then(|l| l.excitation.excited())
         {
             pose.velocity = self.body_velocity(dof);
         }
@@ -238,23 +235,23 @@ impl Core {
             .excitation
             .step(time_usec as f64 * 1e-6, &pose, saturated);
         let forcing = matches!(action, Action::Force { .. });
-        let stopped = live.forcing && !forcing;
+        let (started, stopped) = (!live.forcing && forcing, live.forcing && !forcing);
         live.forcing = forcing;
         if !forcing {
             live.bias = None;
         }
         // While forced the gate stays open: the filter's model is least right there.
-        self.filter.set_gate_sigma(if forcing {
-            FORCED_GATE_SIGMA
-        } else {
-            self.config.estimator.innovation_gate_sigma
-        });
+        if started {
+            self.filter.set_gate_sigma(FORCED_GATE_SIGMA);
+        }
         if let Action::Force { dof, .. } = action
-            && let Some(i) = self.dofs.iter().position(|d| *d == dof)
+            && let Some(i) = self.dof_index(dof)
         {
             self.saturated[i] = true;
         }
         if stopped {
+            self.filter
+                .set_gate_sigma(self.config.estimator.innovation_gate_sigma);
             let (p, v) = (self.filter.pose_ned(), self.filter.velocity_ned());
             let _ = self.reference.reset(&p, &v);
             if let Some(target) = &self.target {
@@ -277,7 +274,7 @@ impl Core {
         let Action::Force { dof, .. } = action else {
             return;
         };
-        let Some(i) = self.dofs.iter().position(|d| *d == dof) else {
+        let Some(i) = self.dof_index(dof) else {
             return;
         };
         let v = self.body_velocity(dof);
@@ -291,10 +288,7 @@ impl Core {
         let Action::Force { dof, tau: f } = action else {
             return;
         };
-        let (Some(i), Some(live)) = (
-            self.dofs.iter().position(|d| *d == dof),
-            self.excitation.as_mut(),
-        ) else {
+        let (Some(i), Some(live)) = (self.dof_index(dof), self.excitation.as_mut()) else {
             return;
         };
         tau[i] = *live.bias.get_or_insert(tau[i]) + f;

@@ -57,7 +57,7 @@ impl Core {
             }
             Target::Surface { .. } => {
                 let mut tgt = pose.clone();
-                if let Some(i) = self.dofs.iter().position(|d| *d == Dof::Z) {
+                if let Some(i) = self.dof_index(Dof::Z) {
                     tgt[i] = 0.0;
                 }
                 let _ = self.reference.reset(&pose, &vel);

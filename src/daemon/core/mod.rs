@@ -336,6 +336,11 @@ impl Core {
         })
     }
 
+    /// Where `dof` sits in the controlled DOFs' vectors, if it is controlled.
+    fn dof_index(&self, dof: Dof) -> Option<usize> {
+        self.dofs.iter().position(|d| *d == dof)
+    }
+
     /// Monotonic time for the supervisor.
     fn t(&self, now: Instant) -> Duration {
         now.saturating_duration_since(self.epoch_instant)

@@ -70,7 +70,7 @@ impl Core {
     /// The heading the hold keeps: the target's when yaw is controlled and a hold is
     /// running, else the estimate's.
     pub(super) fn held_heading_rad(&self) -> f64 {
-        let yaw = self.dofs.iter().position(|d| *d == Dof::Yaw);
+        let yaw = self.dof_index(Dof::Yaw);
         match (yaw, &self.target) {
             (Some(i), Some(t)) if self.reference_live => t[i],
             _ => self.filter.heading_rad(),

@@ -128,7 +128,7 @@ impl Core {
             }
         };
         if let Some(dist) = self.disturbance_ned() {
-            let get = |want: Dof| self.dofs.iter().position(|d| *d == want).map(|i| dist[i]);
+            let get = |want: Dof| self.dof_index(want).map(|i| dist[i]);
             let (fn_, fe) = (get(Dof::X).unwrap_or(0.0), get(Dof::Y).unwrap_or(0.0));
             push("DIST_N", fn_);
             push("DIST_E", fe);
