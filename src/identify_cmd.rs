@@ -9,6 +9,7 @@ use clap::Args;
 
 use crate::config::{Config, Dof};
 use crate::daemon::core::ExcitationOutcome;
+use crate::daemon::vehicle::Backend;
 use crate::identify::excite::{Excitation, ExcitePlan, Window};
 use crate::identify::{self, DofFit, FitOptions, IdentifyError};
 use crate::link::{convert, tlog};
@@ -17,11 +18,13 @@ use crate::link::{convert, tlog};
 #[command(group(clap::ArgGroup::new("source").required(true).args(["tlog", "vehicle"])))]
 pub struct IdentifyArgs {
     /// Fit from a recorded run: a telemetry log holding the vehicle link (ODOMETRY in,
-    /// SET_ACTUATOR_CONTROL_TARGET out), e.g. one `holdfast run --tlog FILE` wrote.
+    /// SET_ACTUATOR_CONTROL_TARGET out), e.g. one `holdfast run --tlog FILE` wrote, or an
+    /// ArduSub vehicle's (LOCAL_POSITION_NED + ATTITUDE in, MANUAL_CONTROL out: the sticks
+    /// become thrust through the config's [ardusub] mixer and gains).
     #[arg(long, value_name = "FILE")]
     pub tlog: Option<PathBuf>,
-    /// Fly the vehicle at URL (holdfast's own contract, e.g. udpin:127.0.0.1:14560 for
-    /// holdfast-sitl) and excite it: the command is the operator's consent, so it arms the
+    /// Fly the vehicle at URL (with --backend, as `holdfast run`: e.g. udpin:127.0.0.1:14560
+    /// for holdfast-sitl, tcp:127.0.0.1:5760 for ArduSub SITL) and excite it: the command is the operator's consent, so it arms the
     /// vehicle itself, holds the start with the base design, excites one DOF at a time (a
     /// relay on the DOF's offset, inside --box, at most --max-thrust), stops (zero thrust)
     /// and fits each DOF on its own part of the run.
@@ -30,6 +33,10 @@ pub struct IdentifyArgs {
     /// the command exits 2 and writes nothing.
     #[arg(long, value_name = "URL")]
     pub vehicle: Option<String>,
+    /// With --vehicle: what flies it, as `holdfast run --backend` (`ardusub` needs the
+    /// config's [ardusub] section).
+    #[arg(long, value_enum, default_value_t = Backend::Holdfast)]
+    pub backend: Backend,
     /// The configuration to fly and fit against: its design holds the DOFs not excited, its
     /// thrusters turn the commands into forces, its mass and inertia are the rigid body the
     /// added mass is measured against.
@@ -54,6 +61,12 @@ pub struct IdentifyArgs {
     /// `controller.tau_max`, in (0, 1].
     #[arg(long, value_name = "FRACTION", default_value_t = 0.5)]
     pub max_thrust: f64,
+    /// With --vehicle: the depth to excite at, m (NED z of the vehicle's position, down
+    /// positive; ArduSub's is its depth). The base design takes the vehicle there after
+    /// arming, then holds and excites there: heave cannot be excited against the surface.
+    /// Needs z among the controlled DOFs. Default: where it armed.
+    #[arg(long, value_name = "M")]
+    pub depth: Option<f64>,
     /// With --vehicle: how long each DOF is excited, s (at least 20).
     #[arg(long, value_name = "S", default_value_t = 120.0)]
     pub excite_s: f64,
@@ -166,15 +179,28 @@ fn excite_vehicle(
     let mut plan = ExcitePlan::new(dofs.to_vec(), args.box_m, args.max_thrust);
     plan.excite_s = args.excite_s;
     plan.held = config.controller.dofs.clone();
+    if let Some(depth_m) = args.depth {
+        if !depth_m.is_finite() {
+            return Err(format!("--depth {depth_m} is not a depth"));
+        }
+        if !controlled.contains(&Dof::Z) {
+            return Err(format!(
+                "--depth: {} does not control z (controller.dofs), so it cannot go to a depth",
+                args.config.display()
+            ));
+        }
+        plan.start_depth_m = Some(depth_m);
+    }
     let state_dir = std::env::temp_dir().join(format!("holdfast-identify-{}", std::process::id()));
     let options = crate::daemon::Options {
         gcs: args.gcs.clone(),
         vehicle: url.to_string(),
-        backend: crate::daemon::vehicle::Backend::Holdfast,
+        backend: args.backend,
         state_dir: Some(state_dir.clone()),
         signing_key: None,
         tlog: Some(record.clone()),
         excitation: Some(Excitation::new(plan, tau_max, m_eff)),
+        tlog_vehicle_only: true,
     };
     println!(
         "identify: flying {} at {url}: {} DOF(s), {:.0} s each, box {:.1} m, thrust cap {:.0} %; log {}",
@@ -217,7 +243,14 @@ fn fit_and_write(
     let log = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|e| format!("{log}: {e}"))?;
     let read = tlog::read(&bytes).map_err(|e| format!("{log}: {e}"))?;
-    let record = convert::record_from_frames(read.entries.iter().map(|(_, f)| *f));
+    let sticks = match &config.ardusub {
+        Some(a) => Some(
+            convert::ardusub::StickMap::new(a)
+                .map_err(|e| format!("{}: {e}", args.config.display()))?,
+        ),
+        None => None,
+    };
+    let record = convert::record_from_frames(read.entries.iter().map(|(_, f)| *f), sticks.as_ref());
     println!(
         "{log}: {} frames{}, {} odometry samples, {} thruster commands ({} odometry refused, {} undecodable)",
         read.entries.len(),
@@ -233,20 +266,28 @@ fn fit_and_write(
     );
     if record.odometry_count() == 0 {
         return Err(format!(
-            "{log}: no ODOMETRY from the vehicle; record the vehicle link (holdfast run --tlog FILE)"
+            "{log}: no odometry from the vehicle (ODOMETRY, or ArduSub's LOCAL_POSITION_NED + ATTITUDE); record the vehicle link (holdfast run --tlog FILE)"
+        ));
+    }
+    if record.split_odometry > 0 && record.holdfast_telemetry {
+        return Err(format!(
+            "{log}: holds holdfast's own telemetry next to ArduSub's, both as system 1, so its \
+             LOCAL_POSITION_NED and ATTITUDE cannot be told apart; record ArduSub's link alone \
+             (holdfast identify --vehicle --backend ardusub does, as does a MAVProxy log of ArduSub)"
         ));
     }
     if record.command_count() == 0 {
         return Err(if record.manual_control > 0 {
             format!(
-                "{log}: the thrust went out as MANUAL_CONTROL (the ArduSub backend); \
-                 identifying through ArduSub's stick map is not supported yet"
+                "{log}: the thrust went out as MANUAL_CONTROL (an ArduSub vehicle); give a \
+                 --config with the [ardusub] section it was flown with (ArduSub's mixer and \
+                 stick gains turn the sticks into thrust)"
             )
         } else {
             format!("{log}: no SET_ACTUATOR_CONTROL_TARGET: the log holds no thrust to fit against")
         });
     }
-    let options = FitOptions::default();
+    let m_rb = config.vehicle.m_rb();
     let results: Vec<(Dof, Result<DofFit, IdentifyError>)> = dofs
         .iter()
         .map(|&d| {
@@ -254,6 +295,10 @@ fn fit_and_write(
             if let Some(w) = windows.and_then(|ws| ws.iter().find(|w| w.dof == d)) {
                 samples.retain(|s| s.t_s >= w.start_s && s.t_s <= w.end_s);
             }
+            let options = FitOptions {
+                rigid_mass: Some(m_rb[(d.index(), d.index())]),
+                ..FitOptions::default()
+            };
             (d, identify::fit_dof(d, &samples, &options))
         })
         .collect();
@@ -310,16 +355,13 @@ fn table(config: &Config, results: &[(Dof, Result<DofFit, IdentifyError>)]) -> S
         match r {
             Ok(f) => {
                 s += &format!(
-                    "{:<5} | {:.4} +- {:.4} ({:.4}) | {:.4} +- {:.4} ({:.4}) | {:.4} +- {:.4} ({:.4}) | {:.3} +- {:.3} | {:.3} | {:.0}\n",
+                    "{:<5} | {} ({:.4}) | {} ({:.4}) | {} ({:.4}) | {:.3} +- {:.3} | {:.3} | {:.0}\n",
                     dof.name(),
-                    f.m_eff.value - m_rb[(i, i)],
-                    f.m_eff.std_error,
+                    f.show(identify::MASS, &f.m_eff, m_rb[(i, i)]),
                     v.added_mass[i],
-                    f.d_lin.value,
-                    f.d_lin.std_error,
+                    f.show(identify::LINEAR, &f.d_lin, 0.0),
                     v.damping_linear[i],
-                    f.d_quad.value,
-                    f.d_quad.std_error,
+                    f.show(identify::QUADRATIC, &f.d_quad, 0.0),
                     v.damping_quadratic[i],
                     f.bias.value,
                     f.bias.std_error,

@@ -4,7 +4,8 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand};
+use holdfast::daemon::vehicle::Backend;
 
 /// Integral LQG station-keeping autopilot for underwater vehicles, over MAVLink 2.
 ///
@@ -70,8 +71,8 @@ struct RunArgs {
     /// ArduSub's MANUAL mode; needs the config's [ardusub] section (config/ardusub-sitl.toml),
     /// whose parameters are checked against ArduSub's at start. On stop ArduSub is left in
     /// ALT_HOLD with neutral sticks.
-    #[arg(long, value_enum, default_value_t = BackendArg::Holdfast)]
-    backend: BackendArg,
+    #[arg(long, value_enum, default_value_t = Backend::Holdfast)]
+    backend: Backend,
     /// Where parameter changes and the mission persist (atomic writes); one daemon per
     /// directory. Default: $XDG_STATE_HOME/holdfast, or ~/.local/state/holdfast.
     #[arg(long, value_name = "DIR")]
@@ -87,13 +88,6 @@ struct RunArgs {
     /// kept in --state-dir/signing.key and used on the next start while newer than FILE.
     #[arg(long, value_name = "FILE")]
     signing_key: Option<PathBuf>,
-}
-
-#[derive(ValueEnum, Debug, Clone, Copy, Default)]
-enum BackendArg {
-    #[default]
-    Holdfast,
-    Ardusub,
 }
 
 #[derive(Args, Debug)]
@@ -228,14 +222,12 @@ fn run(args: RunArgs) -> ExitCode {
             args.gcs
         },
         vehicle: args.vehicle,
-        backend: match args.backend {
-            BackendArg::Holdfast => holdfast::daemon::vehicle::Backend::Holdfast,
-            BackendArg::Ardusub => holdfast::daemon::vehicle::Backend::ArduSub,
-        },
+        backend: args.backend,
         state_dir: args.state_dir,
         signing_key: args.signing_key,
         tlog: args.tlog,
         excitation: None,
+        tlog_vehicle_only: false,
     };
     match holdfast::daemon::run(config, options) {
         Ok(()) => ExitCode::SUCCESS,

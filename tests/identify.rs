@@ -17,7 +17,8 @@ use holdfast::link::Encoder;
 use holdfast::link::convert::set_actuator_control_target;
 use holdfast::types::ThrusterCommand;
 use mavlink::dialects::common::{
-    HEARTBEAT_DATA, MavEstimatorType, MavFrame, MavMessage, ODOMETRY_DATA,
+    ATTITUDE_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MANUAL_CONTROL_DATA, MavEstimatorType,
+    MavFrame, MavMessage, ODOMETRY_DATA,
 };
 
 const BLUEROV: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/bluerov2-heavy.toml");
@@ -213,7 +214,7 @@ fn logs_without_odometry_or_thrust_junk_and_missing_files_are_refused() {
     let mut log = Vec::new();
     entry(&mut log, 1, &hb);
     let heartbeats = write(&dir, "heartbeats.tlog", &log);
-    refused(&dir, &heartbeats, config, "no ODOMETRY");
+    refused(&dir, &heartbeats, config, "no odometry from the vehicle");
     let mut log = Vec::new();
     entry(&mut log, 1, &Encoder::new(1, 197).encode(&odometry(1, 0.0)));
     let no_thrust = write(&dir, "odometry-only.tlog", &log);
@@ -222,6 +223,39 @@ fn logs_without_odometry_or_thrust_junk_and_missing_files_are_refused() {
     refused(&dir, &junk, config, "not a telemetry-log entry");
     refused(&dir, &dir.join("absent.tlog"), config, "absent.tlog");
     refused(&dir, &heartbeats, "/nonexistent/base.toml", "base.toml");
+    // An ArduSub log: its sticks need the [ardusub] map; holdfast's own telemetry beside
+    // ArduSub's odometry (both system 1) cannot be told apart.
+    let mut ardusub = Encoder::new(1, 1);
+    let mut log = Vec::new();
+    for k in 0..3u32 {
+        let t_ms = 1000 + 40 * k;
+        let lpn = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms: t_ms,
+            ..Default::default()
+        });
+        let att = MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: t_ms,
+            ..Default::default()
+        });
+        entry(&mut log, u64::from(t_ms), &ardusub.encode(&lpn));
+        entry(&mut log, u64::from(t_ms), &ardusub.encode(&att));
+        let sticks = MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+            target: 1,
+            z: 500,
+            ..Default::default()
+        });
+        entry(
+            &mut log,
+            u64::from(t_ms),
+            &Encoder::new(255, 190).encode(&sticks),
+        );
+    }
+    let sticks_only = write(&dir, "ardusub.tlog", &log);
+    refused(&dir, &sticks_only, config, "[ardusub] section");
+    entry(&mut log, 2000, &hb);
+    let mixed = write(&dir, "ardusub-and-holdfast.tlog", &log);
+    let ardusub_config = concat!(env!("CARGO_MANIFEST_DIR"), "/config/ardusub-sitl.toml");
+    refused(&dir, &mixed, ardusub_config, "cannot be told apart");
     let o = identify(&[
         "--tlog".as_ref(),
         heartbeats.as_os_str(),

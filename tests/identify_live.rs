@@ -17,6 +17,14 @@ use holdfast::config::Config;
 use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
 
 const BASE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/default.toml");
+
+/// One flight at a time: the simulator is paced (not lockstep), so a second one on the same
+/// two cores delays the daemon's answers and the fit sees a different thrust timing.
+static ONE_FLIGHT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_flight() -> std::sync::MutexGuard<'static, ()> {
+    ONE_FLIGHT.lock().unwrap_or_else(|e| e.into_inner())
+}
 const MASS_SCALE: f64 = 1.3;
 
 /// [`config_file_named`] with computed replacements.
@@ -90,6 +98,7 @@ fn rms_radial_m(config: &Path, vehicle: Option<&Path>) -> f64 {
 
 #[test]
 fn a_heavier_vehicle_is_identified_and_its_design_holds_as_the_truths() {
+    let _flight = one_flight();
     let dir = temp_dir("identify-live");
     let base = Config::load(Some(Path::new(BASE))).expect("base config");
     let v = &base.vehicle;
@@ -187,6 +196,7 @@ fn a_heavier_vehicle_is_identified_and_its_design_holds_as_the_truths() {
 
 #[test]
 fn a_gcs_disarm_stops_the_excitation_and_nothing_is_written() {
+    let _flight = one_flight();
     let dir = temp_dir("identify-disarm");
     let port = free_udp_port();
     let mut gcs = Gcs::new();
@@ -239,6 +249,7 @@ fn a_gcs_disarm_stops_the_excitation_and_nothing_is_written() {
 
 #[test]
 fn a_box_too_small_or_a_vehicle_that_does_not_move_is_refused() {
+    let _flight = one_flight();
     let dir = temp_dir("identify-refused");
     let out = dir.join("identified.toml");
     let out_s = out.to_str().expect("utf-8 path");
@@ -246,6 +257,15 @@ fn a_box_too_small_or_a_vehicle_that_does_not_move_is_refused() {
     assert_eq!(small.wait(Duration::from_secs(10)).code(), Some(2));
     let text = log(&dir);
     assert!(text.contains("--box 0.2 m is too small"), "{text}");
+    assert!(!out.exists());
+    // The paper AUV does not control z: it cannot be taken to a start depth.
+    let mut deep = identify(&dir, free_udp_port(), &["--depth", "5", "--out", out_s]);
+    assert_eq!(deep.wait(Duration::from_secs(10)).code(), Some(2));
+    let text = log(&dir);
+    assert!(
+        text.contains("--depth") && text.contains("does not control z"),
+        "{text}"
+    );
     assert!(!out.exists());
 
     let port = free_udp_port();

@@ -39,6 +39,8 @@ pub struct ArduSub {
     pub throttle_gain: f64,
     /// Thrust grows as |motor output|^exponent (2 for ArduSub's simulator).
     pub thrust_exponent: f64,
+    /// Motor output (share of the range) below which the ESC gives no thrust: its deadzone.
+    pub motor_deadband: f64,
     /// ArduSub's `FRAME_CONFIG` the motor table was written for; checked at start when given.
     pub frame_config: Option<u8>,
     /// Per thruster, in `vehicle.thrusters` order: ArduSub's mixer factors
@@ -694,6 +696,7 @@ fn validate_ardusub(
         js_gain: ctx.range("ardusub.js_gain", a.js_gain, 0.1, 1.0)?,
         throttle_gain: ctx.range("ardusub.throttle_gain", a.throttle_gain, 0.1, 4.0)?,
         thrust_exponent: ctx.range("ardusub.thrust_exponent", a.thrust_exponent, 1.0, 3.0)?,
+        motor_deadband: ctx.range("ardusub.motor_deadband", a.motor_deadband, 0.0, 0.3)?,
         frame_config: a.frame_config,
         motors: a.motors,
         connect_timeout_s: ctx.range(

@@ -36,6 +36,8 @@ pub struct ArduSubToml {
     pub throttle_gain: f64,
     #[serde(default = "default_two")]
     pub thrust_exponent: f64,
+    #[serde(default)]
+    pub motor_deadband: f64,
     pub frame_config: Option<u8>,
     pub motors: Vec<[f64; 4]>,
     #[serde(default = "default_connect_timeout")]

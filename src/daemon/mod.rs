@@ -37,6 +37,9 @@ pub struct Options {
     pub signing_key: Option<PathBuf>,
     /// `--tlog`: telemetry log of every frame in and out.
     pub tlog: Option<PathBuf>,
+    /// Record only the vehicle link in `tlog` (identification's record: holdfast's own
+    /// telemetry to the ground stations would share ArduSub's system id there).
+    pub tlog_vehicle_only: bool,
     /// `holdfast identify --vehicle`: arm, run this excitation, stop when it has ended.
     pub excitation: Option<crate::identify::excite::Excitation>,
 }

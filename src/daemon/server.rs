@@ -149,8 +149,8 @@ pub async fn run(config: Config, options: Options) -> anyhow::Result<Option<Exci
     let (tx, mut rx) = mpsc::channel::<Incoming>(GCS_QUEUE);
     let mut gcs = Vec::new();
     for url in &options.gcs {
-        let endpoint =
-            GcsLink::open(url, gcs.len(), tlog.clone(), tx.clone(), dropped.clone()).await?;
+        let gcs_tlog = tlog.clone().filter(|_| !options.tlog_vehicle_only);
+        let endpoint = GcsLink::open(url, gcs.len(), gcs_tlog, tx.clone(), dropped.clone()).await?;
         tracing::info!("GCS endpoint {url} (local {})", endpoint.local());
         let link_id = u8::try_from(gcs.len() + 1).unwrap_or(u8::MAX);
         let (decoder, encoder) = match &signer {

@@ -2,7 +2,7 @@
 //! line preceded by a comment with the fitted values and their standard errors. Everything
 //! else in the file (comments, order, other keys) is kept as it was.
 
-use super::DofFit;
+use super::{DofFit, LINEAR, MASS, QUADRATIC};
 use crate::config::Vehicle;
 
 /// A fit that cannot become a configuration value, and why.
@@ -88,13 +88,26 @@ fn identified(vehicle: &Vehicle, fits: &[DofFit]) -> Result<[([f64; 6], String);
             hint,
         )?;
         let name = fit.dof.name();
-        let se = |v: f64, e: f64| format!(" {name} {v:.4} +- {e:.4};");
-        notes[0] += &se(fit.m_eff.value - rigid, fit.m_eff.std_error);
-        notes[1] += &se(fit.d_lin.value, fit.d_lin.std_error);
-        notes[2] += &se(fit.d_quad.value, fit.d_quad.std_error);
+        notes[0] += &format!(" {name} {};", fit.show(MASS, &fit.m_eff, rigid));
+        notes[1] += &format!(" {name} {};", fit.show(LINEAR, &fit.d_lin, 0.0));
+        notes[2] += &format!(" {name} {};", fit.show(QUADRATIC, &fit.d_quad, 0.0));
     }
     let [n0, n1, n2] = notes;
     Ok([(added, n0), (lin, n1), (quad, n2)])
+}
+
+/// `x` to 4 significant digits, trailing zeros dropped (the standard errors are wider).
+fn significant(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    let decimals = (3 - x.abs().log10().floor() as i32).max(0) as usize;
+    let s = format!("{x:.decimals$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
 }
 
 /// `base` (the text of the configuration `vehicle` was loaded from) with `[vehicle]`'s
@@ -118,7 +131,7 @@ pub fn write_identified(
         .map_or(lines.len(), |p| header + 1 + p);
     let render = |k: usize| {
         let (v, note) = &values[k];
-        let list: Vec<String> = v.iter().map(|x| format!("{x}")).collect();
+        let list: Vec<String> = v.iter().map(|&x| significant(x)).collect();
         format!(
             "# identified from {source} (value +- standard error):{}\n{} = [{}]",
             note.trim_end_matches(';'),
@@ -173,6 +186,7 @@ mod tests {
             d_lin: e(d_lin),
             d_quad: e(d_quad),
             bias: e(0.0),
+            held: Vec::new(),
             heldout_r2: 0.99,
             train_r2: 0.99,
             condition_number: 10.0,
@@ -185,6 +199,21 @@ mod tests {
 
     fn load(text: &str) -> Config {
         Config::from_toml_str(text, "identified.toml").expect("the written configuration loads")
+    }
+
+    #[test]
+    fn values_are_written_to_four_significant_digits() {
+        let cases = [
+            (0.19798930411435625, "0.198"),
+            (49.885032557895116, "49.89"),
+            (1.4, "1.4"),
+            (1298.4, "1298"),
+            (-0.0042, "-0.0042"),
+            (0.0, "0"),
+        ];
+        for (x, want) in cases {
+            assert_eq!(significant(x), want, "{x}");
+        }
     }
 
     #[test]

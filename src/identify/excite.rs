@@ -24,6 +24,9 @@ pub const RETURNED_FRACTION: f64 = 0.1;
 pub const RETURNED_ANGLE_RAD: f64 = 0.1;
 /// Not back after this many settle times: the run stops.
 pub const RETURN_MAX_FACTOR: f64 = 6.0;
+/// The slowest descent to the start depth allowed for, m/s (the time given is this plus the
+/// return time).
+pub const APPROACH_MIN_SPEED_MPS: f64 = 0.1;
 
 /// Saturated this long while exciting, the amplitude is lowered by [`BACKOFF_FACTOR`], s.
 pub const BACKOFF_AFTER_S: f64 = 1.0;
@@ -60,6 +63,9 @@ pub struct ExcitePlan {
     pub saturation_abort_s: f64,
     /// Roll or pitch beyond this aborts the run, rad (they may be uncontrolled).
     pub max_tilt_rad: f64,
+    /// The depth to excite at (NED z, m): the base design takes the vehicle there from where
+    /// it armed before the first settle. `None`: where it armed.
+    pub start_depth_m: Option<f64>,
 }
 
 impl ExcitePlan {
@@ -77,6 +83,7 @@ impl ExcitePlan {
             half_cycle_max_s: 20.0,
             saturation_abort_s: 30.0,
             max_tilt_rad: 0.5,
+            start_depth_m: None,
         }
     }
 }
@@ -106,6 +113,9 @@ pub struct Window {
 pub enum Phase {
     /// Not started: waiting for the estimate and the arming.
     Waiting,
+    /// Going to the start depth (`ExcitePlan::start_depth_m`) from `from_m`; given up at
+    /// `give_up_s`.
+    Approach { from_m: f64, give_up_s: f64 },
     /// Holding before DOF `k` (or, with `k` = the number of DOFs, before the end).
     Settle { k: usize, until_s: f64 },
     /// Exciting DOF `k`.
@@ -192,15 +202,60 @@ impl Excitation {
         matches!(self.phase, Phase::Done | Phase::Aborted(_))
     }
 
+    /// The start pose: where the vehicle armed, at `start_depth_m` when given.
+    pub fn start(&self) -> &Pose {
+        &self.start
+    }
+
     /// The start: the vehicle is armed and holding `pose` at sample time `t_s`.
     pub fn begin(&mut self, t_s: f64, pose: Pose) {
-        if self.phase == Phase::Waiting {
-            self.start = pose;
+        if self.phase != Phase::Waiting {
+            return;
+        }
+        self.start = pose;
+        self.phase = match self.plan.start_depth_m {
+            Some(depth_m) => {
+                self.start.position_ned_m[2] = depth_m;
+                let dz_m = (depth_m - pose.position_ned_m[2]).abs();
+                Phase::Approach {
+                    from_m: pose.position_ned_m[2],
+                    give_up_s: t_s
+                        + RETURN_MAX_FACTOR * self.plan.settle_s
+                        + dz_m / APPROACH_MIN_SPEED_MPS,
+                }
+            }
+            None => Phase::Settle {
+                k: 0,
+                until_s: t_s + self.plan.settle_s,
+            },
+        };
+    }
+
+    /// The approach to the start depth: done once back at the start, the box around the
+    /// path (depth between the arming depth and the start, widened by the box).
+    fn approach(&mut self, t_s: f64, pose: &Pose, from_m: f64, give_up_s: f64) -> Action {
+        let z = pose.position_ned_m[2];
+        let to = self.start.position_ned_m[2];
+        let (lo, hi) = (
+            from_m.min(to) - self.plan.box_m,
+            from_m.max(to) + self.plan.box_m,
+        );
+        if z < lo || z > hi {
+            self.phase = Phase::Aborted(format!(
+                "left the safety box on the way to the start depth {to:.2} m: depth {z:.2} m"
+            ));
+        } else if (z - to).abs() <= RETURNED_FRACTION * self.plan.box_m && self.back_at_start(pose)
+        {
             self.phase = Phase::Settle {
                 k: 0,
                 until_s: t_s + self.plan.settle_s,
             };
+        } else if t_s >= give_up_s {
+            self.phase = Phase::Aborted(format!(
+                "the hold did not bring the vehicle to the start depth {to:.2} m (now {z:.2} m) in time (is --depth below the surface and above the floor?)"
+            ));
         }
+        Action::Hold
     }
 
     /// Stops at once (a GCS disarm, a failsafe, lost odometry); the reason is kept.
@@ -239,6 +294,15 @@ impl Excitation {
     pub fn step(&mut self, t_s: f64, pose: &Pose, saturated: Option<Dof>) -> Action {
         if self.finished() || self.phase == Phase::Waiting {
             return Action::Hold;
+        }
+        if let Phase::Approach { from_m, give_up_s } = self.phase {
+            let mut level = *pose;
+            level.position_ned_m[2] = self.start.position_ned_m[2];
+            if let Some(reason) = self.outside_box(&level) {
+                self.phase = Phase::Aborted(format!("{reason}, going to the start depth"));
+                return Action::Hold;
+            }
+            return self.approach(t_s, pose, from_m, give_up_s);
         }
         if let Some(reason) = self.outside_box(pose) {
             self.phase = Phase::Aborted(format!("{reason}, {}", self.context(t_s)));
@@ -445,6 +509,55 @@ mod tests {
             excite_s: 60.0,
             ..ExcitePlan::new(vec![Dof::X, Dof::Yaw], 2.0, 0.5)
         }
+    }
+
+    #[test]
+    fn goes_to_the_start_depth_first_within_a_box_around_the_way() {
+        let at = |x: f64, z: f64| Pose {
+            position_ned_m: [x, 0.0, z],
+            ..Pose::default()
+        };
+        let p = ExcitePlan {
+            start_depth_m: Some(5.0),
+            ..plan()
+        };
+        let mut e = Excitation::new(p.clone(), vec![40.0, 10.0], vec![20.0, 0.5]);
+        e.begin(0.0, at(0.0, 0.0));
+        assert_eq!(e.start().position_ned_m, [0.0, 0.0, 5.0]);
+        // On the way down: no box trip at 3 m, no excitation; there: the first settle.
+        assert_eq!(e.step(10.0, &at(0.0, 3.0), None), Action::Hold);
+        assert!(matches!(e.phase(), Phase::Approach { .. }));
+        assert_eq!(e.step(20.0, &at(0.0, 4.9), None), Action::Hold);
+        assert_eq!(
+            e.phase(),
+            &Phase::Settle {
+                k: 0,
+                until_s: 30.0
+            }
+        );
+        assert!(matches!(
+            e.step(30.0, &at(0.0, 5.0), None),
+            Action::Force { .. }
+        ));
+        // Sideways out of the box on the way, or below it, or never there: stopped.
+        let mut side = Excitation::new(p.clone(), vec![40.0, 10.0], vec![20.0, 0.5]);
+        side.begin(0.0, at(0.0, 0.0));
+        side.step(1.0, &at(2.5, 1.0), None);
+        assert!(
+            matches!(side.phase(), Phase::Aborted(w) if w.contains("north")),
+            "{:?}",
+            side.phase()
+        );
+        let mut deep = Excitation::new(p.clone(), vec![40.0, 10.0], vec![20.0, 0.5]);
+        deep.begin(0.0, at(0.0, 0.0));
+        deep.step(1.0, &at(0.0, 7.5), None);
+        assert!(matches!(deep.phase(), Phase::Aborted(w) if w.contains("depth 7.50")));
+        let mut stuck = Excitation::new(p, vec![40.0, 10.0], vec![20.0, 0.5]);
+        stuck.begin(0.0, at(0.0, 0.0));
+        stuck.step(109.0, &at(0.0, 0.5), None);
+        assert!(matches!(stuck.phase(), Phase::Approach { .. }));
+        stuck.step(110.0, &at(0.0, 0.5), None); // 6 x 10 s + 5 m at 0.1 m/s
+        assert!(matches!(stuck.phase(), Phase::Aborted(w) if w.contains("start depth 5.00")));
     }
 
     #[test]

@@ -83,75 +83,51 @@ pub fn fit_dof(
     let n = windows.len();
     let x = DMatrix::from_fn(n, N_PARAMS, |i, j| windows[i].row[j]);
     let y = DVector::from_fn(n, |i, _| windows[i].y);
-    // Unit-norm columns: the condition number then measures collinearity, not units.
-    let scale = DVector::from_fn(N_PARAMS, |j, _| x.column(j).norm());
-    let xs = DMatrix::from_fn(n, N_PARAMS, |i, j| x[(i, j)] / scale[j]);
-    let ill = |condition| IdentifyError::IllConditioned {
-        dof: name,
-        condition,
-        max: options.max_condition,
-    };
-    // A zero or non-finite column (no force at all, say) is singular: no SVD of NaNs.
-    if !scale.iter().all(|s| *s > 0.0 && s.is_finite()) {
-        return Err(ill(f64::INFINITY));
+    // Physical bounds, as an active set: a term the fit puts beyond its bound is held there
+    // and the rest refitted, until none is (each term is held at most once).
+    let mut fixed: [Option<f64>; N_PARAMS] = [None; N_PARAMS];
+    let mut held = Vec::new();
+    let mut solved = solve(name, &x, &y, &fixed, options)?;
+    loop {
+        let (_, free) = physical(name, dof, &solved)?;
+        let t = &solved.theta;
+        let mut changed = false;
+        if let Some(rigid) = options.rigid_mass
+            && fixed[0].is_none()
+            && free[0].value < rigid
+        {
+            let percent = 100.0 * (rigid - free[0].value) / rigid;
+            if percent > 100.0 * options.max_below_rigid {
+                return Err(IdentifyError::BelowRigid {
+                    dof: name,
+                    m_eff: free[0].value,
+                    std_error: free[0].std_error,
+                    rigid,
+                    percent,
+                    unit: mass_unit(dof),
+                });
+            }
+            fixed[0] = Some(1.0 / rigid);
+            held.push((super::MASS, free[0]));
+            changed = true;
+        }
+        for (k, what) in [(1, super::LINEAR), (2, super::QUADRATIC)] {
+            if fixed[k].is_none() && t[0] > 0.0 && t[k] < 0.0 {
+                fixed[k] = Some(0.0);
+                held.push((what, free[k]));
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+        solved = solve(name, &x, &y, &fixed, options)?;
     }
-    let svd = SVD::try_new(xs, true, true, f64::EPSILON, SVD_MAX_ITERATIONS)
-        .ok_or_else(|| ill(f64::INFINITY))?;
-    let (s_max, s_min) = (svd.singular_values.max(), svd.singular_values.min());
-    let condition = if s_min > 0.0 {
-        s_max / s_min
-    } else {
-        f64::INFINITY
-    };
-    if condition.is_nan() || condition > options.max_condition {
-        return Err(ill(condition));
-    }
-    let (Some(u), Some(v_t)) = (svd.u.as_ref(), svd.v_t.as_ref()) else {
-        return Err(ill(condition));
-    };
-    let inv_s = svd.singular_values.map(|s| 1.0 / s);
-    let theta_scaled = v_t.transpose() * (u.transpose() * &y).component_mul(&inv_s);
-    let theta = theta_scaled.component_div(&scale);
-    let residual = &y - &x * &theta;
-    let rss = residual.norm_squared();
+    let (params, [m_eff, d_lin, d_quad, bias]) = physical(name, dof, &solved)?;
+    let Solved { rss, condition, .. } = solved;
     let y_mean = y.mean();
     let tss = y.iter().map(|v| (v - y_mean).powi(2)).sum::<f64>();
-    let sigma2 = rss / (n - N_PARAMS) as f64;
-    // Cov(theta_scaled) = s^2 V S^-2 V^T; theta_j = theta_scaled_j / scale_j.
-    let v_is = v_t.transpose() * DMatrix::from_diagonal(&inv_s);
-    let cov_scaled = &v_is * v_is.transpose() * sigma2;
-    let cov = Matrix4::from_fn(|i, j| cov_scaled[(i, j)] / (scale[i] * scale[j]));
 
-    let (a, b1, b2, c) = (theta[0], theta[1], theta[2], theta[3]);
-    if a.is_nan() || a <= 0.0 {
-        return Err(IdentifyError::NegativeMass {
-            dof: name,
-            m_eff: 1.0 / a,
-            unit: mass_unit(dof),
-        });
-    }
-    let params = Params {
-        m_eff: 1.0 / a,
-        d_lin: b1 / a,
-        d_quad: b2 / a,
-        bias: c / a,
-    };
-    // Delta method: rows d(m, d_lin, d_quad, bias) / d(a, b1, b2, c).
-    let inv_a2 = 1.0 / (a * a);
-    #[rustfmt::skip]
-    let jac = Matrix4::new(
-        -inv_a2,      0.0,     0.0,     0.0,
-        -b1 * inv_a2, 1.0 / a, 0.0,     0.0,
-        -b2 * inv_a2, 0.0,     1.0 / a, 0.0,
-        -c * inv_a2,  0.0,     0.0,     1.0 / a,
-    );
-    let cov_phys = jac * cov * jac.transpose();
-    let est = |k: usize, value: f64| Estimate {
-        value,
-        std_error: cov_phys[(k, k)].max(0.0).sqrt(),
-    };
-
-    let m_eff = est(0, params.m_eff);
     if m_eff.std_error > options.max_mass_relative_std_error * m_eff.value {
         return Err(IdentifyError::PoorlyDetermined {
             dof: name,
@@ -178,15 +154,138 @@ pub fn fit_dof(
     Ok(DofFit {
         dof,
         m_eff,
-        d_lin: est(1, params.d_lin),
-        d_quad: est(2, params.d_quad),
-        bias: est(3, params.bias),
+        d_lin,
+        d_quad,
+        bias,
+        held,
         heldout_r2,
         train_r2: if tss > 0.0 { 1.0 - rss / tss } else { 0.0 },
         condition_number: condition,
         train_windows: n,
         validation_samples: validation.len(),
     })
+}
+
+/// Least squares of `y` on the columns of `x` whose parameter is not `fixed` (those are
+/// taken as given, with no variance).
+struct Solved {
+    /// [1/m, d_lin/m, d_quad/m, bias/m].
+    theta: DVector<f64>,
+    cov: Matrix4<f64>,
+    rss: f64,
+    condition: f64,
+}
+
+fn solve(
+    name: &'static str,
+    x: &DMatrix<f64>,
+    y: &DVector<f64>,
+    fixed: &[Option<f64>; N_PARAMS],
+    options: &FitOptions,
+) -> Result<Solved, IdentifyError> {
+    let cols: Vec<usize> = (0..N_PARAMS).filter(|&j| fixed[j].is_none()).collect();
+    let (n, p) = (x.nrows(), cols.len());
+    let xf = DMatrix::from_fn(n, p, |i, j| x[(i, cols[j])]);
+    let mut y = y.clone();
+    for (j, v) in fixed.iter().enumerate() {
+        if let Some(v) = v {
+            y -= x.column(j) * *v;
+        }
+    }
+    let y = &y;
+    // Unit-norm columns: the condition number then measures collinearity, not units.
+    let scale = DVector::from_fn(p, |j, _| xf.column(j).norm());
+    let xs = DMatrix::from_fn(n, p, |i, j| xf[(i, j)] / scale[j]);
+    let ill = |condition| IdentifyError::IllConditioned {
+        dof: name,
+        condition,
+        max: options.max_condition,
+    };
+    // A zero or non-finite column (no force at all, say) is singular: no SVD of NaNs.
+    if !scale.iter().all(|s| *s > 0.0 && s.is_finite()) {
+        return Err(ill(f64::INFINITY));
+    }
+    let svd = SVD::try_new(xs, true, true, f64::EPSILON, SVD_MAX_ITERATIONS)
+        .ok_or_else(|| ill(f64::INFINITY))?;
+    let (s_max, s_min) = (svd.singular_values.max(), svd.singular_values.min());
+    let condition = if s_min > 0.0 {
+        s_max / s_min
+    } else {
+        f64::INFINITY
+    };
+    if condition.is_nan() || condition > options.max_condition {
+        return Err(ill(condition));
+    }
+    let (Some(u), Some(v_t)) = (svd.u.as_ref(), svd.v_t.as_ref()) else {
+        return Err(ill(condition));
+    };
+    let inv_s = svd.singular_values.map(|s| 1.0 / s);
+    let theta_f =
+        (v_t.transpose() * (u.transpose() * y).component_mul(&inv_s)).component_div(&scale);
+    let residual = y - &xf * &theta_f;
+    let rss = residual.norm_squared();
+    let sigma2 = rss / (n - p) as f64;
+    // Cov(theta_scaled) = s^2 V S^-2 V^T; theta_j = theta_scaled_j / scale_j.
+    let v_is = v_t.transpose() * DMatrix::from_diagonal(&inv_s);
+    let cov_scaled = &v_is * v_is.transpose() * sigma2;
+    let mut theta = DVector::from_fn(N_PARAMS, |j, _| fixed[j].unwrap_or(0.0));
+    let mut cov = Matrix4::zeros();
+    for (a, &i) in cols.iter().enumerate() {
+        theta[i] = theta_f[a];
+        for (b, &j) in cols.iter().enumerate() {
+            cov[(i, j)] = cov_scaled[(a, b)] / (scale[a] * scale[b]);
+        }
+    }
+    Ok(Solved {
+        theta,
+        cov,
+        rss,
+        condition,
+    })
+}
+
+/// m_eff, d_lin, d_quad, bias from a solution, with their standard errors (delta method).
+fn physical(
+    name: &'static str,
+    dof: Dof,
+    solved: &Solved,
+) -> Result<(Params, [Estimate; 4]), IdentifyError> {
+    let t = &solved.theta;
+    let (a, b1, b2, c) = (t[0], t[1], t[2], t[3]);
+    if a.is_nan() || a <= 0.0 {
+        return Err(IdentifyError::NegativeMass {
+            dof: name,
+            m_eff: 1.0 / a,
+            unit: mass_unit(dof),
+        });
+    }
+    let params = Params {
+        m_eff: 1.0 / a,
+        d_lin: b1 / a,
+        d_quad: b2 / a,
+        bias: c / a,
+    };
+    // Rows d(m, d_lin, d_quad, bias) / d(a, b1, b2, c).
+    let inv_a2 = 1.0 / (a * a);
+    #[rustfmt::skip]
+    let jac = Matrix4::new(
+        -inv_a2,      0.0,     0.0,     0.0,
+        -b1 * inv_a2, 1.0 / a, 0.0,     0.0,
+        -b2 * inv_a2, 0.0,     1.0 / a, 0.0,
+        -c * inv_a2,  0.0,     0.0,     1.0 / a,
+    );
+    let cov = jac * solved.cov * jac.transpose();
+    let est = |k: usize, value: f64| Estimate {
+        value,
+        std_error: cov[(k, k)].max(0.0).sqrt(),
+    };
+    let e = [
+        est(0, params.m_eff),
+        est(1, params.d_lin),
+        est(2, params.d_quad),
+        est(3, params.bias),
+    ];
+    Ok((params, e))
 }
 
 /// The largest |window-mean velocity| (noise averaged out) must reach `min_peak_velocity`.

@@ -66,6 +66,12 @@ pub struct FitOptions {
     pub max_mass_relative_std_error: f64,
     /// Least accepted R^2 of the free run on the held-out data.
     pub min_heldout_r2: f64,
+    /// The DOF's rigid-body mass (inertia): added mass cannot be negative, so a fit below it
+    /// by at most `max_below_rigid` (a fraction) is held at it and the rest refitted; further
+    /// below is an error (the thrust map, the mass or the sensor's scale is wrong).
+    pub rigid_mass: Option<f64>,
+    /// See `rigid_mass`.
+    pub max_below_rigid: f64,
 }
 
 impl Default for FitOptions {
@@ -80,6 +86,8 @@ impl Default for FitOptions {
             max_condition: 1.0e3,
             max_mass_relative_std_error: 0.1,
             min_heldout_r2: 0.9,
+            rigid_mass: None,
+            max_below_rigid: 0.1,
         }
     }
 }
@@ -103,6 +111,10 @@ pub struct DofFit {
     pub d_quad: Estimate,
     /// Constant force, N (N m).
     pub bias: Estimate,
+    /// Terms the free fit put beyond their physical bound (damping below zero, mass below
+    /// the rigid body's), held there while the others were refitted, with the free fit's
+    /// estimate.
+    pub held: Vec<(&'static str, Estimate)>,
     /// R^2 of a free-run simulation of the fitted model against the held-out velocity.
     pub heldout_r2: f64,
     /// R^2 of the windowed regression (equation error) on the training windows.
@@ -113,6 +125,28 @@ pub struct DofFit {
     pub train_windows: usize,
     /// Number of held-out samples.
     pub validation_samples: usize,
+}
+
+/// Names of the fitted terms, as [`DofFit::held`] lists them.
+pub const MASS: &str = "mass (rigid + added)";
+pub const LINEAR: &str = "linear damping";
+pub const QUADRATIC: &str = "quadratic damping";
+
+impl DofFit {
+    /// `e`, the term `what` ([`MASS`], [`LINEAR`], [`QUADRATIC`]), as "value +- s.e.", or
+    /// as held at its bound with the free fit's value. `offset` is taken off both values
+    /// (the rigid mass, to show added mass).
+    pub fn show(&self, what: &str, e: &Estimate, offset: f64) -> String {
+        match self.held.iter().find(|(w, _)| *w == what) {
+            Some((_, free)) => format!(
+                "{:.4} (held at its bound; free fit {:.4} +- {:.4})",
+                e.value - offset,
+                free.value - offset,
+                free.std_error
+            ),
+            None => format!("{:.4} +- {:.4}", e.value - offset, e.std_error),
+        }
+    }
 }
 
 /// Why a DOF could not be fitted. Each message names the DOF and what to change.
@@ -184,6 +218,20 @@ pub enum IdentifyError {
         m_eff: f64,
         std_error: f64,
         max_percent: f64,
+        unit: &'static str,
+    },
+    /// Fitted mass well below the rigid body's.
+    #[error(
+        "{dof}: the fitted mass (rigid + added) {m_eff:.4} +- {std_error:.4} {unit} is {percent:.0} % \
+         below the rigid body's {rigid:.4}; check vehicle.mass_kg and inertia_kgm2, the thrusters' \
+         max force (or the [ardusub] stick map) and the scale of the position sensor"
+    )]
+    BelowRigid {
+        dof: &'static str,
+        m_eff: f64,
+        std_error: f64,
+        rigid: f64,
+        percent: f64,
         unit: &'static str,
     },
     /// Fitted mass not positive: the data do not follow the model.

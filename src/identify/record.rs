@@ -21,8 +21,13 @@ pub enum RecordItem {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Record {
     pub items: Vec<RecordItem>,
-    /// MANUAL_CONTROL frames (the ArduSub backend's thrust), not turned into forces.
+    /// MANUAL_CONTROL frames (the ArduSub backend's thrust) not turned into forces: no stick map.
     pub manual_control: usize,
+    /// Odometry samples made of LOCAL_POSITION_NED + ATTITUDE pairs (ArduSub's).
+    pub split_odometry: usize,
+    /// The log holds holdfast's own HEARTBEAT, so LOCAL_POSITION_NED + ATTITUDE from its
+    /// system may be its estimate's telemetry rather than the vehicle's.
+    pub holdfast_telemetry: bool,
     /// Odometry frames refused (non-finite values, unsupported frames).
     pub refused_odometry: usize,
     /// Frames that did not decode (bad CRC, unknown to the common dialect).

@@ -162,6 +162,66 @@ fn recovers_bluerov_surge() {
     check_recovery("bluerov", BLUEROV, 4.0, 0.02, 2);
 }
 
+/// ArduSub-simulator-like surge: no linear drag, no added mass.
+const QUADRATIC_ONLY: Truth = Truth {
+    m_eff: 10.5,
+    d_lin: 0.0,
+    d_quad: 48.3,
+    bias: -0.7,
+};
+
+#[test]
+fn terms_beyond_their_physical_bound_are_held_there_and_the_rest_refitted() {
+    // Seeds whose free fit of a zero linear damping came out below zero: it is held at 0.
+    let force = multisine(8.0);
+    let mut held = 0;
+    for seed in 200..210 {
+        let samples = record(QUADRATIC_ONLY, &force, 0.0, 300.0, 0.02, seed);
+        let fit = fit_dof(Dof::X, &samples, &FitOptions::default()).expect("fit");
+        assert!(fit.d_lin.value >= 0.0 && fit.d_quad.value > 0.0, "{fit:?}");
+        if let Some((_, free)) = fit.held.iter().find(|(w, _)| *w == LINEAR) {
+            held += 1;
+            assert!(free.value < 0.0, "{free:?}");
+            assert_eq!((fit.d_lin.value, fit.d_lin.std_error), (0.0, 0.0));
+            assert!(
+                fit.show(LINEAR, &fit.d_lin, 0.0)
+                    .contains("held at its bound")
+            );
+        }
+        assert!((fit.d_quad.value / 48.3 - 1.0).abs() < 0.1, "{fit:?}");
+    }
+    assert!(
+        held > 0,
+        "no seed's free fit went below zero: the bound was not exercised"
+    );
+    // A rigid mass 5 % above the truth: held at it; 20 % above: refused, naming the causes.
+    let samples = record(QUADRATIC_ONLY, &force, 0.0, 300.0, 0.02, 1);
+    let near = FitOptions {
+        rigid_mass: Some(1.05 * 10.5),
+        ..FitOptions::default()
+    };
+    let fit = fit_dof(Dof::X, &samples, &near).expect("held at the rigid mass");
+    assert_eq!(fit.m_eff.value, 1.05 * 10.5);
+    assert!(
+        fit.held
+            .iter()
+            .any(|(w, e)| *w == MASS && e.value < 1.05 * 10.5),
+        "{fit:?}"
+    );
+    let far = FitOptions {
+        rigid_mass: Some(1.2 * 10.5),
+        ..FitOptions::default()
+    };
+    let err = fit_dof(Dof::X, &samples, &far).expect_err("20 % below the rigid mass");
+    let text = err.to_string();
+    assert!(
+        matches!(err, IdentifyError::BelowRigid { .. })
+            && text.contains("thrust")
+            && text.contains("x:"),
+        "{text}"
+    );
+}
+
 /// One parameter of a fit.
 type Getter = fn(&DofFit) -> Estimate;
 

@@ -219,6 +219,7 @@ impl Core {
             // The daemon's own path: nothing to do, nothing allocated.
             return Action::Hold;
         }
+        self.approach_start_depth();
         let mut pose = self.excitation_pose(y);
         if let Some(dof) = self
             .excitation
@@ -259,6 +260,25 @@ impl Core {
             }
         }
         action
+    }
+
+    /// On the way to the start depth, the hold's target depth is the start's (set after the
+    /// arming's hold request, which targets where the vehicle armed).
+    fn approach_start_depth(&mut self) {
+        let Some(live) = self.excitation.as_ref() else {
+            return;
+        };
+        if !matches!(live.excitation.phase(), Phase::Approach { .. }) {
+            return;
+        }
+        let depth_m = live.excitation.start().position_ned_m[2];
+        let (Some(i), Some(target)) = (self.dof_index(Dof::Z), self.target.as_mut()) else {
+            return;
+        };
+        if target[i] != depth_m {
+            target[i] = depth_m;
+            let _ = self.reference.set_target(target);
+        }
     }
 
     /// Whether an excitation force is being applied.

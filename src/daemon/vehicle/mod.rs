@@ -28,13 +28,14 @@ use crate::types::{Odometry, ThrusterCommand, VehicleEvent, VehicleStatus};
 pub const VEHICLE_LINK_ID: u8 = 0;
 
 /// What flies the vehicle at the other end of `--vehicle URL`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Backend {
     /// holdfast's own contract: per-thruster SET_ACTUATOR_CONTROL_TARGET (`holdfast-sitl`,
     /// or a vehicle that drives its thrusters from it).
     #[default]
     Holdfast,
     /// ArduSub, steered as its pilot through MANUAL_CONTROL (config section `[ardusub]`).
+    #[value(name = "ardusub")]
     ArduSub,
 }
 

@@ -54,9 +54,12 @@ const STICK_FULL: f64 = 1000.0;
 /// mix is nearest (pseudo-inverse of the factor table).
 #[derive(Debug, Clone)]
 pub struct StickMap {
+    /// n x 4: ArduSub's factor table, [forward, lateral, throttle, yaw] inputs -> motor outputs.
+    mix: DMatrix<f64>,
     /// 4 x n: motor outputs -> [forward, lateral, throttle, yaw] inputs.
     pinv: DMatrix<f64>,
     exponent: f64,
+    deadband: f64,
     js_gain: f64,
     throttle_gain: f64,
 }
@@ -87,11 +90,14 @@ impl StickMap {
             );
         }
         let pinv = a
+            .clone()
             .pseudo_inverse(1e-9)
             .map_err(|e| format!("ardusub.motors: {e}"))?;
         Ok(StickMap {
+            mix: a,
             pinv,
             exponent: cfg.thrust_exponent,
+            deadband: cfg.motor_deadband,
             js_gain: cfg.js_gain,
             throttle_gain: cfg.throttle_gain,
         })
@@ -136,6 +142,43 @@ impl StickMap {
     /// MANUAL_CONTROL for a thruster command.
     pub fn command(&self, cmd: &ThrusterCommand, target: u8) -> MavMessage {
         self.manual_control(&self.sticks(cmd), target)
+    }
+
+    /// The stick inputs ArduSub reads from a MANUAL_CONTROL (the inverse of [`Self::manual_control`]).
+    pub fn inputs(&self, m: &MANUAL_CONTROL_DATA) -> Sticks {
+        let axis = |stick: i16| f64::from(stick) / STICK_FULL * self.js_gain;
+        Sticks {
+            forward: axis(m.x),
+            lateral: axis(m.y),
+            throttle: (f64::from(m.z) - 500.0) / 500.0 * self.js_gain * self.throttle_gain,
+            yaw: axis(m.r),
+        }
+    }
+
+    /// What ArduSub's mixer and ESCs make of `sticks`: each thruster's thrust as a share of its
+    /// maximum (the mix, clipped to the motor range, zero inside the ESC deadband, then
+    /// `|output|^exponent`). ArduSub's forward/vertical coupling limit (`MOT_FV_CPLNG_K`, which
+    /// acts only when forward and vertical demands together near full output) is left out.
+    pub fn thrust_shares(&self, sticks: &Sticks, time_usec: u64) -> ThrusterCommand {
+        let u = [sticks.forward, sticks.lateral, sticks.throttle, sticks.yaw];
+        let mut cmd = ThrusterCommand {
+            time_usec,
+            controls: [0.0; 8],
+            count: self.mix.nrows().min(8),
+        };
+        for (i, c) in cmd.controls.iter_mut().take(cmd.count).enumerate() {
+            let out = (0..4)
+                .map(|k| self.mix[(i, k)] * u[k])
+                .sum::<f64>()
+                .clamp(-1.0, 1.0);
+            let share = if out.abs() < self.deadband {
+                0.0
+            } else {
+                out.signum() * out.abs().powf(self.exponent)
+            };
+            *c = share as f32;
+        }
+        cmd
     }
 }
 
@@ -320,6 +363,7 @@ mod tests {
             js_gain: 0.5,
             throttle_gain: 1.0,
             thrust_exponent: 2.0,
+            motor_deadband: 0.0625,
             frame_config: Some(1),
             motors: vec![
                 [-1.0, 1.0, 0.0, 1.0],
@@ -343,21 +387,10 @@ mod tests {
         c
     }
 
-    /// ArduSub's forward mix of `sticks`, then the quadratic thrust: the thrust share per motor.
-    fn forward_model(cfg: &ArduSub, s: &Sticks) -> Vec<f64> {
-        let u = [s.forward, s.lateral, s.throttle, s.yaw];
-        cfg.motors
-            .iter()
-            .map(|row| {
-                let out: f64 = row
-                    .iter()
-                    .zip(u)
-                    .map(|(f, x)| f * x)
-                    .sum::<f64>()
-                    .clamp(-1.0, 1.0);
-                out * out.abs()
-            })
-            .collect()
+    /// The thrust shares ArduSub makes of `s`, as `f32` controls.
+    fn forward_model(map: &StickMap, s: &Sticks) -> Vec<f32> {
+        let c = map.thrust_shares(s, 0);
+        c.controls[..c.count].to_vec()
     }
 
     #[test]
@@ -370,11 +403,7 @@ mod tests {
             throttle: 0.2,
             yaw: 0.05,
         };
-        let shares: Vec<f32> = forward_model(&cfg, &want)
-            .iter()
-            .map(|&s| s as f32)
-            .collect();
-        let got = map.sticks(&cmd(&shares));
+        let got = map.sticks(&cmd(&forward_model(&map, &want)));
         for (g, w) in [
             (got.forward, want.forward),
             (got.lateral, want.lateral),
@@ -390,11 +419,7 @@ mod tests {
             throttle: 0.0,
             yaw: 0.0,
         };
-        let shares: Vec<f32> = forward_model(&cfg, &single)
-            .iter()
-            .map(|&s| s as f32)
-            .collect();
-        let got = map.sticks(&cmd(&shares));
+        let got = map.sticks(&cmd(&forward_model(&map, &single)));
         assert!(
             (got.forward - 0.4).abs() < 1e-6 && got.lateral.abs() < 1e-6,
             "{got:?}"
@@ -431,6 +456,55 @@ mod tests {
             (0, 0, 500, 0),
             "non-finite is no thrust"
         );
+    }
+
+    #[test]
+    fn a_manual_control_is_read_back_as_its_inputs_and_thrust_with_the_esc_deadband() {
+        let map = StickMap::new(&vectored()).expect("rank 4");
+        let s = Sticks {
+            forward: 0.25,
+            lateral: -0.1,
+            throttle: 0.2,
+            yaw: 0.05,
+        };
+        let MavMessage::MANUAL_CONTROL(m) = map.manual_control(&s, 1) else {
+            panic!("MANUAL_CONTROL")
+        };
+        let back = map.inputs(&m);
+        for (g, w) in [
+            (back.forward, s.forward),
+            (back.lateral, s.lateral),
+            (back.throttle, s.throttle),
+            (back.yaw, s.yaw),
+        ] {
+            assert!((g - w).abs() < 1e-3, "{back:?} vs {s:?}"); // one stick count
+        }
+        // M1 = -forward + lateral + yaw = -0.3: share -0.09; M5 = -throttle = -0.2: -0.04.
+        let c = map.thrust_shares(&back, 7);
+        assert_eq!((c.count, c.time_usec), (6, 7));
+        assert!((f64::from(c.controls[0]) + 0.09).abs() < 1e-3, "{c:?}");
+        assert!((f64::from(c.controls[4]) + 0.04).abs() < 1e-3, "{c:?}");
+        // Outputs inside the deadband (0.0625) give no thrust; full sticks clip at the motor range.
+        let small = Sticks {
+            forward: 0.05,
+            lateral: 0.0,
+            throttle: 0.0,
+            yaw: 0.0,
+        };
+        assert!(
+            map.thrust_shares(&small, 0)
+                .controls
+                .iter()
+                .all(|&u| u == 0.0)
+        );
+        let full = Sticks {
+            forward: 1.0,
+            lateral: 1.0,
+            throttle: 0.0,
+            yaw: 0.0,
+        };
+        let c = map.thrust_shares(&full, 0);
+        assert_eq!((c.controls[2], c.controls[3]), (1.0, 0.0)); // M3 = 1 + 1 clipped, M4 = 1 - 1
     }
 
     #[test]
