@@ -36,6 +36,7 @@ sys.path.insert(0, os.path.join(HERE, "..", "tests", "interop"))
 os.environ.setdefault("MAVLINK20", "1")
 
 from ardusub_observer import Observer  # noqa: E402
+from markdown_block import splice  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 ml = mavutil.mavlink
@@ -323,15 +324,7 @@ def report(results, a):
     text = table(results) + [""] + verdicts(results)
     print("\n".join(text))
     if a.splice:
-        with open(a.splice) as fh:
-            doc = fh.read()
-        start, end = "<!-- ardusub:table -->", "<!-- /ardusub:table -->"
-        i, j = doc.find(start), doc.find(end)
-        if i < 0 or j < i:
-            raise SystemExit("%s has no %s ... %s block" % (a.splice, start, end))
-        doc = doc[:i + len(start)] + "\n" + "\n".join(text) + "\n" + doc[j:]
-        with open(a.splice, "w") as fh:
-            fh.write(doc)
+        splice(a.splice, "ardusub:table", "\n".join(text))
 
 
 if __name__ == "__main__":

@@ -25,6 +25,8 @@ import sys
 import tempfile
 import tomllib
 
+from markdown_block import splice
+
 CASES = [
     ("nominal", 1.0, 1.0),
     ("mass x0.7", 0.7, 1.0),
@@ -164,14 +166,7 @@ def main():
     table = "\n".join(rows)
     print(table)
     if a.splice:
-        start, end = "<!-- identify:table -->", "<!-- /identify:table -->"
-        with open(a.splice) as fh:
-            doc = fh.read()
-        i, j = doc.find(start), doc.find(end)
-        if i < 0 or j < i:
-            raise SystemExit("%s has no %s ... %s block" % (a.splice, start, end))
-        with open(a.splice, "w") as fh:
-            fh.write(doc[: i + len(start)] + "\n" + table + "\n" + doc[j:])
+        splice(a.splice, "identify:table", table)
 
 
 if __name__ == "__main__":
