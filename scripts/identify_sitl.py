@@ -7,8 +7,8 @@ station against that vehicle. docs/results.md ("Identification") shows its table
         --box 5 --splice docs/results.md
 
 Per case (nominal, mass and added mass x0.7 and x1.3 with the buoyancy following the weight,
-damping x0.5 and x2; `[sitl.truth]` of a copy of --config, sensor noise and disturbances on): holdfast-sitl (lockstep, as fast as
-it goes) plays the vehicle, `holdfast identify --vehicle` flies the excitation with --config
+damping x0.5 and x2; `[sitl.truth]` of a copy of --config, sensor noise and disturbances on):
+holdfast-sitl (paced at --speed) plays the vehicle, `holdfast identify --vehicle` flies the excitation with --config
 as its base and writes the identified configuration. Then, per seed, `holdfast scenario run
 sec41` twice against the same simulated vehicle: with the truth configuration (the base with
 the scaled values written in) and with the identified one (`--vehicle-config` the truth).
@@ -92,7 +92,7 @@ def identify(a, work, base_path, sitl_path, out_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sitl = subprocess.Popen(
         [os.path.join(a.bin, "holdfast-sitl"), "--config", sitl_path, "--autopilot",
-         "udpout:127.0.0.1:%d" % port, "--speed", "0"],
+         "udpout:127.0.0.1:%d" % port, "--speed", str(a.speed)],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         out, err = ident.communicate(timeout=a.timeout)
@@ -125,6 +125,8 @@ def main():
     p.add_argument("--max-thrust", type=float, default=0.4)
     p.add_argument("--excite-s", type=float, default=180.0)
     p.add_argument("--seeds", type=int, default=3, help="sec41 runs per design")
+    p.add_argument("--speed", type=float, default=20.0,
+                   help="holdfast-sitl --speed: paced, so the daemon's 10 Hz tick (arming, stops) falls at the same vehicle time each run; 0 (lockstep, as fast as it goes) makes the runs differ")
     p.add_argument("--timeout", type=float, default=600.0, help="wall seconds per identification")
     p.add_argument("--splice", help="a markdown file whose <!-- identify:table --> block gets the table")
     a = p.parse_args()
