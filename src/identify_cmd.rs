@@ -305,7 +305,15 @@ fn fit_and_write(
     print!("{}", table(config, &results));
     let failed: Vec<String> = results
         .iter()
-        .filter_map(|(_, r)| r.as_ref().err().map(|e| format!("  {e}")))
+        .filter_map(|(_, r)| {
+            r.as_ref().err().map(|e| match (e, windows) {
+                // The run was flown here: its length is --excite-s.
+                (IdentifyError::TooFewSamples { .. }, Some(_)) => {
+                    format!("  {e} (give a longer --excite-s)")
+                }
+                _ => format!("  {e}"),
+            })
+        })
         .collect();
     if !failed.is_empty() {
         return Err(format!(

@@ -293,4 +293,21 @@ fn a_box_too_small_or_a_vehicle_that_does_not_move_is_refused() {
         "{text}"
     );
     assert!(!out.exists());
+
+    // A run too short to fit: the advice names the option that sets its length.
+    let port = free_udp_port();
+    let mut short = identify(
+        &dir,
+        port,
+        &["--dofs", "x", "--excite-s", "20", "--out", out_s, "--force"],
+    );
+    let _sitl = sitl(Path::new(BASE), port, "0", &["--calm"]);
+    let status = short.wait(Duration::from_secs(120));
+    let text = log(&dir);
+    assert_eq!(status.code(), Some(2), "{text}");
+    assert!(
+        text.contains("training windows") && text.contains("a longer --excite-s"),
+        "{text}"
+    );
+    assert!(!out.exists());
 }
