@@ -39,7 +39,7 @@ pub struct ArduSub {
     pub throttle_gain: f64,
     /// Thrust grows as |motor output|^exponent (2 for ArduSub's simulator).
     pub thrust_exponent: f64,
-    /// Motor output (share of the range) below which the ESC gives no thrust: its deadzone.
+    /// Motor output (share of the range) at or below which the ESC gives no thrust: its deadzone.
     pub motor_deadband: f64,
     /// ArduSub's `FRAME_CONFIG` the motor table was written for; checked at start when given.
     pub frame_config: Option<u8>,

@@ -84,37 +84,41 @@ pub fn fit_dof(
     let x = DMatrix::from_fn(n, N_PARAMS, |i, j| windows[i].row[j]);
     let y = DVector::from_fn(n, |i, _| windows[i].y);
     // Physical bounds, as an active set: a term the fit puts beyond its bound is held there
-    // and the rest refitted, until none is (each term is held at most once).
+    // and the rest refitted, until none is (each term is held at most once, and stays held).
     let mut fixed: [Option<f64>; N_PARAMS] = [None; N_PARAMS];
     let mut held = Vec::new();
     let mut solved = solve(name, &x, &y, &fixed, options)?;
+    // The free fit: its mass uncertainty judges the excitation (a held mass has none), and
+    // its estimates are what the held terms report.
+    let (_, unconstrained) = physical(name, dof, &solved)?;
+    poorly_determined(name, dof, &unconstrained[0], options)?;
     loop {
-        let (_, free) = physical(name, dof, &solved)?;
+        let (_, now) = physical(name, dof, &solved)?;
         let t = &solved.theta;
         let mut changed = false;
         if let Some(rigid) = options.rigid_mass
             && fixed[0].is_none()
-            && free[0].value < rigid
+            && now[0].value < rigid
         {
-            let percent = 100.0 * (rigid - free[0].value) / rigid;
+            let percent = 100.0 * (rigid - now[0].value) / rigid;
             if percent > 100.0 * options.max_below_rigid {
                 return Err(IdentifyError::BelowRigid {
                     dof: name,
-                    m_eff: free[0].value,
-                    std_error: free[0].std_error,
+                    m_eff: now[0].value,
+                    std_error: now[0].std_error,
                     rigid,
                     percent,
                     unit: mass_unit(dof),
                 });
             }
             fixed[0] = Some(1.0 / rigid);
-            held.push((super::MASS, free[0]));
+            held.push((super::MASS, unconstrained[0]));
             changed = true;
         }
         for (k, what) in [(1, super::LINEAR), (2, super::QUADRATIC)] {
             if fixed[k].is_none() && t[0] > 0.0 && t[k] < 0.0 {
                 fixed[k] = Some(0.0);
-                held.push((what, free[k]));
+                held.push((what, unconstrained[k]));
                 changed = true;
             }
         }
@@ -123,20 +127,16 @@ pub fn fit_dof(
         }
         solved = solve(name, &x, &y, &fixed, options)?;
     }
-    let (params, [m_eff, d_lin, d_quad, bias]) = physical(name, dof, &solved)?;
+    let (mut params, [mut m_eff, d_lin, d_quad, bias]) = physical(name, dof, &solved)?;
+    if let (Some(rigid), Some(_)) = (options.rigid_mass, fixed[0]) {
+        // Exactly the bound: 1 / (1 / m) is not always m in floating point.
+        (params.m_eff, m_eff.value) = (rigid, rigid);
+    }
     let Solved { rss, condition, .. } = solved;
     let y_mean = y.mean();
     let tss = y.iter().map(|v| (v - y_mean).powi(2)).sum::<f64>();
 
-    if m_eff.std_error > options.max_mass_relative_std_error * m_eff.value {
-        return Err(IdentifyError::PoorlyDetermined {
-            dof: name,
-            m_eff: m_eff.value,
-            std_error: m_eff.std_error,
-            max_percent: 100.0 * options.max_mass_relative_std_error,
-            unit: mass_unit(dof),
-        });
-    }
+    poorly_determined(name, dof, &m_eff, options)?;
     check_peak(
         dof,
         "held-out ",
@@ -164,6 +164,25 @@ pub fn fit_dof(
         train_windows: n,
         validation_samples: validation.len(),
     })
+}
+
+/// A mass more than `max_mass_relative_std_error` uncertain: the excitation was too slow.
+fn poorly_determined(
+    name: &'static str,
+    dof: Dof,
+    m_eff: &Estimate,
+    options: &FitOptions,
+) -> Result<(), IdentifyError> {
+    if m_eff.std_error > options.max_mass_relative_std_error * m_eff.value {
+        return Err(IdentifyError::PoorlyDetermined {
+            dof: name,
+            m_eff: m_eff.value,
+            std_error: m_eff.std_error,
+            max_percent: 100.0 * options.max_mass_relative_std_error,
+            unit: mass_unit(dof),
+        });
+    }
+    Ok(())
 }
 
 /// Least squares of `y` on the columns of `x` whose parameter is not `fixed` (those are

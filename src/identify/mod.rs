@@ -333,6 +333,14 @@ fn check_options(o: &FitOptions) -> Result<(), IdentifyError> {
     if rel.is_nan() || rel <= 0.0 {
         return bad("max_mass_relative_std_error", rel, "positive");
     }
+    if let Some(m) = o.rigid_mass
+        && !(m > 0.0 && m.is_finite())
+    {
+        return bad("rigid_mass", m, "positive, finite");
+    }
+    if !(0.0..1.0).contains(&o.max_below_rigid) {
+        return bad("max_below_rigid", o.max_below_rigid, "in [0, 1)");
+    }
     Ok(())
 }
 

@@ -146,17 +146,19 @@ impl StickMap {
 
     /// The stick inputs ArduSub reads from a MANUAL_CONTROL (the inverse of [`Self::manual_control`]).
     pub fn inputs(&self, m: &MANUAL_CONTROL_DATA) -> Sticks {
-        let axis = |stick: i16| f64::from(stick) / STICK_FULL * self.js_gain;
+        // ArduSub clips each RC override to 1100..1900 us: every input to [-1, 1].
+        let axis = |stick: i16| (f64::from(stick) / STICK_FULL * self.js_gain).clamp(-1.0, 1.0);
+        let throttle = (f64::from(m.z) - 500.0) / 500.0 * self.js_gain * self.throttle_gain;
         Sticks {
             forward: axis(m.x),
             lateral: axis(m.y),
-            throttle: (f64::from(m.z) - 500.0) / 500.0 * self.js_gain * self.throttle_gain,
+            throttle: throttle.clamp(-1.0, 1.0),
             yaw: axis(m.r),
         }
     }
 
     /// What ArduSub's mixer and ESCs make of `sticks`: each thruster's thrust as a share of its
-    /// maximum (the mix, clipped to the motor range, zero inside the ESC deadband, then
+    /// maximum (the mix, clipped to the motor range, zero at or inside the ESC deadband, then
     /// `|output|^exponent`). ArduSub's forward/vertical coupling limit (`MOT_FV_CPLNG_K`, which
     /// acts only when forward and vertical demands together near full output) is left out.
     pub fn thrust_shares(&self, sticks: &Sticks, time_usec: u64) -> ThrusterCommand {
@@ -171,7 +173,8 @@ impl StickMap {
                 .map(|k| self.mix[(i, k)] * u[k])
                 .sum::<f64>()
                 .clamp(-1.0, 1.0);
-            let share = if out.abs() < self.deadband {
+            // The simulator's ESC gives nothing at or inside its deadzone (1475..=1525 us).
+            let share = if out.abs() <= self.deadband {
                 0.0
             } else {
                 out.signum() * out.abs().powf(self.exponent)

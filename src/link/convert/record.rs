@@ -1,9 +1,9 @@
 //! A telemetry log's frames -> the [`Record`] identification fits, in log order: ODOMETRY in and
 //! SET_ACTUATOR_CONTROL_TARGET out (holdfast's vehicle contract), or ArduSub's
 //! LOCAL_POSITION_NED + ATTITUDE in and MANUAL_CONTROL out (the ArduSub backend, or any pilot
-//! of an ArduSub vehicle), the sticks turned into thrust through ArduSub's mixer.
+//! of an ArduSub vehicle in MANUAL), the sticks turned into thrust through ArduSub's mixer.
 
-use mavlink::dialects::common::{MavAutopilot, MavMessage};
+use mavlink::dialects::common::{MavAutopilot, MavMessage, MavModeFlag};
 
 use super::ardusub::StickMap;
 use super::{OdometryAssembler, odometry_from};
@@ -17,12 +17,16 @@ enum Entry {
     Item(RecordItem),
     /// A LOCAL_POSITION_NED + ATTITUDE pair: used only when the log has no ODOMETRY.
     Split(Odometry),
+    /// A MANUAL_CONTROL's thrust: used only when the log has no SET_ACTUATOR_CONTROL_TARGET.
+    Sticks(ThrusterCommand),
 }
 
 /// Decodes each frame of a log (bytes of one frame each) into the record. With `sticks` (the
 /// configuration's `[ardusub]` map) each MANUAL_CONTROL becomes the thrust it asks of ArduSub;
-/// without, MANUAL_CONTROL is counted. Frames that do not decode and refused odometry are
-/// counted, everything else is ignored.
+/// without, MANUAL_CONTROL is counted. ArduSub's odometry is kept only while its HEARTBEAT says
+/// armed in MANUAL (or before its first HEARTBEAT): in its other modes its own controllers
+/// thrust, not the sticks. Frames that do not decode and refused odometry are counted,
+/// everything else is ignored.
 pub fn record_from_frames<'a>(
     frames: impl IntoIterator<Item = &'a [u8]>,
     sticks: Option<&StickMap>,
@@ -31,6 +35,9 @@ pub fn record_from_frames<'a>(
     let mut record = Record::default();
     let mut assembler = OdometryAssembler::new(50);
     let mut entries = Vec::new();
+    let mut refused_split = 0;
+    // ArduSub armed in MANUAL, by its last HEARTBEAT (None: none seen).
+    let mut manual: Option<bool> = None;
     for bytes in frames {
         decoder.decode_each(bytes, |frame| {
             let Ok(frame) = frame else {
@@ -44,9 +51,9 @@ pub fn record_from_frames<'a>(
                 },
                 MavMessage::LOCAL_POSITION_NED(_) | MavMessage::ATTITUDE(_) => {
                     match assembler.push(&frame) {
-                        Some(Ok(o)) => entries.push(Entry::Split(o)),
-                        Some(Err(_)) => record.refused_odometry += 1,
-                        None => {}
+                        Some(Ok(o)) if manual != Some(false) => entries.push(Entry::Split(o)),
+                        Some(Ok(_)) | None => {}
+                        Some(Err(_)) => refused_split += 1,
                     }
                 }
                 MavMessage::SET_ACTUATOR_CONTROL_TARGET(d) if d.group_mlx == 0 => {
@@ -57,11 +64,17 @@ pub fn record_from_frames<'a>(
                     })));
                 }
                 MavMessage::MANUAL_CONTROL(d) => match sticks {
-                    Some(map) => entries.push(Entry::Item(RecordItem::Command(
-                        map.thrust_shares(&map.inputs(d), 0),
-                    ))),
+                    Some(map) => entries.push(Entry::Sticks(map.thrust_shares(&map.inputs(d), 0))),
                     None => record.manual_control += 1,
                 },
+                MavMessage::HEARTBEAT(h)
+                    if h.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA =>
+                {
+                    let armed = h
+                        .base_mode
+                        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                    manual = Some(armed && h.custom_mode == super::ardusub::mode::MANUAL);
+                }
                 // holdfast's own HEARTBEAT: its telemetry (LOCAL_POSITION_NED, ATTITUDE of its
                 // estimate) is in the log under the id ArduSub uses too.
                 MavMessage::HEARTBEAT(h)
@@ -75,17 +88,24 @@ pub fn record_from_frames<'a>(
             }
         });
     }
-    let contract = entries
+    let contract_odometry = entries
         .iter()
         .any(|e| matches!(e, Entry::Item(RecordItem::Odometry(_))));
+    let contract_commands = entries
+        .iter()
+        .any(|e| matches!(e, Entry::Item(RecordItem::Command(_))));
+    if !contract_odometry {
+        record.refused_odometry += refused_split;
+    }
     for e in entries {
         match e {
             Entry::Item(i) => record.items.push(i),
-            Entry::Split(o) if !contract => {
+            Entry::Split(o) if !contract_odometry => {
                 record.split_odometry += 1;
                 record.items.push(RecordItem::Odometry(o));
             }
-            Entry::Split(_) => {}
+            Entry::Sticks(c) if !contract_commands => record.items.push(RecordItem::Command(c)),
+            Entry::Split(_) | Entry::Sticks(_) => {}
         }
     }
     record
@@ -181,6 +201,28 @@ mod tests {
         };
         assert!((f64::from(c.controls[0]) + 0.0625).abs() < 1e-6, "{c:?}");
         assert_eq!(c.controls[4], 0.0);
+        // ArduSub in ALT_HOLD (its own depth loop thrusts): its odometry is left out until it
+        // is armed in MANUAL again.
+        let ardusub_heartbeat = |enc: &mut Encoder, custom_mode: u32| {
+            enc.encode(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+                custom_mode,
+                ..Default::default()
+            }))
+        };
+        let mut held = vec![ardusub_heartbeat(
+            &mut ardusub,
+            super::super::ardusub::mode::ALT_HOLD,
+        )];
+        held.extend(split_odometry_frames(&mut ardusub, 2000, 0.0));
+        held.push(ardusub_heartbeat(
+            &mut ardusub,
+            super::super::ardusub::mode::MANUAL,
+        ));
+        held.extend(split_odometry_frames(&mut ardusub, 2040, 0.0));
+        let r = record_from_frames(held.iter().map(Vec::as_slice), Some(&map));
+        assert_eq!(r.odometry_count(), 1, "only the sample in MANUAL");
         // Without the map the sticks are only counted.
         let bare = record_from_frames(frames.iter().map(Vec::as_slice), None);
         assert_eq!((bare.command_count(), bare.manual_control), (0, 1));
