@@ -90,10 +90,11 @@ pub fn fit_dof(
     let mut solved = solve(name, &x, &y, &fixed, options)?;
     // The free fit: its mass uncertainty judges the excitation (a held mass has none), and
     // its estimates are what the held terms report.
-    let (_, unconstrained) = physical(name, dof, &solved)?;
+    let mut current = physical(name, dof, &solved)?;
+    let unconstrained = current.1;
     poorly_determined(name, dof, &unconstrained[0], options)?;
     loop {
-        let (_, now) = physical(name, dof, &solved)?;
+        let now = &current.1;
         let t = &solved.theta;
         let mut changed = false;
         if let Some(rigid) = options.rigid_mass
@@ -126,8 +127,9 @@ pub fn fit_dof(
             break;
         }
         solved = solve(name, &x, &y, &fixed, options)?;
+        current = physical(name, dof, &solved)?;
     }
-    let (mut params, [mut m_eff, d_lin, d_quad, bias]) = physical(name, dof, &solved)?;
+    let (mut params, [mut m_eff, d_lin, d_quad, bias]) = current;
     if let (Some(rigid), Some(_)) = (options.rigid_mass, fixed[0]) {
         // Exactly the bound: 1 / (1 / m) is not always m in floating point.
         (params.m_eff, m_eff.value) = (rigid, rigid);
