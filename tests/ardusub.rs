@@ -209,7 +209,7 @@ fn holdfast_holds_ardusubs_vehicle_in_a_current_and_hands_it_back_on_stop() {
 /// within 10 % of the simulator's constants (the physics of
 /// ../shared/ardusub/reference/SIM_Submarine.*: 10.5 kg and 0.268 kg m^2, no added mass,
 /// quadratic drag 0.5 rho Cd A), heave's damping and yaw's inertia within 15 % (they come out
-/// 5-11 % low and -5 to +12 %: docs/results.md, "Identification through ArduSub"), and the
+/// 5-13 % low and -5 to +12 %: docs/results.md, "Identification through ArduSub"), and the
 /// file it writes loads and gives a design.
 #[test]
 #[ignore = "needs ArduSub SITL (HOLDFAST_ARDUSUB_DIR); .ci/run runs it with --ignored"]
